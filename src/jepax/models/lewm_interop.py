@@ -1,0 +1,297 @@
+"""Read and write LeWM checkpoints: a ``weights.pt`` state dict plus a ``config.json``.
+
+LeWM publishes a model as two files: ``weights.pt``, the state dict of its ``JEPA`` module
+(``encoder.*``, ``predictor.*``, ``action_encoder.*``, ``projector.*``, ``pred_proj.*``), and
+``config.json``, the resolved Hydra model config::
+
+    {"embed_dim": 192, "history_size": 3,
+     "encoder": {"size": "tiny", "patch_size": 14, "image_size": 224, ...},
+     "predictor": {"num_frames": 3, "depth": 6, "heads": 16, "mlp_dim": 2048, "dim_head": 64,
+                   "input_dim": 192, "hidden_dim": 192, "output_dim": 192,
+                   "dropout": 0.1, "emb_dropout": 0.0},
+     "action_encoder": {"input_dim": 10, "emb_dim": 192},
+     "projector": {"input_dim": 192, "hidden_dim": 2048, "output_dim": 192},
+     "pred_proj": {"input_dim": 192, "hidden_dim": 2048, "output_dim": 192}}
+
+(``_target_`` and ``norm_fn`` entries may be present and are ignored). ``VisualWorldModel`` has the
+same five parts under the same names, so loading is a key-for-key copy, except for one thing: the
+released ``weights.pt`` files were written with transformers 4.x, whose ViT names its blocks
+``encoder.layer.<i>.attention.attention.query`` ..., while transformers >= 5 names them
+``layers.<i>.attention.q_proj`` ... (LeWM's own ``load_weights.py`` does this same translation).
+We translate in whichever direction the installed transformers needs, and we always *write* the
+4.x names, the layout of the released checkpoints, so that our exports load wherever theirs do.
+
+``deploy/config.json`` written by jepax is LeWM's layout plus a ``"jepax"`` block (the full
+``ModelConfig``, image normalization and action conventions) that LeWM ignores.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+import torch
+from omegaconf import OmegaConf
+
+from jepax.models.config import ModelConfig
+from jepax.models.vit import IMAGENET_MEAN, IMAGENET_STD, VIT_SIZES
+from jepax.models.world_model import VisualWorldModel
+
+LEWM_PARTS = ("encoder", "predictor", "action_encoder", "projector", "pred_proj")
+"""Top-level modules of LeWM's ``JEPA`` (and of ``VisualWorldModel``), in state-dict order."""
+
+# (transformers 4.x name, transformers >= 5 name) for the pieces of one ViT block, applied to
+# the part of a key after "encoder.encoder.layer.<i>." / "encoder.layers.<i>.". Order matters:
+# "attention.output.dense" must be rewritten before the bare "output.dense".
+_VIT_BLOCK_RENAMES = (
+    ("attention.attention.query.", "attention.q_proj."),
+    ("attention.attention.key.", "attention.k_proj."),
+    ("attention.attention.value.", "attention.v_proj."),
+    ("attention.output.dense.", "attention.o_proj."),
+    ("intermediate.dense.", "mlp.fc1."),
+    ("output.dense.", "mlp.fc2."),
+)
+_LEGACY_BLOCK = re.compile(r"^encoder\.encoder\.layer\.(\d+)\.(.*)$")
+_MODERN_BLOCK = re.compile(r"^encoder\.layers\.(\d+)\.(.*)$")
+
+
+def _to_modern(key: str) -> str:
+    m = _LEGACY_BLOCK.match(key)
+    if not m:
+        return key
+    rest = m.group(2)
+    for old, new in _VIT_BLOCK_RENAMES:
+        if rest.startswith(old):
+            rest = new + rest[len(old) :]
+            break
+    return f"encoder.layers.{m.group(1)}.{rest}"
+
+
+def _to_legacy(key: str) -> str:
+    m = _MODERN_BLOCK.match(key)
+    if not m:
+        return key
+    rest = m.group(2)
+    for old, new in _VIT_BLOCK_RENAMES:
+        if rest.startswith(new):
+            rest = old + rest[len(new) :]
+            break
+    return f"encoder.encoder.layer.{m.group(1)}.{rest}"
+
+
+def to_legacy_layout(state_dict: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """Rename ViT keys to the transformers-4.x layout of LeWM's released ``weights.pt``."""
+    return {_to_legacy(k): v for k, v in state_dict.items()}
+
+
+def to_installed_layout(
+    state_dict: dict[str, torch.Tensor], model: VisualWorldModel
+) -> dict[str, torch.Tensor]:
+    """Rename ViT keys to the layout of the installed transformers, whichever the input uses."""
+    modern = any(_MODERN_BLOCK.match(k) for k in model.state_dict())
+    convert = _to_modern if modern else _to_legacy
+    return {convert(k): v for k, v in state_dict.items()}
+
+
+def _unwrap(obj: Any, path: Path) -> dict[str, torch.Tensor]:
+    """Accept a bare state dict or a checkpoint wrapping one (under "state_dict" or "model")."""
+    if isinstance(obj, torch.nn.Module):
+        obj = obj.state_dict()
+    if isinstance(obj, dict):
+        for key in ("state_dict", "model"):
+            if key in obj and isinstance(obj[key], dict):
+                obj = obj[key]
+                break
+    if not isinstance(obj, dict) or not all(isinstance(v, torch.Tensor) for v in obj.values()):
+        raise ValueError(f"{path}: expected a LeWM state dict (name -> tensor), got {type(obj)}")
+    # Lightning / stable-pretraining wrappers save the JEPA under a "model." prefix.
+    if obj and all(k.startswith("model.") for k in obj):
+        obj = {k[len("model.") :]: v for k, v in obj.items()}
+    return obj
+
+
+def _need(d: dict, key: str, where: str) -> Any:
+    if key not in d:
+        raise ValueError(f"{where}: missing field {key!r} (LeWM config.json layout expected)")
+    return d[key]
+
+
+def model_config_from_lewm(cfg: dict[str, Any], where: str = "config.json") -> ModelConfig:
+    """Translate a LeWM ``config.json`` dict into a jepax ``ModelConfig``.
+
+    A ``"jepax"`` block (written by ``export_lewm``) is authoritative when present; otherwise the
+    LeWM fields are read and every size LeWM does not record keeps LeWM's value.
+    """
+    if "jepax" in cfg and "model" in cfg["jepax"]:
+        base = OmegaConf.structured(ModelConfig)
+        return OmegaConf.to_object(OmegaConf.merge(base, cfg["jepax"]["model"]))
+    enc = _need(cfg, "encoder", where)
+    pred = _need(cfg, "predictor", where)
+    act = _need(cfg, "action_encoder", where)
+    proj = _need(cfg, "projector", where)
+    size = enc.get("size", "tiny")
+    if size not in VIT_SIZES:
+        raise ValueError(f"{where}: encoder.size={size!r}, expected one of {sorted(VIT_SIZES)}")
+    hidden, layers, heads = VIT_SIZES[size]
+    hidden = enc.get("hidden_size", hidden)
+    m = OmegaConf.structured(ModelConfig)
+    m.embed_dim = int(_need(pred, "input_dim", f"{where}: predictor"))
+    m.history = int(_need(pred, "num_frames", f"{where}: predictor"))
+    m.action_dim = int(_need(act, "input_dim", f"{where}: action_encoder"))
+    m.projector_hidden = int(_need(proj, "hidden_dim", f"{where}: projector"))
+    m.vision.image_size = int(_need(enc, "image_size", f"{where}: encoder"))
+    m.vision.patch_size = int(_need(enc, "patch_size", f"{where}: encoder"))
+    m.vision.hidden_size = int(hidden)
+    m.vision.num_layers = int(enc.get("num_hidden_layers", layers))
+    m.vision.num_heads = int(enc.get("num_attention_heads", heads))
+    m.vision.mlp_ratio = int(enc.get("intermediate_size", 4 * hidden)) // int(hidden)
+    for field in ("depth", "heads", "mlp_dim"):
+        setattr(m.predictor, field, int(_need(pred, field, f"{where}: predictor")))
+    m.predictor.dim_head = int(pred.get("dim_head", 64))
+    m.predictor.dropout = float(pred.get("dropout", 0.0))
+    m.predictor.emb_dropout = float(pred.get("emb_dropout", 0.0))
+    m.action_encoder.smoothed_dim = int(act.get("smoothed_dim", 10))
+    m.action_encoder.mlp_scale = int(act.get("mlp_scale", 4))
+    for key, want in (("hidden_dim", m.embed_dim), ("output_dim", m.embed_dim)):
+        got = pred.get(key, want)
+        if int(got) != want:
+            raise ValueError(f"{where}: predictor.{key}={got}, jepax needs {want} (= input_dim)")
+    if int(proj.get("input_dim", hidden)) != hidden:
+        raise ValueError(f"{where}: projector.input_dim must equal the ViT width {hidden}")
+    return OmegaConf.to_object(m)
+
+
+def lewm_config(cfg: ModelConfig, extra: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The LeWM ``config.json`` dict of a jepax model, plus the ``"jepax"`` block."""
+    v = cfg.vision
+    size = next(
+        (n for n, s in VIT_SIZES.items() if s == (v.hidden_size, v.num_layers, v.num_heads)),
+        None,
+    )
+    encoder: dict[str, Any] = {
+        "_target_": "stable_pretraining.backbone.utils.vit_hf",
+        "size": size or "tiny",
+        "patch_size": v.patch_size,
+        "image_size": v.image_size,
+        "pretrained": False,
+        "use_mask_token": False,
+    }
+    if size is None or v.mlp_ratio != 4:
+        # vit_hf applies extra ViTConfig kwargs after the size preset.
+        encoder.update(
+            hidden_size=v.hidden_size,
+            num_hidden_layers=v.num_layers,
+            num_attention_heads=v.num_heads,
+            intermediate_size=v.mlp_ratio * v.hidden_size,
+        )
+    p = cfg.predictor
+    D = cfg.embed_dim
+    mlp = {
+        "_target_": "module.MLP",
+        "input_dim": D,
+        "hidden_dim": cfg.projector_hidden,
+        "output_dim": D,
+        "norm_fn": {"_target_": "torch.nn.BatchNorm1d", "_partial_": True},
+    }
+    out = {
+        "_target_": "jepa.JEPA",
+        "embed_dim": D,
+        "history_size": cfg.history,
+        "encoder": encoder,
+        "predictor": {
+            "_target_": "module.ARPredictor",
+            "num_frames": cfg.history,
+            "input_dim": D,
+            "hidden_dim": D,
+            "output_dim": D,
+            "depth": p.depth,
+            "heads": p.heads,
+            "mlp_dim": p.mlp_dim,
+            "dim_head": p.dim_head,
+            "dropout": p.dropout,
+            "emb_dropout": p.emb_dropout,
+        },
+        "action_encoder": {
+            "_target_": "module.Embedder",
+            "input_dim": cfg.action_dim,
+            "emb_dim": D,
+            "smoothed_dim": cfg.action_encoder.smoothed_dim,
+            "mlp_scale": cfg.action_encoder.mlp_scale,
+        },
+        "projector": {**mlp, "input_dim": v.hidden_size},
+        "pred_proj": dict(mlp),
+        "jepax": {
+            "model": asdict(cfg),
+            "pixels": "uint8 (B, T, S, S, 3) RGB; the model divides by 255 and normalizes",
+            "image_mean": list(IMAGENET_MEAN),
+            "image_std": list(IMAGENET_STD),
+            "action": "chunks of 5 env steps x 5 dims, time-major, raw values in [-1, 1]",
+            **(extra or {}),
+        },
+    }
+    return out
+
+
+def load_lewm_state(model: VisualWorldModel, state_dict: dict[str, torch.Tensor]) -> None:
+    """Copy a LeWM-layout state dict (either ViT naming) into ``model``, strictly."""
+    sd = to_installed_layout(state_dict, model)
+    missing, unexpected = model.load_state_dict(sd, strict=False)
+    if missing or unexpected:
+        raise ValueError(
+            "LeWM state dict does not match the model: "
+            f"missing {sorted(missing)[:8]}{'...' if len(missing) > 8 else ''}, "
+            f"unexpected {sorted(unexpected)[:8]}{'...' if len(unexpected) > 8 else ''}"
+        )
+
+
+def load_lewm(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> VisualWorldModel:
+    """Load a LeWM checkpoint directory (``weights.pt`` + ``config.json``) as a jepax model.
+
+    Args:
+        path: the directory holding both files (or the path of ``weights.pt`` itself).
+        map_location: where tensors are loaded.
+
+    Returns:
+        A ``VisualWorldModel`` in eval mode.
+    """
+    path = Path(path)
+    folder = path.parent if path.suffix == ".pt" else path
+    weights, config = folder / "weights.pt", folder / "config.json"
+    for f in (weights, config):
+        if not f.is_file():
+            raise FileNotFoundError(f"{f}: missing (a LeWM checkpoint is weights.pt + config.json)")
+    cfg = model_config_from_lewm(json.loads(config.read_text()), where=str(config))
+    model = VisualWorldModel(cfg)
+    obj = torch.load(weights, map_location=map_location, weights_only=True)
+    load_lewm_state(model, _unwrap(obj, weights))
+    return model.eval()
+
+
+def export_lewm(
+    model: VisualWorldModel, folder: str | os.PathLike, extra: dict[str, Any] | None = None
+) -> Path:
+    """Write ``folder/weights.pt`` + ``folder/config.json`` in LeWM's layout.
+
+    Files are written under temporary names and renamed, so a reader never sees half a file.
+
+    Args:
+        model: the deployed model.
+        folder: output directory (created).
+        extra: entries added to the ``"jepax"`` block of ``config.json`` (arm, run, step...).
+
+    Returns:
+        The folder.
+    """
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    sd = {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}
+    tmp_w, tmp_c = folder / "weights.pt.tmp", folder / "config.json.tmp"
+    torch.save(to_legacy_layout(sd), tmp_w)
+    tmp_c.write_text(json.dumps(lewm_config(model.cfg, extra), indent=2))
+    os.replace(tmp_w, folder / "weights.pt")
+    os.replace(tmp_c, folder / "config.json")
+    return folder
