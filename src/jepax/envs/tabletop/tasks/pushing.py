@@ -1,9 +1,14 @@
 """Planar pushing (block, book, eraser).
 
-The expert pushes with the closed fingers, whose broad face it turns towards the push direction,
-through the object's centre along the line to the goal. At every tick it recomputes the line
-from the current pose; if the object has drifted off the line (or the fingers ended up beside
-it) it lifts, goes back behind the object and descends again.
+The expert pushes quasi-statically with the closed fingers, whose broad flat face it holds
+parallel to one side of the object *as that side was oriented initially*. Pushing a side with a
+flat face makes the object turn until the side lies flush with the face, so holding the face at
+the initial orientation (and shifting the contact off-centre in proportion to the yaw error)
+steers the object back to its initial yaw while it translates. The push direction stays within
+MAX_SLIP of the side's normal so the contact sticks; when the goal lies too far off that normal the
+expert finishes the component along it and then re-approaches another side. It replans from the
+current poses every tick, and if the fingers drift off the planned contact line it lifts, goes
+back behind the object and descends again.
 """
 
 from __future__ import annotations
@@ -12,7 +17,7 @@ import numpy as np
 
 from jepax.envs.tabletop import predicates
 from jepax.envs.tabletop.env import YAW_LIMIT, Placement, TabletopEnv
-from jepax.envs.tabletop.rotations import wrap_angle
+from jepax.envs.tabletop.rotations import mat_yaw, wrap_angle
 from jepax.envs.tabletop.tasks.base import (
     MIN_TCP_Z,
     TABLE_HI,
@@ -26,12 +31,35 @@ from jepax.envs.tabletop.tasks.base import (
     rest_height,
 )
 
-PAD_HALF_DEPTH = 0.004
-"""Half-thickness of the closed finger pair seen from the push direction (m)."""
-PUSH_STEP = 0.03
-"""How far ahead of the contact point each push segment aims (m)."""
+PAD_HALF_DEPTH = 0.018
+"""Half-depth of the closed finger pair along the hand y axis (claw centre 15 mm off the tool
+centre plus its 3 mm half-thickness), i.e. tool centre to the broad pushing face (m)."""
+PAD_HALF_WIDTH = 0.015
+"""Half-width of the broad finger face along the hand x axis (m)."""
+CLEARANCE = 0.015
+"""Gap between the finger face and the object's hull where the fingers descend (m)."""
+PUSH_STEP = 0.015
+"""How far ahead of the contact point each push segment aims: slow, quasi-static pushing (m)."""
+SLOW_STEP = 0.008
+"""Push step once the object is within SLOW_RADIUS of the goal (m)."""
+SLOW_RADIUS = 0.03
+MAX_SLIP = np.radians(25.0)
+"""Largest angle between the push direction and the contacted side's normal: inside the friction
+cone the object moves with the flat finger face instead of sliding along it."""
+SWITCH_COS = np.cos(np.radians(60.0))
+"""Change the pushed side once the goal lies more than this angle off its normal."""
+ROT_GAIN = 0.05
+"""Lateral contact offset per radian of yaw error (m/rad): pushing off-centre turns the object back
+towards its initial yaw."""
 REALIGN = 0.012
-"""Lateral offset from the push line (m) beyond which the expert re-approaches."""
+"""Lateral drift of the fingers from the planned contact line (m) beyond which they re-approach."""
+STOP_FRAC = 0.3
+"""Stop once the object is within this fraction of the asset's pos_tol of the goal."""
+SAFE_LIFT = 0.06
+"""Height above the push height at which the fingers travel over the object (m)."""
+
+YAW_PERIOD = {"cube": np.pi / 2, "z4": np.pi / 2, "z2": np.pi, "none": 2 * np.pi}
+"""Period of the planar yaw symmetry; other symmetries (zinf, sphere) need no yaw control."""
 
 
 def support_distance(half_extents, obj_rot: np.ndarray, direction: np.ndarray) -> float:
@@ -41,65 +69,125 @@ def support_distance(half_extents, obj_rot: np.ndarray, direction: np.ndarray) -
     return float(np.sum(np.abs(local) * np.asarray(half_extents)))
 
 
-def facing_side(half_extents, obj_rot: np.ndarray, towards: np.ndarray):
-    """The box side whose outward normal is closest to planar direction `towards`.
+def rot2(v: np.ndarray, angle: float) -> np.ndarray:
+    """Planar vector `v` rotated by `angle` (rad)."""
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([c * v[0] - s * v[1], s * v[0] + c * v[1]])
 
-    Returns:
-        (normal (2,), half-extent of the box along that normal).
+
+def face_yaw(normal: np.ndarray) -> float:
+    """Hand yaw whose broad finger face (normal = hand y axis (-sin yaw, cos yaw)) faces `normal`.
+
+    Both claws are alike, so the face may point either way; pick the yaw inside the wrist range.
     """
-    best = None
-    for axis in (0, 1):
-        for sign in (1.0, -1.0):
-            n = sign * obj_rot[:2, axis]
-            n = n / max(np.linalg.norm(n), 1e-9)
-            score = float(n @ towards)
-            if best is None or score > best[0]:
-                best = (score, n, float(half_extents[axis]))
-    return best[1], best[2]
+    yaw = float(wrap_angle(np.arctan2(normal[1], normal[0]) - np.pi / 2))
+    if abs(yaw) > YAW_LIMIT:
+        yaw = float(wrap_angle(yaw + np.pi))
+    return yaw
 
 
 class PushExpert(Expert):
-    """Phases: 0 above the start of the push line, 1 descend, 2 push, 3 retreat."""
+    """Phases: 0 lift, 1 travel above the approach point, 2 descend, 3 push, 4 retreat."""
+
+    def yaw_error(self, env: TabletopEnv) -> float:
+        """Object yaw minus its initial yaw, wrapped to the asset's symmetry period (rad)."""
+        period = YAW_PERIOD.get(self.task.assets[0].symmetry)
+        if period is None:
+            return 0.0
+        if "yaw0" not in self.memory:
+            self.memory["yaw0"] = np.array(mat_yaw(env.obj_rot(0)))
+        e = mat_yaw(env.obj_rot(0)) - float(self.memory["yaw0"])
+        return float((e + period / 2) % period - period / 2)
+
+    def choose_side(self, rot: np.ndarray, delta: np.ndarray) -> tuple[int, float]:
+        """Body axis and sign of the side whose outward normal best opposes the goal direction
+        (the fingers push on the side facing away from the goal)."""
+        best = max(
+            ((axis, sign) for axis in (0, 1) for sign in (1.0, -1.0)),
+            key=lambda s: -s[1] * float(rot[:2, s[0]] @ delta) / np.linalg.norm(rot[:2, s[0]]),
+        )
+        return best
 
     def plan(self, env: TabletopEnv) -> Waypoint | None:
         asset = self.task.assets[0]
-        obj, tcp = env.obj_pos(0), env.tcp()
+        half = np.asarray(asset.half_extents)
+        obj, rot, tcp = env.obj_pos(0), env.obj_rot(0), env.tcp()
         goal = self.scenario.goal["goal_xy"]
         delta = goal - obj[:2]
         dist = float(np.linalg.norm(delta))
-        if self.phase < 3 and dist < 0.008:
-            self.goto_phase(3)
-            self.memory["retreat"] = tcp + [0, 0, 0.06]
-        if self.phase == 3:
+        err = self.yaw_error(env)
+        if self.phase < 4 and dist < STOP_FRAC * asset.pos_tol:
+            self.goto_phase(4)
+            self.memory["retreat"] = env.target + [0, 0, SAFE_LIFT]
+        if self.phase == 4:
             return None if self.phase_ticks >= 2 else Waypoint(self.memory["retreat"], 1.0,
                                                                 "pushing")
+
+        # Which side to push: keep the current one while the goal stays roughly ahead of it.
+        side = self.memory.get("side")
+        if side is not None:
+            n = -side[1] * rot[:2, int(side[0])]
+            n = n / np.linalg.norm(n)
+            if float(n @ delta) < SWITCH_COS * dist:
+                side = None
+        if side is None:
+            axis, sign = self.choose_side(rot, delta)
+            side = np.array([axis, sign])
+            self.memory["side"] = side
+            if self.phase >= 2:
+                self.goto_phase(0)  # a new side needs a new approach
+        axis, sign = int(side[0]), float(side[1])
+        # n: push direction normal to the side (into the object), in the current pose and in the
+        # initial pose (where the finger face is held).
+        n = -sign * rot[:2, axis]
+        n = n / np.linalg.norm(n)
+        n_des = rot2(n, -err)
+        t = np.array([-n[1], n[0]])
+        # Push direction: towards the goal but at most MAX_SLIP off the side's normal.
         u = delta / max(dist, 1e-9)
-        reach = support_distance(asset.half_extents, env.obj_rot(0), u) + PAD_HALF_DEPTH + 0.006
-        behind = obj[:2] - u * reach
-        push_z = max(MIN_TCP_Z, asset.half_extents[2] * 0.8 + 0.042)
-        # Broad finger face (normal = hand y axis (-sin yaw, cos yaw)) towards u.
-        yaw = float(wrap_angle(np.arctan2(u[1], u[0]) - np.pi / 2))
-        if abs(yaw) > YAW_LIMIT:
-            yaw = float(wrap_angle(yaw + np.pi))
-        rel = tcp[:2] - obj[:2]
-        lateral = abs(rel[0] * u[1] - rel[1] * u[0])
-        along = float(rel @ u)
-        if self.phase == 2 and (lateral > REALIGN or along > -reach * 0.5):
-            self.goto_phase(0)  # off the line: re-approach from behind
+        ang = float(np.arctan2(n[0] * u[1] - n[1] * u[0], n @ u))
+        d = rot2(n, float(np.clip(ang, -MAX_SLIP, MAX_SLIP)))
+
+        # Contact point on the side: off-centre by ROT_GAIN * err (positive err, i.e. turned
+        # counter-clockwise, needs a clockwise torque: contact to the left of the push direction).
+        side_half = float(half[1 - axis])
+        max_off = max(0.0, side_half - 0.5 * PAD_HALF_WIDTH)
+        offset = float(np.clip(ROT_GAIN * err, -max_off, max_off))
+        contact = obj[:2] - n * (float(half[axis]) + PAD_HALF_DEPTH) + t * offset
+        approach = obj[:2] - n * (support_distance(half, rot, n) + PAD_HALF_DEPTH + CLEARANCE)
+        approach = approach + t * offset
+        yaw = face_yaw(n_des)
+        push_z = MIN_TCP_Z + 0.002
+        safe_z = push_z + SAFE_LIFT
+
+        # The tool centre sits a few mm from the commanded hand target (depending on yaw); correct
+        # waypoints by the offset measured in free space so the fingers land where planned.
+        if self.phase < 3 or "tcp_off" not in self.memory:
+            self.memory["tcp_off"] = env.target - tcp
+        off = self.memory["tcp_off"]
+
+        if self.phase == 3:
+            rel = tcp[:2] - obj[:2]
+            lateral = float(rel @ t) - offset
+            along = float(rel @ n)
+            if abs(lateral) > REALIGN or along > -float(half[axis]) * 0.5:
+                self.goto_phase(0)  # off the line: re-approach from behind
         if self.phase == 0:
-            above = np.array([*behind, push_z + 0.07])
-            if np.linalg.norm(tcp[:2] - behind) < 0.008 and abs(env.yaw - yaw) < 0.1:
-                self.next_phase()
-            else:
-                return Waypoint(above, 1.0, "pushing", yaw)
+            if tcp[2] < safe_z - 0.01 and np.linalg.norm(tcp[:2] - approach) > 0.01:
+                return Waypoint(np.array([*env.target[:2], safe_z]), 1.0, "pushing", yaw)
+            self.next_phase()
         if self.phase == 1:
-            low = np.array([*behind, push_z])
-            if abs(tcp[2] - push_z) < 0.008 or self.phase_ticks > 6:
-                self.next_phase()
-            else:
-                return Waypoint(low, 1.0, "pushing", yaw)
-        step = min(dist, PUSH_STEP)
-        return Waypoint(np.array([*(behind + u * step), push_z]), 1.0, "pushing", yaw)
+            close = np.linalg.norm(tcp[:2] - approach) < 0.005 and abs(env.yaw - yaw) < 0.05
+            if not close or self.phase_ticks < 1:
+                return Waypoint(np.array([*approach, safe_z]) + off, 1.0, "pushing", yaw)
+            self.next_phase()
+        if self.phase == 2:
+            if tcp[2] > push_z + 0.006 and self.phase_ticks <= 8:
+                return Waypoint(np.array([*approach, push_z]) + off, 1.0, "pushing", yaw)
+            self.next_phase()
+        step = SLOW_STEP if dist < SLOW_RADIUS else PUSH_STEP
+        step = min(step, max(float(delta @ d), 0.0) + 0.003)
+        return Waypoint(np.array([*(contact + d * step), push_z]) + off, 1.0, "pushing", yaw)
 
 
 class Push(TaskConfig):

@@ -1,0 +1,106 @@
+"""The `jepax` command: `jepax <command> [key=value ...]` (Hydra overrides).
+
+    jepax collect preset=smoke out=data/smoke          # calibrate, collect, merge a corpus
+    jepax collect preset=paper out=/data/jepax shard_index=3 shard_count=64 stage=collect
+    jepax collect out=/data/jepax stage=merge           # after an array job
+    jepax train arm=jepax data=data/smoke preset=smoke out=runs/jepax-smoke
+
+`preset=smoke|tiny|paper` selects the size presets of the command's config groups; every other
+key overrides one field. The resolved config is printed and saved beside the results.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+from omegaconf import DictConfig, OmegaConf
+
+COMMANDS = {
+    # command: (primary config name, config groups that `preset=` selects)
+    "collect": ("collect", ("collect",)),
+    "train": ("jepax_train", ("model", "train")),
+}
+
+
+def compose(command: str, overrides: list[str]) -> DictConfig:
+    """Compose the config of `command` from the packaged YAML and `key=value` overrides."""
+    from hydra import compose as hydra_compose
+    from hydra import initialize_config_module
+
+    if command not in COMMANDS:
+        raise SystemExit(f"unknown command {command!r}; commands: {', '.join(COMMANDS)}")
+    name, groups = COMMANDS[command]
+    out: list[str] = []
+    for o in overrides:
+        if "=" not in o:
+            raise SystemExit(f"arguments are key=value overrides, got {o!r}")
+        key, value = o.split("=", 1)
+        if key == "preset":
+            if value not in ("smoke", "tiny", "paper"):
+                raise SystemExit(f"preset must be smoke, tiny or paper, got {value!r}")
+            out += [f"{g}={value}" for g in groups]
+        else:
+            out.append(o)
+    _register_schemas()
+    with initialize_config_module("jepax.conf", version_base=None):
+        try:
+            return hydra_compose(config_name=name, overrides=out)
+        except Exception as e:  # Hydra's own errors already name the bad key / group option
+            raise SystemExit(f"jepax {command}: bad arguments: {e}") from None
+
+
+def _register_schemas() -> None:
+    """Structured schemas, so that unknown keys and wrong types fail at composition."""
+    from hydra.core.config_store import ConfigStore
+
+    from jepax.data.config import CollectConfig
+
+    ConfigStore.instance().store(name="collect_schema", node=CollectConfig)
+
+
+def default_out(kind: str) -> str:
+    return str(Path("runs") / f"{kind}-{time.strftime('%Y%m%d-%H%M%S')}")
+
+
+def cmd_collect(cfg: DictConfig) -> None:
+    from jepax.data.collect import collect
+    from jepax.data.config import CollectConfig
+    from jepax.envs.tabletop.tasks import REGISTRY
+
+    schema = OmegaConf.structured(CollectConfig)
+    c = OmegaConf.to_object(OmegaConf.merge(schema, cfg))
+    if not c.configs:
+        c.configs = sorted(REGISTRY)
+    unknown = [n for n in c.configs if n not in REGISTRY]
+    if unknown:
+        raise SystemExit(f"unknown configurations {unknown}; known: {sorted(REGISTRY)}")
+    c.out = c.out or default_out("corpus")
+    print(f"jepax collect: preset={c.preset} -> {c.out}")
+    collect(c)
+    print(f"corpus written to {c.out} (manifest: {Path(c.out) / 'manifest.json'})")
+
+
+def cmd_train(cfg: DictConfig) -> None:
+    from jepax.train import train_from_config
+
+    run_dir = train_from_config(cfg)
+    print(f"run directory: {run_dir}")
+
+
+HANDLERS = {"collect": cmd_collect, "train": cmd_train}
+
+
+def main(argv: list[str] | None = None) -> None:
+    argv = sys.argv[1:] if argv is None else argv
+    if not argv or argv[0] in ("-h", "--help", "help"):
+        print(__doc__)
+        return
+    command, overrides = argv[0], argv[1:]
+    cfg = compose(command, overrides)
+    HANDLERS[command](cfg)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,6 @@
+# jepax collect: generate the tabletop corpus. `preset=` selects conf/collect/<preset>.yaml;
+# the schema (every field, documented) is jepax.data.config.CollectConfig.
+defaults:
+  - collect_schema
+  - collect: tiny
+  - _self_

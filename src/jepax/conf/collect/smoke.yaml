@@ -1,0 +1,9 @@
+# @package _global_
+# Seconds: a tiny real corpus for tests (one configuration per implemented group).
+preset: smoke
+configs: [push-block, pick-place-block, stack-block-on-book]
+episodes: {clean: 3, band: 1}
+episodes_per_shard: 4
+image_size: 32
+workers: 1
+calibration: {episodes: 3, max_iters: 2}

@@ -1,0 +1,44 @@
+"""Structured config of `jepax collect` (values per preset live in conf/collect/*.yaml)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+
+@dataclass
+class CalibrationConfig:
+    episodes: int = 20
+    """Episodes per evaluation of a candidate k (shared seeds across candidates)."""
+    max_iters: int = 8
+    """Bisection steps in log k before the closest k found is kept."""
+    file: str | None = None
+    """Where calibration results are saved and reused (default: <out>/calibration.json)."""
+
+
+@dataclass
+class CollectConfig:
+    preset: str = "tiny"
+    """smoke | tiny | paper: sizes only, never code paths."""
+    out: str | None = None
+    """Corpus directory (default: a new directory under runs/)."""
+    configs: list[str] = field(default_factory=list)
+    """Configuration names (see `jepax.envs.tabletop.tasks.REGISTRY`); empty means all."""
+    episodes: dict[str, int] = field(default_factory=dict)
+    """Episodes per configuration for each noise tier (clean, band, s50, s20, s0)."""
+    episodes_per_shard: int = 25
+    """Episodes per shard (one shard per (configuration, tier, part) job)."""
+    image_size: int = 64
+    """Rendered frame side: 64 for CPU runs, 224 for the paper."""
+    camera: str = "front"
+    seed: int = 0
+    """Base seed; every episode's seed is derived from it, its configuration, tier and index."""
+    workers: int = 2
+    """Local collection processes (both cores by default)."""
+    shard_index: int = 0
+    """This process's index among `shard_count` (cluster array jobs); jobs[index::count]."""
+    shard_count: int = 1
+    stage: str = "all"
+    """all | collect | merge. Array jobs run `collect`; one final `merge` writes the manifest."""
+    split: list[float] = field(default_factory=lambda: [0.8, 0.1, 0.1])
+    """Episode-level train/val/test fractions (drawn per configuration)."""
+    calibration: CalibrationConfig = field(default_factory=CalibrationConfig)

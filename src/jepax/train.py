@@ -1,0 +1,526 @@
+"""Training: one LightningModule for every arm, and the trainer assembly.
+
+Usage (what ``jepax train`` does)::
+
+    from jepax.train import compose_config, train
+    cfg = compose_config("smoke", ["arm=jepax", "out=runs/demo"])
+    run_dir = train(cfg, train_dataset, val_dataset)   # any Dataset of window dicts
+
+    # command line: jepax train arm=jepax data=<corpus> preset=tiny out=runs/jepax-tiny
+    #               jepax train ... train.devices=4 train.num_nodes=2        (Lightning DDP)
+
+``train`` takes any ``torch.utils.data.Dataset`` whose items are the window dict of
+``jepax.data.batch`` (the CLI builds ``WindowDataset(corpus, split=..., history=cfg.model.history,
+partner=<derangement> if get_arm(cfg.arm).partner else None)``).
+
+The run directory::
+
+    config.yaml       the resolved RunConfig
+    meta.json         seed, git commit, arm, world size, start time, resume history
+    metrics.jsonl     one row per optimizer step (every loss term, total, lr) and per validation
+    ckpt/last.ckpt    model + optimizer + scheduler + loop state, rewritten atomically each epoch
+    deploy/           weights.pt + config.json: the visual-only model in LeWM's layout
+
+Reproducibility: the run is seeded once here; the data order is a function of (seed, epoch)
+(``DistributedSampler``), the SIGReg directions of (seed, call index) and the dropout masks of
+(seed, step, rank) (the global RNG is reseeded at every step), so two runs with one seed produce
+identical metrics and a run resumed from ``ckpt/last.ckpt`` continues exactly as an
+uninterrupted one would.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import lightning as L
+import torch
+from lightning.fabric.utilities.cloud_io import get_filesystem
+from lightning.pytorch.plugins.io import TorchCheckpointIO
+from omegaconf import DictConfig, OmegaConf
+from torch.utils.data import DataLoader, Dataset, DistributedSampler
+
+from jepax.models.config import ModelConfig
+from jepax.models.lewm_interop import export_lewm
+from jepax.objectives import (
+    LossConfig,
+    TrainingSystem,
+    combine,
+    compute_terms,
+    get_arm,
+    loss_weights,
+)
+
+CONF_DIR = Path(__file__).parent / "conf"
+"""Hydra config directory of the package (``jepax_train.yaml``, ``model/``, ``train/``)."""
+RUN_DIR_ENV = "JEPAX_RUN_DIR"
+"""Set by rank 0 so that DDP processes re-launched by Lightning write to the same run dir."""
+
+
+# ------------------------------------------------------------------------------------ config
+
+
+@dataclass
+class OptimConfig:
+    """AdamW with linear warmup and cosine decay, stepped every optimizer step (Appendix G)."""
+
+    lr: float = 7e-5
+    """Peak learning rate (paper: 7e-5)."""
+    weight_decay: float = 1e-3
+    """AdamW weight decay, applied to every parameter as in LeWM (paper: 1e-3)."""
+    betas: list[float] = field(default_factory=lambda: [0.9, 0.999])
+    """AdamW betas (PyTorch defaults; the paper states none)."""
+    warmup_frac: float = 0.05
+    """Fraction of all optimizer steps spent in the linear warmup (the paper gives no length)."""
+    min_lr_frac: float = 0.0
+    """Final learning rate of the cosine, as a fraction of lr."""
+
+
+@dataclass
+class TrainConfig:
+    """Loop, hardware and checkpointing settings."""
+
+    epochs: int = 40
+    """Training epochs (paper: 40)."""
+    batch_size: int = 256
+    """Global batch size, split evenly over devices x nodes (paper: 256)."""
+    precision: str = "auto"
+    """Lightning precision; "auto" is bf16-mixed on GPUs that support it, else 32-true."""
+    grad_clip: float = 1.0
+    """Gradient-norm clipping threshold (paper: 1.0)."""
+    num_workers: int = 8
+    """DataLoader worker processes per device."""
+    accelerator: str = "auto"
+    """Lightning accelerator: auto | cpu | gpu."""
+    devices: Any = 1
+    """Devices per node (an int, a list of ids, or "auto"); > 1 runs Lightning DDP."""
+    num_nodes: int = 1
+    """Nodes (multi-node DDP: launch one process per node with the usual env variables)."""
+    strategy: str = "auto"
+    """Lightning strategy; "auto" is DDP when devices x nodes > 1."""
+    sync_batchnorm: bool = False
+    """Synchronize BatchNorm statistics across DDP ranks (LeWM does not)."""
+    stop_after_epochs: int | None = None
+    """Stop this invocation after this many epochs in total (schedule still spans `epochs`):
+    for time-limited jobs, which resume from ckpt/last.ckpt."""
+    resume: bool = True
+    """Resume from <out>/ckpt/last.ckpt when it exists."""
+    progress: bool = True
+    """Show the progress bar."""
+    optim: OptimConfig = field(default_factory=OptimConfig)
+    """Optimizer and schedule."""
+    loss: LossConfig = field(default_factory=LossConfig)
+    """Loss weights and SIGReg settings."""
+
+
+@dataclass
+class RunConfig:
+    """Everything ``jepax train`` reads; ``config.yaml`` in the run dir is this, resolved."""
+
+    arm: str = "visual"
+    """visual | jepax | cross_only | share_only | align_only | distill | regress | shuffle |
+    fut_abs | fut_delta (see jepax.objectives.ARMS)."""
+    seed: int = 0
+    """The one seed of the run."""
+    out: str | None = None
+    """Run directory; default runs/<time>-<arm>-<preset>."""
+    data: str | None = None
+    """Corpus directory (read by the CLI, which builds the datasets)."""
+    preset: str = "tiny"
+    """Name of the size preset the config was composed from (smoke | tiny | paper)."""
+    model: ModelConfig = field(default_factory=ModelConfig)
+    """Model sizes."""
+    train: TrainConfig = field(default_factory=TrainConfig)
+    """Training settings."""
+
+
+def register_configs() -> None:
+    """Register the structured schema ``jepax_train_schema`` with Hydra's ConfigStore."""
+    from hydra.core.config_store import ConfigStore
+
+    ConfigStore.instance().store(name="jepax_train_schema", node=RunConfig)
+
+
+def compose_config(preset: str = "tiny", overrides: Sequence[str] = ()) -> DictConfig:
+    """Compose the training config from ``conf/jepax_train.yaml`` and a size preset.
+
+    Args:
+        preset: smoke | tiny | paper; selects ``model/<preset>`` and ``train/<preset>``
+            (a ``preset=<name>`` entry in ``overrides`` wins).
+        overrides: Hydra overrides, e.g. ``["arm=jepax", "train.epochs=3"]``.
+
+    Returns:
+        The composed, schema-checked config.
+    """
+    from hydra import compose, initialize_config_dir
+
+    rest = []
+    for o in overrides:
+        if o.startswith("preset="):
+            preset = o.split("=", 1)[1]
+        else:
+            rest.append(o)
+    register_configs()
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        return compose(
+            config_name="jepax_train",
+            overrides=[f"model={preset}", f"train={preset}", f"preset={preset}", *rest],
+        )
+
+
+def resolve_config(cfg: RunConfig | DictConfig | dict) -> DictConfig:
+    """Merge ``cfg`` onto the schema (checks field names and types) and resolve it."""
+    merged = OmegaConf.merge(OmegaConf.structured(RunConfig), cfg)
+    OmegaConf.resolve(merged)
+    get_arm(merged.arm)  # fail early on a typo
+    return merged
+
+
+# ------------------------------------------------------------------------------------ module
+
+
+def _lr_lambda(total: int, warmup: int, min_frac: float):
+    import math
+
+    def f(step: int) -> float:
+        if step < warmup:
+            return (step + 1) / warmup
+        progress = min(1.0, (step - warmup) / max(1, total - warmup))
+        return min_frac + (1 - min_frac) * 0.5 * (1 + math.cos(math.pi * progress))
+
+    return f
+
+
+class JepaxModule(L.LightningModule):
+    """The training system of one arm wrapped for Lightning (one code path for every arm).
+
+    Args:
+        cfg: the run config (``RunConfig`` layout).
+    """
+
+    def __init__(self, cfg: DictConfig | dict) -> None:
+        super().__init__()
+        cfg = resolve_config(cfg)
+        self.cfg = cfg
+        # The checkpoint carries the resolved config, so a checkpoint alone rebuilds its run.
+        self.save_hyperparameters({"config": OmegaConf.to_container(cfg)})
+        self.arm = get_arm(cfg.arm)
+        loss_cfg = OmegaConf.to_object(cfg.train.loss)
+        self.system = TrainingSystem(cfg.model, loss_cfg, self.arm, seed=cfg.seed)
+        self.weights = loss_weights(self.arm, loss_cfg)
+
+    def _terms(self, batch: dict, split: str) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        terms = compute_terms(self.system, batch)
+        where = f"arm={self.arm.name} {split} step={self.global_step}"
+        return combine(terms, self.weights, where=where), terms
+
+    def training_step(self, batch: dict, batch_idx: int) -> dict:
+        # Dropout masks as a pure function of (seed, step, rank): exact resume, any world size.
+        torch.manual_seed((self.cfg.seed * 1_000_003 + self.global_step) * 1009 + self.global_rank)
+        loss, terms = self._terms(batch, "train")
+        self.log("loss", loss.detach(), prog_bar=True, logger=False)
+        return {"loss": loss, "terms": {k: v.detach() for k, v in terms.items()}}
+
+    def validation_step(self, batch: dict, batch_idx: int) -> dict:
+        loss, terms = self._terms(batch, "val")
+        return {"loss": loss.detach(), "terms": {k: v.detach() for k, v in terms.items()}}
+
+    def configure_optimizers(self):
+        o = self.cfg.train.optim
+        opt = torch.optim.AdamW(
+            self.system.parameters(), lr=o.lr, weight_decay=o.weight_decay, betas=tuple(o.betas)
+        )
+        total = max(1, int(self.trainer.estimated_stepping_batches))
+        warmup = max(1, round(o.warmup_frac * total))
+        sched = torch.optim.lr_scheduler.LambdaLR(opt, _lr_lambda(total, warmup, o.min_lr_frac))
+        return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "step"}}
+
+
+# ------------------------------------------------------------------------------------- data
+
+
+class WindowDataModule(L.LightningDataModule):
+    """Loaders over any window datasets; the sampler is built here so it knows the DDP rank.
+
+    Args:
+        train_dataset: items are window dicts (``jepax.data.batch``).
+        val_dataset: same, or None for no validation.
+        cfg: the run config (batch size, workers, seed).
+    """
+
+    def __init__(self, train_dataset: Dataset, val_dataset: Dataset | None, cfg: DictConfig):
+        super().__init__()
+        self.train_dataset = train_dataset
+        self.val_dataset = val_dataset
+        self.cfg = cfg
+
+    def _per_device_batch(self) -> int:
+        world = self.trainer.world_size
+        bs = self.cfg.train.batch_size
+        if bs % world:
+            raise ValueError(f"train.batch_size={bs} must be divisible by world size {world}")
+        return bs // world
+
+    def _loader(self, ds: Dataset, train: bool) -> DataLoader:
+        t = self.cfg.train
+        per_device = self._per_device_batch()
+        sampler = DistributedSampler(
+            ds,
+            num_replicas=self.trainer.world_size,
+            rank=self.trainer.global_rank,
+            shuffle=train,
+            seed=self.cfg.seed,
+            drop_last=train,
+        )
+        if train and len(sampler) < per_device:
+            raise ValueError(
+                f"training set has {len(ds)} windows, fewer than one batch of {per_device} per "
+                f"device; lower train.batch_size"
+            )
+        return DataLoader(
+            ds,
+            batch_size=per_device,
+            sampler=sampler,
+            drop_last=train,
+            num_workers=t.num_workers,
+            persistent_workers=t.num_workers > 0,
+            pin_memory=torch.cuda.is_available(),
+            # Own generator: worker seeding must not consume the global RNG stream.
+            generator=torch.Generator().manual_seed(self.cfg.seed),
+        )
+
+    def train_dataloader(self) -> DataLoader:
+        return self._loader(self.train_dataset, train=True)
+
+    def val_dataloader(self) -> DataLoader | list:
+        return [] if self.val_dataset is None else self._loader(self.val_dataset, train=False)
+
+
+# -------------------------------------------------------------------------------- callbacks
+
+
+class AtomicCheckpointIO(TorchCheckpointIO):
+    """Write checkpoints to a temporary name and rename, so no half-written file survives."""
+
+    def save_checkpoint(self, checkpoint: dict, path, storage_options=None) -> None:
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(path.name + ".tmp")
+        get_filesystem(tmp)  # local paths only; remote stores need another plugin
+        torch.save(checkpoint, tmp)
+        os.replace(tmp, path)
+
+
+class MetricsLog(L.Callback):
+    """Append one JSON row per optimizer step and per validation epoch to metrics.jsonl.
+
+    Rows: {"split", "step", "epoch", "loss", "loss/<term>"..., "lr"}. Training values are
+    averaged over DDP ranks (SIGReg terms are already global). On resume, rows past the
+    restored step (written after the last checkpoint) are dropped first.
+    """
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self._val: dict[str, list[torch.Tensor]] = {}
+
+    def _write(self, trainer: L.Trainer, row: dict) -> None:
+        if trainer.is_global_zero:
+            with self.path.open("a") as f:
+                f.write(json.dumps(row) + "\n")
+
+    def on_train_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        if trainer.is_global_zero and self.path.exists():
+            keep = [
+                line
+                for line in self.path.read_text().splitlines()
+                if line.strip() and json.loads(line)["step"] <= trainer.global_step
+            ]
+            tmp = self.path.with_name(self.path.name + ".tmp")
+            tmp.write_text("".join(f"{line}\n" for line in keep))
+            os.replace(tmp, self.path)
+
+    def _row(self, pl_module, split: str, loss: torch.Tensor, terms: dict, step: int) -> dict:
+        names = list(terms)
+        vec = torch.stack([loss.float()] + [terms[k].float() for k in names])
+        vec = pl_module.all_gather(vec)
+        if vec.ndim == 2:
+            vec = vec.mean(0)
+        vals = vec.cpu().tolist()
+        row = {"split": split, "step": step, "epoch": pl_module.current_epoch, "loss": vals[0]}
+        row.update({f"loss/{k}": v for k, v in zip(names, vals[1:])})
+        return row
+
+    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
+        row = self._row(
+            pl_module, "train", outputs["loss"].detach(), outputs["terms"], trainer.global_step
+        )
+        row["lr"] = trainer.optimizers[0].param_groups[0]["lr"]
+        self._write(trainer, row)
+
+    def on_validation_epoch_start(self, trainer, pl_module) -> None:
+        self._val = {}
+
+    def on_validation_batch_end(self, trainer, pl_module, outputs, batch, batch_idx, *_) -> None:
+        for k, v in {"loss": outputs["loss"], **outputs["terms"]}.items():
+            self._val.setdefault(k, []).append(v.float())
+
+    def on_validation_epoch_end(self, trainer, pl_module) -> None:
+        if trainer.sanity_checking or not self._val:
+            return
+        means = {k: torch.stack(v).mean() for k, v in self._val.items()}
+        loss = means.pop("loss")
+        self._write(trainer, self._row(pl_module, "val", loss, means, trainer.global_step))
+
+
+class EpochArtifacts(L.Callback):
+    """At every epoch end: rewrite ckpt/last.ckpt, export deploy/, honour stop_after_epochs."""
+
+    def __init__(self, run_dir: Path, cfg: DictConfig) -> None:
+        self.run_dir = run_dir
+        self.cfg = cfg
+
+    def _export(self, trainer: L.Trainer, pl_module: JepaxModule) -> None:
+        if trainer.is_global_zero:
+            extra = {
+                "arm": pl_module.arm.name,
+                "epoch": trainer.current_epoch,
+                "step": trainer.global_step,
+                "run": str(self.run_dir),
+                "seed": self.cfg.seed,
+            }
+            export_lewm(pl_module.system.deployed(), self.run_dir / "deploy", extra=extra)
+
+    def on_train_epoch_end(self, trainer: L.Trainer, pl_module: JepaxModule) -> None:
+        trainer.save_checkpoint(self.run_dir / "ckpt" / "last.ckpt")  # every rank must call
+        self._export(trainer, pl_module)
+        stop = self.cfg.train.stop_after_epochs
+        if stop is not None and trainer.current_epoch + 1 >= stop:
+            trainer.should_stop = True
+
+    def on_train_end(self, trainer: L.Trainer, pl_module: JepaxModule) -> None:
+        self._export(trainer, pl_module)
+
+
+# -------------------------------------------------------------------------------- run dir
+
+
+def git_commit(start: Path | None = None) -> str | None:
+    """The commit checked out in the repository holding ``start`` (read from .git, no git)."""
+    here = (start or Path(__file__)).resolve()
+    for d in [here, *here.parents]:
+        git = d / ".git"
+        if git.is_file():  # worktree / submodule: "gitdir: <path>"
+            git = (d / git.read_text().split(":", 1)[1].strip()).resolve()
+        if not git.is_dir():
+            continue
+        head = (git / "HEAD").read_text().strip()
+        if not head.startswith("ref:"):
+            return head
+        ref = head.split(" ", 1)[1]
+        for base in (git, git.parent / "commondir"):
+            if (base / ref).is_file():
+                return (base / ref).read_text().strip()
+        packed = git / "packed-refs"
+        if packed.is_file():
+            for line in packed.read_text().splitlines():
+                if line.endswith(" " + ref):
+                    return line.split(" ", 1)[0]
+        return None
+    return None
+
+
+def _precision(p: str) -> str:
+    if p != "auto":
+        return p
+    if torch.cuda.is_available() and torch.cuda.is_bf16_supported():
+        return "bf16-mixed"
+    return "32-true"
+
+
+def _env_rank() -> int:
+    for var in ("RANK", "SLURM_PROCID", "LOCAL_RANK"):
+        if var in os.environ:
+            return int(os.environ[var])
+    return 0
+
+
+def _run_dir(cfg: DictConfig) -> Path:
+    if cfg.out:
+        return Path(cfg.out)
+    if RUN_DIR_ENV in os.environ:  # a DDP child re-launched by Lightning
+        return Path(os.environ[RUN_DIR_ENV])
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    return Path("runs") / f"{stamp}-{cfg.arm}-{cfg.preset}"
+
+
+def train(
+    cfg: RunConfig | DictConfig | dict, train_dataset: Dataset, val_dataset: Dataset | None = None
+) -> Path:
+    """Train one arm and return its run directory.
+
+    Args:
+        cfg: the run config (e.g. from ``compose_config``).
+        train_dataset: window-dict dataset of the training split (for ``shuffle``, already
+            re-paired with the partner episodes).
+        val_dataset: window-dict dataset of the validation split, or None.
+
+    Returns:
+        The run directory (see the module docstring for its layout).
+    """
+    cfg = resolve_config(cfg)
+    run_dir = _run_dir(cfg).resolve()
+    os.environ[RUN_DIR_ENV] = str(run_dir)
+    ckpt = run_dir / "ckpt" / "last.ckpt"
+    resume = ckpt if cfg.train.resume and ckpt.is_file() else None
+    rank0 = _env_rank() == 0
+    if rank0:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        if resume is None and (run_dir / "metrics.jsonl").exists():
+            (run_dir / "metrics.jsonl").unlink()  # a fresh start owns the directory
+        OmegaConf.save(cfg, run_dir / "config.yaml")
+        meta_path = run_dir / "meta.json"
+        meta = json.loads(meta_path.read_text()) if resume and meta_path.exists() else {}
+        meta.update(
+            seed=cfg.seed,
+            arm=cfg.arm,
+            preset=cfg.preset,
+            git_commit=git_commit(),
+            torch=torch.__version__,
+            lightning=L.__version__,
+        )
+        meta.setdefault("started", [])
+        meta["started"].append({"time": time.strftime("%Y-%m-%dT%H:%M:%S"), "resume": bool(resume)})
+        (run_dir / "meta.json").write_text(json.dumps(meta, indent=2))
+        print(f"[jepax] run dir: {run_dir}" + (f" (resuming {ckpt})" if resume else ""))
+
+    L.seed_everything(cfg.seed, workers=True, verbose=False)
+    module = JepaxModule(cfg)
+    t = cfg.train
+    trainer = L.Trainer(
+        max_epochs=t.epochs,
+        accelerator=t.accelerator,
+        devices=t.devices,
+        num_nodes=t.num_nodes,
+        strategy=t.strategy,
+        precision=_precision(t.precision),
+        gradient_clip_val=t.grad_clip,
+        sync_batchnorm=t.sync_batchnorm,
+        callbacks=[MetricsLog(run_dir / "metrics.jsonl"), EpochArtifacts(run_dir, cfg)],
+        plugins=[AtomicCheckpointIO()],
+        logger=False,
+        enable_checkpointing=False,
+        enable_model_summary=False,
+        enable_progress_bar=t.progress,
+        num_sanity_val_steps=0,
+        limit_val_batches=1.0 if val_dataset is not None else 0,
+        use_distributed_sampler=False,  # WindowDataModule builds rank-aware samplers itself
+        default_root_dir=str(run_dir),
+    )
+    dm = WindowDataModule(train_dataset, val_dataset, cfg)
+    trainer.fit(module, datamodule=dm, ckpt_path=str(resume) if resume else None)
+    return run_dir
