@@ -172,10 +172,11 @@ ASSETS: dict[str, Asset] = {
             symmetry="cube",
             pos_tol=0.03,
         ),
+        # A full 7 cm can; a light (empty) can gets squeezed out of the stiff gripper.
         Asset(
             "can",
             (Primitive("cylinder", (0.024, 0.04)),),
-            mass=0.12,
+            mass=0.3,
             rgba=(0.75, 0.75, 0.8, 1.0),
             symmetry="zinf",
             pos_tol=0.035,

@@ -46,8 +46,10 @@ SLOW_RADIUS = 0.03
 MAX_SLIP = np.radians(25.0)
 """Largest angle between the push direction and the contacted side's normal: inside the friction
 cone the object moves with the flat finger face instead of sliding along it."""
-SWITCH_COS = np.cos(np.radians(60.0))
-"""Change the pushed side once the goal lies more than this angle off its normal."""
+SWITCH_COS = np.cos(np.pi / 2 - MAX_SLIP + np.radians(5.0))
+"""Change the pushed side once the goal lies more than this angle off its normal: the goal is then
+within MAX_SLIP of the adjacent side's normal, so that side is pushed straight to the goal (no
+ping-pong between two sides)."""
 ROT_GAIN = 0.05
 """Lateral contact offset per radian of yaw error (m/rad): pushing off-centre turns the object back
 towards its initial yaw."""
@@ -55,6 +57,9 @@ REALIGN = 0.012
 """Lateral drift of the fingers from the planned contact line (m) beyond which they re-approach."""
 STOP_FRAC = 0.3
 """Stop once the object is within this fraction of the asset's pos_tol of the goal."""
+BACKOFF = 0.012
+"""Horizontal retreat from the object before the fingers lift (m): lifting while pressed against
+it drags it up by friction and tips it over."""
 SAFE_LIFT = 0.06
 """Height above the push height at which the fingers travel over the object (m)."""
 
@@ -116,12 +121,18 @@ class PushExpert(Expert):
         delta = goal - obj[:2]
         dist = float(np.linalg.norm(delta))
         err = self.yaw_error(env)
+        away = tcp[:2] - obj[:2]
+        away = away / max(float(np.linalg.norm(away)), 1e-9)
+        low = tcp[2] < MIN_TCP_Z + 0.02
         if self.phase < 4 and dist < STOP_FRAC * asset.pos_tol:
             self.goto_phase(4)
-            self.memory["retreat"] = env.target + [0, 0, SAFE_LIFT]
+            self.memory["retreat"] = env.target + [*(away * BACKOFF), 0.0]
         if self.phase == 4:
-            return None if self.phase_ticks >= 2 else Waypoint(self.memory["retreat"], 1.0,
-                                                                "pushing")
+            if self.phase_ticks == 0:
+                return Waypoint(self.memory["retreat"], 1.0, "pushing")
+            if self.phase_ticks <= 2:
+                return Waypoint(self.memory["retreat"] + [0, 0, SAFE_LIFT], 1.0, "pushing")
+            return None
 
         # Which side to push: keep the current one while the goal stays roughly ahead of it.
         side = self.memory.get("side")
@@ -173,8 +184,14 @@ class PushExpert(Expert):
             if abs(lateral) > REALIGN or along > -float(half[axis]) * 0.5:
                 self.goto_phase(0)  # off the line: re-approach from behind
         if self.phase == 0:
+            if self.phase_ticks == 0 and low:
+                self.memory["lift_xy"] = env.target[:2] + away * BACKOFF
+                return Waypoint(np.array([*self.memory["lift_xy"], env.target[2]]), 1.0, "pushing")
             if tcp[2] < safe_z - 0.01 and np.linalg.norm(tcp[:2] - approach) > 0.01:
-                return Waypoint(np.array([*env.target[:2], safe_z]), 1.0, "pushing", yaw)
+                # Turn the hand only once it is above the object, not while lifting beside it.
+                xy = self.memory.get("lift_xy", env.target[:2])
+                return Waypoint(np.array([*xy, safe_z]), 1.0, "pushing")
+            self.memory.pop("lift_xy", None)
             self.next_phase()
         if self.phase == 1:
             close = np.linalg.norm(tcp[:2] - approach) < 0.005 and abs(env.yaw - yaw) < 0.05
@@ -223,8 +240,9 @@ class Push(TaskConfig):
         if subtask != "pushing":
             raise ValueError(f"{self.name} has no subtask {subtask!r}")
         a = self.assets[0]
-        return predicates.pushed(traj, scenario.goal["goal_xy"], a.pos_tol, a.rot_tol_deg,
-                                 a.symmetry)
+        return predicates.pushed(
+            traj, scenario.goal["goal_xy"], a.pos_tol, a.rot_tol_deg, a.symmetry
+        )
 
 
 for _asset in ("block", "book", "eraser"):

@@ -1,0 +1,65 @@
+"""SIGReg: Gaussian vs collapsed inputs, shared directions, and exactness under DDP (gloo)."""
+
+from __future__ import annotations
+
+import os
+
+import torch
+import torch.distributed as dist
+import torch.multiprocessing as mp
+
+from jepax.models.sigreg import SIGReg
+
+
+def test_gaussian_scores_low_and_collapse_scores_high():
+    g = torch.Generator().manual_seed(0)
+    reg = SIGReg(knots=17, num_proj=256)
+    gauss = float(reg(torch.randn(2, 512, 32, generator=g)))
+    collapsed = float(reg(torch.full((2, 512, 32), 0.3) + 1e-3 * torch.randn(2, 512, 32)))
+    low_rank = float(reg(torch.randn(2, 512, 2, generator=g) @ torch.randn(2, 32, generator=g)))
+    wide = float(reg(3.0 * torch.randn(2, 512, 32, generator=g)))
+    assert gauss < 2.0
+    assert collapsed > 50 * gauss and low_rank > 5 * gauss and wide > 50 * gauss
+
+
+def test_directions_depend_on_call_counter_only():
+    a, b = SIGReg(num_proj=8, seed=3), SIGReg(num_proj=8, seed=3)
+    z = torch.randn(1, 16, 4)
+    assert float(a(z)) == float(b(z))  # same counter -> same directions -> same value
+    assert int(a.calls) == 1
+    torch.testing.assert_close(a.directions(4, 1), b.directions(4, 1))
+    assert not torch.allclose(a.directions(4, 0), a.directions(4, 1))
+    torch.testing.assert_close(a.directions(4, 5).norm(dim=0), torch.ones(8))
+
+
+def _worker(rank: int, world: int, init_file: str, z: torch.Tensor, out: dict) -> None:
+    torch.set_num_threads(1)
+    dist.init_process_group("gloo", init_method=f"file://{init_file}", rank=rank, world_size=world)
+    try:
+        reg = SIGReg(num_proj=64, seed=1)
+        local = z[:, rank::world].clone().requires_grad_(True)  # interleaved shards
+        value = reg(local)
+        value.backward()
+        out[rank] = (float(value), local.grad.clone())
+    finally:
+        dist.destroy_process_group()
+
+
+def test_two_gloo_ranks_equal_one_process_on_the_concatenated_batch(tmp_path):
+    torch.manual_seed(0)
+    world = 2
+    z = torch.randn(3, 64, 8) * 1.5 + 0.2
+    full = z.clone().requires_grad_(True)
+    ref = SIGReg(num_proj=64, seed=1)(full)
+    ref.backward()
+    init_file = str(tmp_path / "pg")
+    with mp.Manager() as manager:
+        out = manager.dict()
+        os.environ.setdefault("OMP_NUM_THREADS", "1")
+        mp.spawn(_worker, args=(world, init_file, z, out), nprocs=world, join=True)
+        out = dict(out)
+    for rank in range(world):
+        value, grad = out[rank]
+        assert abs(value - float(ref)) < 1e-5 * max(1.0, abs(float(ref)))
+        # Each rank gets world x its samples' gradient; DDP's averaging divides it back out.
+        torch.testing.assert_close(grad / world, full.grad[:, rank::world], rtol=1e-4, atol=1e-7)
