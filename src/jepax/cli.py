@@ -3,6 +3,7 @@
     jepax collect preset=smoke out=data/smoke          # calibrate, collect, merge a corpus
     jepax collect preset=paper out=/data/jepax shard_index=3 shard_count=64 stage=collect
     jepax collect out=/data/jepax stage=merge           # after an array job
+    jepax experts episodes=50 out=runs/experts          # success of the scripted experts
     jepax train arm=jepax data=data/smoke preset=smoke out=runs/jepax-smoke
 
 `preset=smoke|tiny|paper` selects the size presets of the command's config groups; every other
@@ -21,6 +22,7 @@ COMMANDS = {
     # command: (primary config name, config groups that `preset=` selects)
     "collect": ("collect", ("collect",)),
     "train": ("jepax_train", ("model", "train")),
+    "experts": ("experts", ()),
 }
 
 
@@ -55,9 +57,11 @@ def _register_schemas() -> None:
     """Structured schemas, so that unknown keys and wrong types fail at composition."""
     from hydra.core.config_store import ConfigStore
 
-    from jepax.data.config import CollectConfig
+    from jepax.data.config import CollectConfig, ExpertsConfig
 
-    ConfigStore.instance().store(name="collect_schema", node=CollectConfig)
+    cs = ConfigStore.instance()
+    cs.store(name="collect_schema", node=CollectConfig)
+    cs.store(name="experts_schema", node=ExpertsConfig)
 
 
 def default_out(kind: str) -> str:
@@ -67,19 +71,32 @@ def default_out(kind: str) -> str:
 def cmd_collect(cfg: DictConfig) -> None:
     from jepax.data.collect import collect
     from jepax.data.config import CollectConfig
-    from jepax.envs.tabletop.tasks import REGISTRY
 
     schema = OmegaConf.structured(CollectConfig)
     c = OmegaConf.to_object(OmegaConf.merge(schema, cfg))
-    if not c.configs:
-        c.configs = sorted(REGISTRY)
-    unknown = [n for n in c.configs if n not in REGISTRY]
-    if unknown:
-        raise SystemExit(f"unknown configurations {unknown}; known: {sorted(REGISTRY)}")
+    c.configs = _known_configs(c.configs)
     c.out = c.out or default_out("corpus")
     print(f"jepax collect: preset={c.preset} -> {c.out}")
     collect(c)
     print(f"corpus written to {c.out} (manifest: {Path(c.out) / 'manifest.json'})")
+
+
+def _known_configs(names: list[str]) -> list[str]:
+    from jepax.envs.tabletop.tasks import REGISTRY
+
+    unknown = [n for n in names if n not in REGISTRY]
+    if unknown:
+        raise SystemExit(f"unknown configurations {unknown}; known: {sorted(REGISTRY)}")
+    return list(names) or sorted(REGISTRY)
+
+
+def cmd_experts(cfg: DictConfig) -> None:
+    from jepax.data.config import ExpertsConfig
+    from jepax.envs.tabletop.evaluate import run
+
+    c = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(ExpertsConfig), cfg))
+    path = run(_known_configs(c.configs), c.episodes, c.k, c.seed, c.out or default_out("experts"))
+    print(f"expert results written to {path}")
 
 
 def cmd_train(cfg: DictConfig) -> None:
@@ -89,7 +106,7 @@ def cmd_train(cfg: DictConfig) -> None:
     print(f"run directory: {run_dir}")
 
 
-HANDLERS = {"collect": cmd_collect, "train": cmd_train}
+HANDLERS = {"collect": cmd_collect, "train": cmd_train, "experts": cmd_experts}
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -42,3 +42,18 @@ class CollectConfig:
     split: list[float] = field(default_factory=lambda: [0.8, 0.1, 0.1])
     """Episode-level train/val/test fractions (drawn per configuration)."""
     calibration: CalibrationConfig = field(default_factory=CalibrationConfig)
+
+
+@dataclass
+class ExpertsConfig:
+    """`jepax experts`: measure the scripted experts."""
+
+    out: str | None = None
+    """Directory for experts.json (default: a new directory under runs/)."""
+    configs: list[str] = field(default_factory=list)
+    """Configurations to evaluate; empty means all registered."""
+    episodes: int = 50
+    """Seeded episodes per configuration."""
+    k: float = 0.0
+    """Noise calibration factor (0 = the clean expert)."""
+    seed: int = 0

@@ -241,7 +241,9 @@ class TabletopEnv(gym.Env):
     def step(self, action):
         """One 50 ms environment step. Returns (None, 0.0, False, False, {}): the suite's
         observations are rendered per row by `render`, and success is decided by predicates."""
-        a = np.asarray(action, dtype=np.float64)
+        # Quantize to float32 first: the corpus stores float32 actions, and replaying a stored
+        # action must execute exactly the action that was recorded.
+        a = np.asarray(action, dtype=np.float32).astype(np.float64)
         if a.shape != (ACTION_DIM,):
             raise ValueError(f"action must have shape ({ACTION_DIM},), got {a.shape}")
         if not np.all(np.isfinite(a)):
@@ -252,6 +254,10 @@ class TabletopEnv(gym.Env):
         self.gripper = float(a[4])
         self._apply_targets()
         mujoco.mj_step(self.model, self.data, SUBSTEPS)
+        # mj_step leaves positions, contacts and cameras computed for the state *before* its
+        # last integration; recompute them so frames, privileged state and predicates see the
+        # current state (and a restored state renders identically).
+        mujoco.mj_forward(self.model, self.data)
         self._log_step()
         return None, 0.0, False, False, {}
 

@@ -161,6 +161,7 @@ class PushExpert(Expert):
 
         # Contact point on the side: off-centre by ROT_GAIN * err (positive err, i.e. turned
         # counter-clockwise, needs a clockwise torque: contact to the left of the push direction).
+        # Keep at least half of the finger face on the side.
         side_half = float(half[1 - axis])
         max_off = max(0.0, side_half - 0.5 * PAD_HALF_WIDTH)
         offset = float(np.clip(ROT_GAIN * err, -max_off, max_off))
