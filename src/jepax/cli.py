@@ -5,6 +5,13 @@
     jepax collect out=/data/jepax stage=merge           # after an array job
     jepax experts episodes=50 out=runs/experts          # success of the scripted experts
     jepax train arm=jepax data=data/smoke preset=smoke out=runs/jepax-smoke
+    jepax probe forecast latents=runs/z.npz out=runs/probe probe.steps=3000 probe.head=residual
+    jepax probe decode latents=runs/z.npz out=runs/probe      # decode.json (needs `target`)
+    jepax probe rank latents=runs/z.npz out=runs/probe rank.ks=[32,16]
+    jepax train-action-prior data=data/smoke out=runs/prior preset=smoke  # z-CEM's action VAE
+
+A token without `=` right after the command names a sub-command and becomes `kind=<token>`
+(`jepax probe forecast` is `jepax probe kind=forecast`; kinds: jepax.eval.probe.PROBES).
 
 `preset=smoke|tiny|paper` selects the size presets of the command's config groups; every other
 key overrides one field. The resolved config is printed and saved beside the results.
@@ -23,6 +30,8 @@ COMMANDS = {
     "collect": ("collect", ("collect",)),
     "train": ("jepax_train", ("model", "train")),
     "experts": ("experts", ()),
+    "probe": ("probe", ("probe",)),
+    "train-action-prior": ("action_prior", ("prior",)),
 }
 
 
@@ -43,6 +52,8 @@ def compose(command: str, overrides: list[str]) -> DictConfig:
             if value not in ("smoke", "tiny", "paper"):
                 raise SystemExit(f"preset must be smoke, tiny or paper, got {value!r}")
             out += [f"{g}={value}" for g in groups]
+            if command == "train":
+                out.append(f"preset={value}")
         else:
             out.append(o)
     _register_schemas()
@@ -58,10 +69,18 @@ def _register_schemas() -> None:
     from hydra.core.config_store import ConfigStore
 
     from jepax.data.config import CollectConfig, ExpertsConfig
+    from jepax.eval.config import ProbeConfig
 
+    from jepax.train import register_configs
+
+    register_configs()
     cs = ConfigStore.instance()
     cs.store(name="collect_schema", node=CollectConfig)
     cs.store(name="experts_schema", node=ExpertsConfig)
+    cs.store(name="probe_schema", node=ProbeConfig)
+    from jepax.plan.config import register_configs as register_plan_configs
+
+    register_plan_configs()  # action_prior_schema, planner/schema
 
 
 def default_out(kind: str) -> str:
@@ -100,13 +119,57 @@ def cmd_experts(cfg: DictConfig) -> None:
 
 
 def cmd_train(cfg: DictConfig) -> None:
-    from jepax.train import train_from_config
+    from jepax.data.corpus import read_manifest
+    from jepax.data.windows import WindowDataset
+    from jepax.objectives import get_arm
+    from jepax.train import resolve_config, train
 
-    run_dir = train_from_config(cfg)
-    print(f"run directory: {run_dir}")
+    cfg = resolve_config(cfg)
+    if not cfg.data:
+        raise SystemExit("jepax train needs data=<corpus dir> (made by `jepax collect`)")
+    manifest = read_manifest(Path(cfg.data))
+    if manifest["image_size"] != cfg.model.vision.image_size:
+        raise SystemExit(
+            f"corpus {cfg.data} has {manifest['image_size']} px frames but the model expects "
+            f"{cfg.model.vision.image_size} px (model.vision.image_size); collect with the same "
+            "preset or override one of them"
+        )
+    partner = cfg.seed if get_arm(cfg.arm).partner else None
+    train_ds = WindowDataset(cfg.data, "train", history=cfg.model.history, partner_seed=partner)
+    val_ds = WindowDataset(cfg.data, "val", history=cfg.model.history, partner_seed=None)
+    cfg.out = cfg.out or default_out(f"train-{cfg.arm}")
+    print(f"jepax train: arm={cfg.arm} preset={cfg.preset} data={cfg.data} "
+          f"({len(train_ds)} train / {len(val_ds)} val windows) -> {cfg.out}")
+    run_dir = train(cfg, train_ds, val_ds)
+    print(f"run directory: {run_dir} (deployed model: {run_dir / 'deploy'})")
 
 
-HANDLERS = {"collect": cmd_collect, "train": cmd_train, "experts": cmd_experts}
+def cmd_probe(cfg: DictConfig) -> None:
+    from jepax.eval.probe import run_probe
+
+    run_probe(cfg, default_out=default_out(f"probe-{cfg.kind}"))
+
+
+def cmd_train_action_prior(cfg: DictConfig) -> None:
+    from jepax.plan.action_vae import train_action_prior
+    from jepax.plan.config import ActionPriorRunConfig
+
+    c = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(ActionPriorRunConfig), cfg))
+    if not c.data:
+        raise SystemExit("jepax train-action-prior needs data=<corpus directory>")
+    c.out = c.out or default_out("action-prior")
+    print(f"jepax train-action-prior: preset={c.preset} data={c.data} -> {c.out}")
+    path = train_action_prior(c)
+    print(f"action prior written to {path}")
+
+
+HANDLERS = {
+    "collect": cmd_collect,
+    "train": cmd_train,
+    "experts": cmd_experts,
+    "probe": cmd_probe,
+    "train-action-prior": cmd_train_action_prior,
+}
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -115,6 +178,8 @@ def main(argv: list[str] | None = None) -> None:
         print(__doc__)
         return
     command, overrides = argv[0], argv[1:]
+    if overrides and "=" not in overrides[0]:  # `jepax probe forecast ...`: a sub-command
+        overrides = [f"kind={overrides[0]}", *overrides[1:]]
     cfg = compose(command, overrides)
     HANDLERS[command](cfg)
 
