@@ -13,8 +13,16 @@ from jepax.objectives import ARMS
 def test_train_every_arm_on_smoke_corpus(arm, smoke_corpus, tmp_path):
     torch.set_num_threads(1)
     out = tmp_path / arm
-    main(["train", f"arm={arm}", f"data={smoke_corpus}", "preset=smoke", f"out={out}",
-          "train.epochs=1"])
+    main(
+        [
+            "train",
+            f"arm={arm}",
+            f"data={smoke_corpus}",
+            "preset=smoke",
+            f"out={out}",
+            "train.epochs=1",
+        ]
+    )
     rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
     train_rows = [r for r in rows if r["split"] == "train"]
     assert train_rows and all(torch.isfinite(torch.tensor(r["loss"])) for r in train_rows)
@@ -29,5 +37,4 @@ def test_train_rejects_mismatched_image_size(smoke_corpus, tmp_path):
 
 def test_train_rejects_unknown_arm(smoke_corpus, tmp_path):
     with pytest.raises((SystemExit, KeyError, ValueError), match="arm"):
-        main(["train", "arm=telepathy", f"data={smoke_corpus}", "preset=smoke",
-              f"out={tmp_path}"])
+        main(["train", "arm=telepathy", f"data={smoke_corpus}", "preset=smoke", f"out={tmp_path}"])

@@ -70,7 +70,6 @@ def _register_schemas() -> None:
 
     from jepax.data.config import CollectConfig, ExpertsConfig
     from jepax.eval.config import ProbeConfig
-
     from jepax.train import register_configs
 
     register_configs()
@@ -138,8 +137,10 @@ def cmd_train(cfg: DictConfig) -> None:
     train_ds = WindowDataset(cfg.data, "train", history=cfg.model.history, partner_seed=partner)
     val_ds = WindowDataset(cfg.data, "val", history=cfg.model.history, partner_seed=None)
     cfg.out = cfg.out or default_out(f"train-{cfg.arm}")
-    print(f"jepax train: arm={cfg.arm} preset={cfg.preset} data={cfg.data} "
-          f"({len(train_ds)} train / {len(val_ds)} val windows) -> {cfg.out}")
+    print(
+        f"jepax train: arm={cfg.arm} preset={cfg.preset} data={cfg.data} "
+        f"({len(train_ds)} train / {len(val_ds)} val windows) -> {cfg.out}"
+    )
     run_dir = train(cfg, train_ds, val_ds)
     print(f"run directory: {run_dir} (deployed model: {run_dir / 'deploy'})")
 

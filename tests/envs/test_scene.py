@@ -15,8 +15,9 @@ def env():
 
 
 def _place(env, x=0.05, yaw=0.3):
-    env.set_placements([Placement(np.array([x, 0.62, 0.0201]), yaw),
-                        Placement(np.array([-0.1, 0.7, 0.0151]), 0.0)])
+    env.set_placements(
+        [Placement(np.array([x, 0.62, 0.0201]), yaw), Placement(np.array([-0.1, 0.7, 0.0151]), 0.0)]
+    )
 
 
 def test_steps_deterministically(env):
@@ -36,7 +37,9 @@ def test_render_shape_and_change(env):
     a = env.render()
     assert a.shape == (32, 32, 3) and a.dtype == np.uint8
     _place(env, x=-0.15)
-    assert np.abs(a.astype(int) - env.render().astype(int)).sum() > 0, "moving an object must change the frame"
+    assert np.abs(a.astype(int) - env.render().astype(int)).sum() > 0, (
+        "moving an object must change the frame"
+    )
 
 
 def test_yaw_control_reaches_target(env):
@@ -88,8 +91,9 @@ def test_privileged_state_follows_the_pose(env):
     _place(env, x=0.12, yaw=0.3 + np.pi / 2)
     b = env.privileged_state()
     np.testing.assert_allclose(b["obj_pos"][0] - a["obj_pos"][0], [0.07, 0, 0], atol=1e-6)
-    np.testing.assert_allclose(b["obj_rot"][0].reshape(3, 3),
-                               quat_to_mat(quat_yaw(0.3 + np.pi / 2)), atol=1e-6)
+    np.testing.assert_allclose(
+        b["obj_rot"][0].reshape(3, 3), quat_to_mat(quat_yaw(0.3 + np.pi / 2)), atol=1e-6
+    )
     np.testing.assert_array_equal(b["obj_pos"][1], a["obj_pos"][1])  # the other slot is unmoved
     assert a["slot_mask"].tolist() == [True, True, False, False, False, False]
     assert np.all(a["obj_pos"][2:] == 0) and np.all(a["obj_rot"][2:] == 0)

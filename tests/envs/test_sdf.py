@@ -29,8 +29,22 @@ def test_pooling_averages_blocks():
 
 def _box_mesh(half):
     v = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], float) * half
-    f = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
-                  [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]])
+    f = np.array(
+        [
+            [0, 1, 3],
+            [0, 3, 2],
+            [4, 6, 7],
+            [4, 7, 5],
+            [0, 4, 5],
+            [0, 5, 1],
+            [2, 3, 7],
+            [2, 7, 6],
+            [0, 2, 6],
+            [0, 6, 4],
+            [1, 5, 7],
+            [1, 7, 3],
+        ]
+    )
     return v, f
 
 
@@ -52,8 +66,11 @@ def test_every_asset_has_a_descriptor():
         # on the fine field: negative inside a part, positive at the sampling cube's corner.
         part = asset.parts[0]
         corner = np.full((1, 3), sdf.DOMAIN_SCALE * max(asset.half_extents) * 0.99)
-        union = [sdf.sdf_primitive(p, q.kind, q.size, q.pos)
-                 for q in asset.parts for p in (np.asarray([part.pos]), corner)]
+        union = [
+            sdf.sdf_primitive(p, q.kind, q.size, q.pos)
+            for q in asset.parts
+            for p in (np.asarray([part.pos]), corner)
+        ]
         assert min(union) < 0 < sdf.sdf_primitive(corner, part.kind, part.size, part.pos)[0], name
         descriptors[name] = g
     # Different geometries give different descriptors.

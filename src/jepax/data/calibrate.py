@@ -71,7 +71,7 @@ def calibrate_group(
     episodes: int,
     max_iters: int,
     seed: int,
-    k_range: tuple[float, float] = (1e-2, 1e3),
+    k_range: tuple[float, float],
 ) -> Calibration:
     """Bisection on log k until the failure rate is inside the tier's band (or iters run out)."""
     band = TIERS[tier]
@@ -105,6 +105,7 @@ def load_or_calibrate(
     episodes: int,
     max_iters: int,
     seed: int,
+    k_range: tuple[float, float],
     log=print,
 ) -> dict[tuple[str, str], Calibration]:
     """Calibrations for every (group, tier); reuses `path` where it has a matching entry."""
@@ -119,9 +120,11 @@ def load_or_calibrate(
                 entry = {**entry, "trace": [tuple(t) for t in entry["trace"]]}
                 out[(group, tier)] = Calibration(**entry)
                 continue
-            cal = calibrate_group(group, configs, tier, episodes, max_iters, seed)
-            log(f"calibrated {key}: k={cal.k:.4g} failure={cal.failure_rate:.2f} "
-                f"({'in band' if cal.in_band else 'closest found'}, {len(cal.trace)} evaluations)")
+            cal = calibrate_group(group, configs, tier, episodes, max_iters, seed, k_range)
+            log(
+                f"calibrated {key}: k={cal.k:.4g} failure={cal.failure_rate:.2f} "
+                f"({'in band' if cal.in_band else 'closest found'}, {len(cal.trace)} evaluations)"
+            )
             out[(group, tier)] = cal
             saved[key] = asdict(cal)
             write_json_atomic(path, saved)

@@ -65,8 +65,19 @@ def make_jobs(cfg, calibrations: dict[tuple[str, str], Calibration]) -> list[Job
         for tier, n in cfg.episodes.items():
             k = calibrations[(group, tier)].k if TIERS[tier] is not None else 0.0
             for part, first in enumerate(range(0, n, cfg.episodes_per_shard)):
-                jobs.append(Job(name, tier, part, first, min(cfg.episodes_per_shard, n - first), k,
-                                cfg.seed, cfg.image_size, cfg.camera))
+                jobs.append(
+                    Job(
+                        name,
+                        tier,
+                        part,
+                        first,
+                        min(cfg.episodes_per_shard, n - first),
+                        k,
+                        cfg.seed,
+                        cfg.image_size,
+                        cfg.camera,
+                    )
+                )
     return jobs
 
 
@@ -77,8 +88,8 @@ def run_job(job: Job, shard_dir: str) -> tuple[str, int, float]:
     from jepax.envs.tabletop.env import TabletopEnv
     from jepax.envs.tabletop.rollout import run_episode
     from jepax.envs.tabletop.tasks import FAMILIES, get_config
-    from jepax.state.sdf import asset_descriptor
     from jepax.state.schema import GEOM_DIM, NUM_SLOTS
+    from jepax.state.sdf import asset_descriptor
 
     t0 = time.time()
     cfg = get_config(job.config)
@@ -98,21 +109,39 @@ def run_job(job: Job, shard_dir: str) -> tuple[str, int, float]:
         sub = np.full(len(FAMILIES), -1, np.int8)
         for fam, ok in ep.subtask_success.items():
             sub[FAMILIES.index(fam)] = int(ok)
-        episodes.append({
-            "pixels": ep.pixels,
-            "action": ep.action.reshape(ep.rows, -1),
-            "obj_pos": ep.obj_pos, "obj_rot": ep.obj_rot,
-            "ee_rot": ep.ee_rot, "ee_pos": ep.ee_pos, "ee_open": ep.ee_open,
-            "subtask": ep.subtask, "qpos": ep.qpos, "qvel": ep.qvel, "sim_state": ep.sim_state,
-            "seed": seed, "success": ep.success, "subtask_success": sub,
-            "slot_mask": ep.slot_mask, "obj_geom": geom, "obj_extent": extent,
-            "goal": json.dumps({k: np.asarray(v).tolist() for k, v in scenario.goal.items()}),
-        })
+        episodes.append(
+            {
+                "pixels": ep.pixels,
+                "action": ep.action.reshape(ep.rows, -1),
+                "obj_pos": ep.obj_pos,
+                "obj_rot": ep.obj_rot,
+                "ee_rot": ep.ee_rot,
+                "ee_pos": ep.ee_pos,
+                "ee_open": ep.ee_open,
+                "subtask": ep.subtask,
+                "qpos": ep.qpos,
+                "qvel": ep.qvel,
+                "sim_state": ep.sim_state,
+                "seed": seed,
+                "success": ep.success,
+                "subtask_success": sub,
+                "slot_mask": ep.slot_mask,
+                "obj_geom": geom,
+                "obj_extent": extent,
+                "goal": json.dumps({k: np.asarray(v).tolist() for k, v in scenario.goal.items()}),
+            }
+        )
     env.close()
     attrs = {
-        "config": job.config, "group": cfg.group, "tier": job.tier, "k": job.k,
-        "sigma_p": level.sigma_p, "sigma_a": level.sigma_a, "image_size": job.image_size,
-        "camera": job.camera, "asset_names": json.dumps(list(cfg.asset_names)),
+        "config": job.config,
+        "group": cfg.group,
+        "tier": job.tier,
+        "k": job.k,
+        "sigma_p": level.sigma_p,
+        "sigma_a": level.sigma_a,
+        "image_size": job.image_size,
+        "camera": job.camera,
+        "asset_names": json.dumps(list(cfg.asset_names)),
         "families": json.dumps(list(FAMILIES)),
     }
     write_shard(Path(shard_dir) / job.filename, episodes, attrs)
@@ -135,15 +164,25 @@ def collect(cfg, log=print) -> Path:
     if cfg.stage in ("all", "collect"):
         noisy = [t for t, n in cfg.episodes.items() if n > 0 and TIERS[t] is not None]
         cal_path = Path(cfg.calibration.file) if cfg.calibration.file else out / "calibration.json"
-        cals = load_or_calibrate(cal_path, groups, noisy, cfg.calibration.episodes,
-                                 cfg.calibration.max_iters, cfg.seed, log=log)
+        cals = load_or_calibrate(
+            cal_path,
+            groups,
+            noisy,
+            cfg.calibration.episodes,
+            cfg.calibration.max_iters,
+            cfg.seed,
+            (cfg.calibration.k_min, cfg.calibration.k_max),
+            log=log,
+        )
         jobs = make_jobs(cfg, cals)
         mine = jobs[cfg.shard_index :: cfg.shard_count]
         todo = [j for j in mine if not (shard_dir / j.filename).exists()]
         for stale in shard_dir.glob("*.tmp"):
             stale.unlink()  # a half-written shard of an interrupted run
-        log(f"collect: {len(todo)} of {len(mine)} jobs to run ({len(mine) - len(todo)} done), "
-            f"{sum(j.count for j in todo)} episodes, {cfg.workers} worker(s) -> {shard_dir}")
+        log(
+            f"collect: {len(todo)} of {len(mine)} jobs to run ({len(mine) - len(todo)} done), "
+            f"{sum(j.count for j in todo)} episodes, {cfg.workers} worker(s) -> {shard_dir}"
+        )
         _run_jobs(todo, shard_dir, cfg.workers, log)
     if cfg.stage in ("all", "merge"):
         merge(out, split_fractions=tuple(cfg.split), seed=cfg.seed, log=log)
@@ -193,16 +232,41 @@ def merge(out: Path, split_fractions=(0.8, 0.1, 0.1), seed: int = 0, log=print) 
     shards, episodes = [], []
     for si, f in enumerate(files):
         info = validate_shard(f)
-        shards.append({"file": f"shards/{f.name}", **{k: info[k] for k in (
-            "config", "group", "tier", "k", "sigma_p", "sigma_a", "image_size", "rows",
-            "episodes")}})
+        shards.append(
+            {
+                "file": f"shards/{f.name}",
+                **{
+                    k: info[k]
+                    for k in (
+                        "config",
+                        "group",
+                        "tier",
+                        "k",
+                        "sigma_p",
+                        "sigma_a",
+                        "image_size",
+                        "rows",
+                        "episodes",
+                    )
+                },
+            }
+        )
         with h5py.File(f, "r") as h:
             lens, offs = h["ep_len"][:], h["ep_offset"][:]
             seeds, succ = h["seed"][:], h["success"][:]
         for e in range(len(lens)):
-            episodes.append({"shard": si, "index": e, "config": info["config"],
-                             "tier": info["tier"], "seed": int(seeds[e]), "length": int(lens[e]),
-                             "offset": int(offs[e]), "success": bool(succ[e])})
+            episodes.append(
+                {
+                    "shard": si,
+                    "index": e,
+                    "config": info["config"],
+                    "tier": info["tier"],
+                    "seed": int(seeds[e]),
+                    "length": int(lens[e]),
+                    "offset": int(offs[e]),
+                    "success": bool(succ[e]),
+                }
+            )
     configs = sorted({e["config"] for e in episodes})
     sizes = {(s["image_size"]) for s in shards}
     if len(sizes) != 1:
@@ -219,8 +283,9 @@ def merge(out: Path, split_fractions=(0.8, 0.1, 0.1), seed: int = 0, log=print) 
         if len(idx) >= 3:  # every split gets at least one episode of each configuration
             n_val, n_test = max(n_val, 1 if fr[1] > 0 else 0), max(n_test, 1 if fr[2] > 0 else 0)
         for j, i in enumerate(perm):
-            episodes[i]["split"] = ("test" if j < n_test else "val" if j < n_test + n_val
-                                    else "train")
+            episodes[i]["split"] = (
+                "test" if j < n_test else "val" if j < n_test + n_val else "train"
+            )
     norm = _norm_stats(out, shards, episodes)
     manifest = {
         "schema_version": SCHEMA_VERSION,
@@ -240,8 +305,10 @@ def merge(out: Path, split_fractions=(0.8, 0.1, 0.1), seed: int = 0, log=print) 
         "norm": norm,
     }
     write_json_atomic(out / MANIFEST, manifest)
-    log(f"merge: {len(episodes)} episodes, {manifest['counts']['rows']} rows in {len(shards)} "
-        f"shards -> {out / MANIFEST}")
+    log(
+        f"merge: {len(episodes)} episodes, {manifest['counts']['rows']} rows in {len(shards)} "
+        f"shards -> {out / MANIFEST}"
+    )
     return manifest
 
 
@@ -279,11 +346,21 @@ def _norm_stats(out: Path, shards, episodes) -> dict:
         for e in eps:
             r = slice(e["offset"], e["offset"] + e["length"])
             m = mask[e["index"]]
-            tok = np.concatenate([
-                np.broadcast_to(geom[e["index"]][m], (e["length"], m.sum(), geom.shape[-1])),
-                np.broadcast_to(ext[e["index"]][m], (e["length"], m.sum(), 3)),
-                cols["obj_rot"][r][:, m], cols["obj_pos"][r][:, m]], axis=-1).reshape(
-                    -1, OBJ_TOKEN_DIM).astype(np.float64)
+            tok = (
+                np.concatenate(
+                    [
+                        np.broadcast_to(
+                            geom[e["index"]][m], (e["length"], m.sum(), geom.shape[-1])
+                        ),
+                        np.broadcast_to(ext[e["index"]][m], (e["length"], m.sum(), 3)),
+                        cols["obj_rot"][r][:, m],
+                        cols["obj_pos"][r][:, m],
+                    ],
+                    axis=-1,
+                )
+                .reshape(-1, OBJ_TOKEN_DIM)
+                .astype(np.float64)
+            )
             obj_sum += tok.sum(0)
             obj_sq += (tok**2).sum(0)
             n_obj += len(tok)
@@ -299,5 +376,11 @@ def _norm_stats(out: Path, shards, episodes) -> dict:
 
     om, os_ = finish(obj_sum, obj_sq, n_obj)
     em, es = finish(ee_sum, ee_sq, n_ee)
-    return {"obj_mean": om, "obj_std": os_, "ee_mean": em, "ee_std": es, "std_floor":
-            NORM_STD_FLOOR, "rows": n_ee}
+    return {
+        "obj_mean": om,
+        "obj_std": os_,
+        "ee_mean": em,
+        "ee_std": es,
+        "std_floor": NORM_STD_FLOOR,
+        "rows": n_ee,
+    }

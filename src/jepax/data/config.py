@@ -11,6 +11,10 @@ class CalibrationConfig:
     """Episodes per evaluation of a candidate k (shared seeds across candidates)."""
     max_iters: int = 8
     """Bisection steps in log k before the closest k found is kept."""
+    k_min: float = 0.1
+    """Lower end of the bisection bracket on the noise factor k."""
+    k_max: float = 100.0
+    """Upper end of the bracket (k = 1 is the paper's sigma_p = 3.84 mm, sigma_a = 0.1)."""
     file: str | None = None
     """Where calibration results are saved and reused (default: <out>/calibration.json)."""
 

@@ -47,10 +47,30 @@ SCHEMA_VERSION = 1
 SHARD_SUFFIX = ".h5"
 MANIFEST = "manifest.json"
 
-ROW_COLUMNS = ("pixels", "action", "obj_pos", "obj_rot", "ee_rot", "ee_pos", "ee_open",
-               "subtask", "qpos", "qvel", "sim_state")
-EPISODE_COLUMNS = ("ep_len", "ep_offset", "seed", "success", "subtask_success", "slot_mask",
-                   "obj_geom", "obj_extent", "goal")
+ROW_COLUMNS = (
+    "pixels",
+    "action",
+    "obj_pos",
+    "obj_rot",
+    "ee_rot",
+    "ee_pos",
+    "ee_open",
+    "subtask",
+    "qpos",
+    "qvel",
+    "sim_state",
+)
+EPISODE_COLUMNS = (
+    "ep_len",
+    "ep_offset",
+    "seed",
+    "success",
+    "subtask_success",
+    "slot_mask",
+    "obj_geom",
+    "obj_extent",
+    "goal",
+)
 REQUIRED_ATTRS = ("schema_version", "config", "group", "tier", "image_size", "families")
 
 
@@ -77,8 +97,13 @@ def write_shard(path: Path, episodes: list[dict], attrs: dict) -> None:
         for col in ROW_COLUMNS:
             data = np.concatenate([ep[col] for ep in episodes], axis=0)
             if col == "pixels":
-                f.create_dataset(col, data=data, chunks=(1, *data.shape[1:]), compression="gzip",
-                                 compression_opts=4)
+                f.create_dataset(
+                    col,
+                    data=data,
+                    chunks=(1, *data.shape[1:]),
+                    compression="gzip",
+                    compression_opts=4,
+                )
             else:
                 f.create_dataset(col, data=data)
         f.create_dataset("ep_len", data=lens)
@@ -115,20 +140,24 @@ def validate_shard(path: Path) -> dict:
         if missing_attrs:
             raise CorpusError(f"{path}: missing shard attributes {missing_attrs}")
         if attrs["schema_version"] != SCHEMA_VERSION:
-            raise CorpusError(f"{path}: schema_version {attrs['schema_version']}, this jepax "
-                              f"reads schema_version {SCHEMA_VERSION}")
+            raise CorpusError(
+                f"{path}: schema_version {attrs['schema_version']}, this jepax "
+                f"reads schema_version {SCHEMA_VERSION}"
+            )
         missing = [c for c in ROW_COLUMNS + EPISODE_COLUMNS if c not in f]
         if missing:
-            raise CorpusError(f"{path}: missing columns {missing}; expected {ROW_COLUMNS} and "
-                              f"{EPISODE_COLUMNS}")
+            raise CorpusError(
+                f"{path}: missing columns {missing}; expected {ROW_COLUMNS} and {EPISODE_COLUMNS}"
+            )
         lens, offs = f["ep_len"][:], f["ep_offset"][:]
         n = int(lens.sum())
         if len(offs) != len(lens) or (len(offs) and (offs[-1] + lens[-1] != n)):
             raise CorpusError(f"{path}: ep_offset/ep_len disagree with each other")
         for c in ROW_COLUMNS:
             if f[c].shape[0] != n:
-                raise CorpusError(f"{path}: column {c!r} has {f[c].shape[0]} rows, ep_len sums "
-                                  f"to {n}")
+                raise CorpusError(
+                    f"{path}: column {c!r} has {f[c].shape[0]} rows, ep_len sums to {n}"
+                )
         try:  # reading the last frame touches the end of the file: catches truncation
             _ = f["pixels"][n - 1]
         except OSError as e:
@@ -142,14 +171,17 @@ def read_manifest(corpus: Path) -> dict:
     corpus = Path(corpus)
     p = corpus / MANIFEST
     if not p.exists():
-        raise CorpusError(f"{corpus}: no {MANIFEST}; run `jepax collect` (its merge step writes it)")
+        raise CorpusError(
+            f"{corpus}: no {MANIFEST}; run `jepax collect` (its merge step writes it)"
+        )
     try:
         m = json.loads(p.read_text())
     except json.JSONDecodeError as e:
         raise CorpusError(f"{p}: not valid JSON: {e}") from e
     if m.get("schema_version") != SCHEMA_VERSION:
-        raise CorpusError(f"{p}: schema_version {m.get('schema_version')}, expected "
-                          f"{SCHEMA_VERSION}")
+        raise CorpusError(
+            f"{p}: schema_version {m.get('schema_version')}, expected {SCHEMA_VERSION}"
+        )
     for key in ("configs", "episodes", "shards", "norm", "splits"):
         if key not in m:
             raise CorpusError(f"{p}: manifest lacks {key!r}")

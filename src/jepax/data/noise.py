@@ -60,7 +60,9 @@ class ExpertNoise:
 
     def new_segment(self) -> np.ndarray:
         """Draw the waypoint displacement held for the next replan segment (3,)."""
-        self.offset = self.rng.normal(0.0, self.level.sigma_p, 3) if self.level.sigma_p else np.zeros(3)
+        self.offset = (
+            self.rng.normal(0.0, self.level.sigma_p, 3) if self.level.sigma_p else np.zeros(3)
+        )
         return self.offset
 
     def perturb(self, action: np.ndarray) -> np.ndarray:

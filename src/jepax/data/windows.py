@@ -60,7 +60,9 @@ class WindowDataset(Dataset):
         self.root = Path(corpus)
         self.manifest = read_manifest(self.root)
         if split not in self.manifest["splits"]:
-            raise ValueError(f"unknown split {split!r}; the corpus has {list(self.manifest['splits'])}")
+            raise ValueError(
+                f"unknown split {split!r}; the corpus has {list(self.manifest['splits'])}"
+            )
         if history < 1:
             raise ValueError(f"history must be >= 1, got {history}")
         self.split = split
@@ -82,14 +84,17 @@ class WindowDataset(Dataset):
             or [np.zeros((0, 2), np.int64)]
         ).astype(np.int64)
         if len(self.index) == 0:
-            raise CorpusError(f"{self.root}: split {split!r} has no episode longer than {history} rows")
+            raise CorpusError(
+                f"{self.root}: split {split!r} has no episode longer than {history} rows"
+            )
         self.partner = None
         if partner_seed is not None:
             # Derange the episodes that have windows, so every partner has one too.
             eligible = np.array([j for j, e in enumerate(eps) if e["length"] >= self.T])
             self.partner = np.full(len(eps), -1)
-            self.partner[eligible] = eligible[derangement(len(eligible),
-                                                          np.random.default_rng(partner_seed))]
+            self.partner[eligible] = eligible[
+                derangement(len(eligible), np.random.default_rng(partner_seed))
+            ]
         self._files: dict[int, h5py.File] = {}
         self._pid = None
 
@@ -104,8 +109,9 @@ class WindowDataset(Dataset):
             path = self.root / shards[si]["file"]
             info = validate_shard(path)
             if info["rows"] != shards[si]["rows"]:
-                raise CorpusError(f"{path}: {info['rows']} rows, the manifest expects "
-                                  f"{shards[si]['rows']}")
+                raise CorpusError(
+                    f"{path}: {info['rows']} rows, the manifest expects {shards[si]['rows']}"
+                )
             with h5py.File(path, "r") as h:
                 cols = {c: h[c][:] for c in _PRIV_COLUMNS}
                 geom, ext, mask = h["obj_geom"][:], h["obj_extent"][:], h["slot_mask"][:]
@@ -113,9 +119,12 @@ class WindowDataset(Dataset):
                 e = eps[j]
                 r = slice(e["offset"], e["offset"] + e["length"])
                 self.ep[j] = {
-                    "shard": si, "offset": e["offset"], "length": e["length"],
+                    "shard": si,
+                    "offset": e["offset"],
+                    "length": e["length"],
                     "config": self.config_index[e["config"]],
-                    "geom": geom[e["index"]], "extent": ext[e["index"]],
+                    "geom": geom[e["index"]],
+                    "extent": ext[e["index"]],
                     "mask": mask[e["index"]].astype(bool),
                     **{c: cols[c][r] for c in _PRIV_COLUMNS},
                 }
@@ -125,7 +134,9 @@ class WindowDataset(Dataset):
             self._files, self._pid = {}, os.getpid()
         f = self._files.get(shard)
         if f is None:
-            f = self._files[shard] = h5py.File(self.root / self.manifest["shards"][shard]["file"], "r")
+            f = self._files[shard] = h5py.File(
+                self.root / self.manifest["shards"][shard]["file"], "r"
+            )
         return f["pixels"][start:stop]
 
     # ---------------------------------------------------------------- items
@@ -137,19 +148,30 @@ class WindowDataset(Dataset):
         t = rows.stop - rows.start
         mask = ep["mask"]
         obj = np.zeros((t, NUM_SLOTS, OBJ_TOKEN_DIM), np.float32)
-        raw = np.concatenate([
-            np.broadcast_to(ep["geom"], (t, NUM_SLOTS, ep["geom"].shape[-1])),
-            np.broadcast_to(ep["extent"], (t, NUM_SLOTS, 3)),
-            ep["obj_rot"][rows], ep["obj_pos"][rows]], axis=-1)
+        raw = np.concatenate(
+            [
+                np.broadcast_to(ep["geom"], (t, NUM_SLOTS, ep["geom"].shape[-1])),
+                np.broadcast_to(ep["extent"], (t, NUM_SLOTS, 3)),
+                ep["obj_rot"][rows],
+                ep["obj_pos"][rows],
+            ],
+            axis=-1,
+        )
         obj[:, mask] = (raw[:, mask] - self.obj_mean) / self.obj_std
         ee = np.concatenate([ep["ee_rot"][rows], ep["ee_pos"][rows], ep["ee_open"][rows]], -1)
         ee = (ee - self.ee_mean) / self.ee_std
         pose = np.concatenate([obj[:, :, POSE_SLICE].reshape(t, -1), ee], -1)
-        pose_mask = np.concatenate([np.repeat(mask, POSE_SLICE.stop - POSE_SLICE.start),
-                                    np.ones(ee.shape[-1], bool)])
+        pose_mask = np.concatenate(
+            [np.repeat(mask, POSE_SLICE.stop - POSE_SLICE.start), np.ones(ee.shape[-1], bool)]
+        )
         assert pose.shape == (t, POSE_TARGET_DIM)
-        return {"obj_tokens": obj, "ee_token": ee.astype(np.float32), "slot_mask": mask,
-                "pose_target": pose.astype(np.float32), "pose_mask": pose_mask}
+        return {
+            "obj_tokens": obj,
+            "ee_token": ee.astype(np.float32),
+            "slot_mask": mask,
+            "pose_target": pose.astype(np.float32),
+            "pose_mask": pose_mask,
+        }
 
     def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
         j, r = self.index[i]
@@ -162,8 +184,9 @@ class WindowDataset(Dataset):
             "row": np.int64(r),
         }
         if self.with_pixels:
-            item["pixels"] = self._frames(ep["shard"], ep["offset"] + rows.start,
-                                          ep["offset"] + rows.stop)
+            item["pixels"] = self._frames(
+                ep["shard"], ep["offset"] + rows.start, ep["offset"] + rows.stop
+            )
         src = ep
         if self.partner is not None:  # shuffle arm: same relative position in the partner
             src = self.ep[self.partner[j]]
@@ -175,7 +198,7 @@ class WindowDataset(Dataset):
         return {k: torch.as_tensor(v) for k, v in item.items()}
 
     def __del__(self):
-        for f in self._files.values():
+        for f in getattr(self, "_files", {}).values():
             try:
                 f.close()
             except Exception:  # noqa: BLE001 - h5py may already be finalized at exit

@@ -6,4 +6,4 @@ episodes: {clean: 16, band: 6, s50: 6}
 episodes_per_shard: 8
 image_size: 64
 workers: 2
-calibration: {episodes: 12, max_iters: 6}
+calibration: {episodes: 16, max_iters: 7}

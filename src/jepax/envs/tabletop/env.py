@@ -107,8 +107,12 @@ class TabletopEnv(gym.Env):
         self._hand = m.body("hand").id
         self._pads = (m.body("rightpad").id, m.body("leftpad").id)
         self._obj_body = [m.body(f"obj{i}").id for i in range(len(self.assets))]
-        self._obj_qadr = [m.jnt_qposadr[m.joint(f"obj{i}_joint").id] for i in range(len(self.assets))]
-        self._obj_vadr = [m.jnt_dofadr[m.joint(f"obj{i}_joint").id] for i in range(len(self.assets))]
+        self._obj_qadr = [
+            m.jnt_qposadr[m.joint(f"obj{i}_joint").id] for i in range(len(self.assets))
+        ]
+        self._obj_vadr = [
+            m.jnt_dofadr[m.joint(f"obj{i}_joint").id] for i in range(len(self.assets))
+        ]
         self._geom_slot = np.full(m.ngeom, -1)
         for i, b in enumerate(self._obj_body):
             self._geom_slot[m.body_geomadr[b] : m.body_geomadr[b] + m.body_geomnum[b]] = i
@@ -265,7 +269,9 @@ class TabletopEnv(gym.Env):
         """Apply one model row: (CHUNK, 5) actions."""
         actions = np.asarray(actions)
         if actions.shape != (CHUNK, ACTION_DIM):
-            raise ValueError(f"a chunk must have shape ({CHUNK}, {ACTION_DIM}), got {actions.shape}")
+            raise ValueError(
+                f"a chunk must have shape ({CHUNK}, {ACTION_DIM}), got {actions.shape}"
+            )
         for a in actions:
             self.step(a)
 

@@ -49,10 +49,20 @@ def evaluate_experts(
             "max_rows": int(np.max(rows)),
             "seconds": time.time() - t0,
         }
-        log(f"{name:26s} success {results[name]['success']:.2f}  "
-            f"{results[name]['subtask_success']}  rows {results[name]['mean_rows']:.1f}")
-    return {"configs": results, "protocol": {"episodes": episodes, "k": k, "seed": seed,
-                                             "sigma_p": level.sigma_p, "sigma_a": level.sigma_a}}
+        log(
+            f"{name:26s} success {results[name]['success']:.2f}  "
+            f"{results[name]['subtask_success']}  rows {results[name]['mean_rows']:.1f}"
+        )
+    return {
+        "configs": results,
+        "protocol": {
+            "episodes": episodes,
+            "k": k,
+            "seed": seed,
+            "sigma_p": level.sigma_p,
+            "sigma_a": level.sigma_a,
+        },
+    }
 
 
 def run(configs: list[str], episodes: int, k: float, seed: int, out: str) -> Path:

@@ -77,7 +77,7 @@ def pushed(
     symmetry: str,
     slot: int = 0,
 ) -> bool:
-    """Pushing: within `pos_tol` of the planar goal, orientation vs the initial pose mod symmetry."""
+    """Pushing: within `pos_tol` of the planar goal, turned at most rot_tol mod symmetry."""
     final = traj["obj_pos"][-1, slot, :2]
     ok_pos = float(np.linalg.norm(final - goal_xy)) <= pos_tol
     err = symmetric_angle_error(traj["obj_rot"][-1, slot], traj["obj_rot"][0, slot], symmetry)

@@ -92,8 +92,9 @@ def run_episode(
     """Reset `env` to `scenario` and run the (noisy) expert until it finishes or times out."""
     env.set_placements(scenario.placements)
     expert = cfg.make_expert(scenario, ExpertNoise(noise_level, rng))
-    rows: dict[str, list] = {k: [] for k in ("pixels", "action", "state", "qpos", "qvel", "sim",
-                                             "subtask")}
+    rows: dict[str, list] = {
+        k: [] for k in ("pixels", "action", "state", "qpos", "qvel", "sim", "subtask")
+    }
     while True:
         rows["state"].append(env.privileged_state())
         rows["qpos"].append(env.qpos)

@@ -36,7 +36,7 @@ TABLE_Z = 0.0
 """Height of the table surface (Meta-World's table top is at z = 0)."""
 
 ARM_MESH_REDUCTION = 0.8
-"""Fraction of the arm's mesh triangles removed for rendering (SIM-NOTES: 70-80% is the trade-off)."""
+"""Fraction of the arm's render-mesh triangles removed (SIM-NOTES: 70-80% is the trade-off)."""
 
 
 def metaworld_assets_dir() -> Path:
@@ -69,7 +69,10 @@ class Camera:
         up = np.cross(right, fwd)
         ax = " ".join(f"{v:.6f}" for v in (*right, *up))
         pos = " ".join(f"{v:.4f}" for v in p)
-        return f'<camera name="{self.name}" mode="fixed" pos="{pos}" xyaxes="{ax}" fovy="{self.fovy}"/>'
+        return (
+            f'<camera name="{self.name}" mode="fixed" pos="{pos}" xyaxes="{ax}" '
+            f'fovy="{self.fovy}"/>'
+        )
 
 
 CAMERAS = (
@@ -148,8 +151,12 @@ def _read_stl(path: Path) -> tuple[np.ndarray, np.ndarray]:
     (n,) = struct.unpack_from("<I", raw, 80)
     if len(raw) < 84 + 50 * n:
         raise ValueError(f"{path}: truncated binary STL ({len(raw)} bytes for {n} triangles)")
-    rec = np.frombuffer(raw, dtype=np.dtype([("n", "<f4", 3), ("v", "<f4", (3, 3)), ("a", "<u2")]),
-                        count=n, offset=84)
+    rec = np.frombuffer(
+        raw,
+        dtype=np.dtype([("n", "<f4", 3), ("v", "<f4", (3, 3)), ("a", "<u2")]),
+        count=n,
+        offset=84,
+    )
     tri = rec["v"].reshape(-1, 3)
     verts, inverse = np.unique(tri, axis=0, return_inverse=True)
     return verts.astype(np.float64), inverse.reshape(-1, 3).astype(np.int32)
@@ -175,7 +182,9 @@ def _decimated_mesh(path: Path, reduction: float) -> tuple[np.ndarray, np.ndarra
     return v, faces
 
 
-def compile_scene(assets: tuple[Asset, ...], decimate: float = ARM_MESH_REDUCTION) -> mujoco.MjModel:
+def compile_scene(
+    assets: tuple[Asset, ...], decimate: float = ARM_MESH_REDUCTION
+) -> mujoco.MjModel:
     """Compile a scene; arm meshes are decimated by `decimate` (0 keeps them whole)."""
     spec = mujoco.MjSpec.from_string(scene_xml(assets))
     if decimate > 0:

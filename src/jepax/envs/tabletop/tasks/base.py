@@ -20,8 +20,15 @@ import numpy as np
 from jepax.data.batch import ACTION_DIM, CHUNK
 from jepax.data.noise import ExpertNoise
 from jepax.envs.tabletop.assets import Asset, get_asset
-from jepax.envs.tabletop.env import POS_STEP, WORKSPACE_HI, WORKSPACE_LO, YAW_LIMIT, YAW_STEP
-from jepax.envs.tabletop.env import Placement, TabletopEnv
+from jepax.envs.tabletop.env import (
+    POS_STEP,
+    WORKSPACE_HI,
+    WORKSPACE_LO,
+    YAW_LIMIT,
+    YAW_STEP,
+    Placement,
+    TabletopEnv,
+)
 from jepax.envs.tabletop.rotations import wrap_angle
 
 FAMILIES = ("grasping", "stacking", "insertion", "placement", "pushing", "tossing")
@@ -108,8 +115,7 @@ class Expert(abc.ABC):
             self.wp = wp
             self.noise.new_segment()
         self.t += 1
-        target = np.clip(self.wp.pos + self.noise.offset, WORKSPACE_LO - [1, 1, 0.05],
-                         WORKSPACE_HI)
+        target = np.clip(self.wp.pos + self.noise.offset, WORKSPACE_LO - [1, 1, 0.05], WORKSPACE_HI)
         a = np.zeros(ACTION_DIM)
         # Track the commanded hand target (not the measured tool centre): the mocap target then
         # converges to the waypoint without overshoot, and the hand follows through the weld.
@@ -187,8 +193,10 @@ def sample_layout(
         for a in assets:
             r = footprint_radius(a)
             p = rng.uniform(TABLE_LO + r, TABLE_HI - r)
-            if all(np.linalg.norm(p - q) > r + footprint_radius(b) + margin
-                   for q, b in zip(pts, assets, strict=False)):
+            if all(
+                np.linalg.norm(p - q) > r + footprint_radius(b) + margin
+                for q, b in zip(pts, assets, strict=False)
+            ):
                 pts.append(p)
             else:
                 break

@@ -93,13 +93,18 @@ class PickPlaceExpert(Expert):
             if self.phase_ticks >= HOLD_TICKS:
                 self.next_phase()
             else:
-                return Waypoint(np.array([*self.memory["lift_xy"], self.memory["lift_z"]]), 1.0,
-                                grasp_label)
+                return Waypoint(
+                    np.array([*self.memory["lift_xy"], self.memory["lift_z"]]), 1.0, grasp_label
+                )
         target = self._place_target(env)
         in_hand = obj - tcp  # replanned offset of the carried object from the tool centre
         if self.phase == 5:  # carry above the target
-            goal = np.array([*(target[:2] - in_hand[:2]), max(self.memory["lift_z"], target[2]
-                             - in_hand[2] + 0.04)])
+            goal = np.array(
+                [
+                    *(target[:2] - in_hand[:2]),
+                    max(self.memory["lift_z"], target[2] - in_hand[2] + 0.04),
+                ]
+            )
             if np.linalg.norm(tcp[:2] - goal[:2]) < 0.008 or self.phase_ticks > 12:
                 self.next_phase()
             else:
@@ -168,8 +173,14 @@ class GraspPlace(TaskConfig):
         if subtask == "grasping":
             return predicates.grasped(traj)
         if subtask == "placement":
-            return predicates.placed(traj, scenario.goal["target_pos"], scenario.goal["target_rot"],
-                                     a.pos_tol, a.rot_tol_deg, a.symmetry)
+            return predicates.placed(
+                traj,
+                scenario.goal["target_pos"],
+                scenario.goal["target_rot"],
+                a.pos_tol,
+                a.rot_tol_deg,
+                a.symmetry,
+            )
         raise ValueError(f"{self.name} has no subtask {subtask!r}")
 
 
@@ -187,10 +198,12 @@ class Stack(TaskConfig):
     def sample(self, rng):
         top, base = self.assets
         xy = sample_layout(rng, self.assets, margin=0.04)
-        return Scenario([
-            Placement(np.array([*xy[0], rest_height(top)]), float(rng.uniform(-np.pi, np.pi))),
-            Placement(np.array([*xy[1], rest_height(base)]), float(rng.uniform(-np.pi, np.pi))),
-        ])
+        return Scenario(
+            [
+                Placement(np.array([*xy[0], rest_height(top)]), float(rng.uniform(-np.pi, np.pi))),
+                Placement(np.array([*xy[1], rest_height(base)]), float(rng.uniform(-np.pi, np.pi))),
+            ]
+        )
 
     def initial_z(self, scenario):
         return float(scenario.placements[0].pos[2])
