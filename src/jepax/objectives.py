@@ -11,18 +11,18 @@ Notation (paper Sections 3-4): z^o = f(o) visual latents, z^s = h(s) physical la
 (B, T, D) over the T = H + 1 window rows; Z^m = z^m[:, :H] the histories; a the (B, H, A) action
 chunks; p^m = g(Z^m, a) the teacher-forced predictions, (B, H, D), row i predicting z[:, i + 1].
 
-| arm        | terms                                               | predictor(s) | physical | head    |
-|------------|-----------------------------------------------------|--------------|----------|---------|
-| visual     | pred_o2o, sigreg_o                                  | one          | no       | -       |
-| jepax      | pred_o2o, pred_o2s, pred_s2o, pred_s2s, sigreg_o/s  | shared       | yes      | -       |
-| cross_only | the four pred terms, sigreg_o/s                     | separate     | yes      | -       |
-| share_only | pred_o2o, pred_s2s, sigreg_o/s                      | shared       | yes      | -       |
-| align_only | pred_o2o, pred_s2s, align, sigreg_o/s               | shared       | yes      | -       |
-| distill    | pred_o2o, pred_s2s, distill, sigreg_o/s             | separate     | yes      | -       |
-| regress    | pred_o2o, sigreg_o, regress                         | one          | no       | regress |
-| shuffle    | as jepax                                            | shared       | yes      | -       |
-| fut_abs    | pred_o2o, sigreg_o, fut_abs                         | one          | no       | fut     |
-| fut_delta  | pred_o2o, sigreg_o, fut_delta                       | one          | no       | fut     |
+| arm        | terms                                              | predictors | phys | head    |
+|------------|----------------------------------------------------|------------|------|---------|
+| visual     | pred_o2o, sigreg_o                                 | one        | no   | -       |
+| jepax      | pred_o2o, pred_o2s, pred_s2o, pred_s2s, sigreg_o/s | shared     | yes  | -       |
+| cross_only | the four pred terms, sigreg_o/s                    | separate   | yes  | -       |
+| share_only | pred_o2o, pred_s2s, sigreg_o/s                     | shared     | yes  | -       |
+| align_only | pred_o2o, pred_s2s, align, sigreg_o/s              | shared     | yes  | -       |
+| distill    | pred_o2o, pred_s2s, distill, sigreg_o/s            | separate   | yes  | -       |
+| regress    | pred_o2o, sigreg_o, regress                        | one        | no   | regress |
+| shuffle    | as jepax (partner pairing done by the dataset)     | shared     | yes  | -       |
+| fut_abs    | pred_o2o, sigreg_o, fut_abs                        | one        | no   | fut     |
+| fut_delta  | pred_o2o, sigreg_o, fut_delta                      | one        | no   | fut     |
 
 ``shuffle`` is the jepax objective verbatim: its mispairing (privileged stream from a fixed
 partner episode) is done by the dataset (``WindowDataset(..., partner=...)`` swaps the
@@ -87,46 +87,79 @@ class ArmSpec:
     name: str
     terms: tuple[str, ...]
     """Names of the loss terms, in the order they are computed (and SIGReg is called)."""
-    predictors: Literal["shared", "separate"]
+    predictors: Literal["shared", "separate"] = "shared"
     """"shared": physical histories use the visual predictor and pred_proj; "separate": a
     second predictor + pred_proj of the same size advances them."""
-    physical: bool
+    physical: bool = False
     """Whether the arm has a physical encoder."""
-    head: Literal["none", "regress", "fut"]
+    head: Literal["none", "regress", "fut"] = "none"
     """Auxiliary MLP head: none, z^o_t -> s_t (Regress) or (z^o_t, a_t) -> s_{t+1} (Fut-*)."""
-    partner: bool
+    partner: bool = False
     """Whether the dataset must read the privileged stream from the partner episode."""
-    summary: str
+    summary: str = ""
 
 
 _FOUR = ("pred_o2o", "pred_o2s", "pred_s2o", "pred_s2s")
 _SIG2 = ("sigreg_o", "sigreg_s")
 
 ARMS: dict[str, ArmSpec] = {
-    a.name: a
-    for a in (
-        ArmSpec("visual", ("pred_o2o", "sigreg_o"), "shared", False, "none", False,
-                "LeWM: visual self-prediction + SIGReg"),
-        ArmSpec("jepax", _FOUR + _SIG2, "shared", True, "none", False,
-                "JEPA-x: four source-target terms through one shared predictor (Eq. 2)"),
-        ArmSpec("cross_only", _FOUR + _SIG2, "separate", True, "none", False,
-                "the four terms, separate visual and physical predictors"),
-        ArmSpec("share_only", ("pred_o2o", "pred_s2s") + _SIG2, "shared", True, "none", False,
-                "shared predictor, within-modality terms only"),
-        ArmSpec("align_only", ("pred_o2o", "pred_s2s", "align") + _SIG2, "shared", True,
-                "none", False, "shared predictor, within-modality terms + ||z^o - z^s||^2"),
-        ArmSpec("distill", ("pred_o2o", "pred_s2s", "distill") + _SIG2, "separate", True,
-                "none", False, "separate predictors, within-modality terms + ||z^o - sg(z^s)||^2"),
-        ArmSpec("regress", ("pred_o2o", "sigreg_o", "regress"), "shared", False, "regress",
-                False, "visual + per-frame pose regression head"),
-        ArmSpec("shuffle", _FOUR + _SIG2, "shared", True, "none", True,
-                "jepax on a fixed derangement of the privileged episodes (done by the dataset)"),
-        ArmSpec("fut_abs", ("pred_o2o", "sigreg_o", "fut_abs"), "shared", False, "fut", False,
-                "visual + head (z^o_t, a_t) -> s_{t+1}"),
-        ArmSpec("fut_delta", ("pred_o2o", "sigreg_o", "fut_delta"), "shared", False, "fut",
-                False, "visual + head (z^o_t, a_t) -> s_{t+1} - s_t"),
+    spec.name: spec
+    for spec in (
+        ArmSpec("visual", ("pred_o2o", "sigreg_o"), summary="LeWM: self-prediction + SIGReg"),
+        ArmSpec("jepax", _FOUR + _SIG2, physical=True, summary="Eq. 2: 4 terms, shared g"),
+        ArmSpec(
+            "cross_only",
+            _FOUR + _SIG2,
+            predictors="separate",
+            physical=True,
+            summary="the four terms, separate visual and physical predictors",
+        ),
+        ArmSpec(
+            "share_only",
+            ("pred_o2o", "pred_s2s") + _SIG2,
+            physical=True,
+            summary="shared predictor, within-modality terms only",
+        ),
+        ArmSpec(
+            "align_only",
+            ("pred_o2o", "pred_s2s", "align") + _SIG2,
+            physical=True,
+            summary="shared predictor, within-modality terms + lambda ||z^o - z^s||^2",
+        ),
+        ArmSpec(
+            "distill",
+            ("pred_o2o", "pred_s2s", "distill") + _SIG2,
+            predictors="separate",
+            physical=True,
+            summary="separate predictors, within-modality terms + ||z^o - sg(z^s)||^2",
+        ),
+        ArmSpec(
+            "regress",
+            ("pred_o2o", "sigreg_o", "regress"),
+            head="regress",
+            summary="visual + per-frame pose regression head z^o_t -> s_t",
+        ),
+        ArmSpec(
+            "shuffle",
+            _FOUR + _SIG2,
+            physical=True,
+            partner=True,
+            summary="jepax on a fixed derangement of the privileged episodes (dataset side)",
+        ),
+        ArmSpec(
+            "fut_abs",
+            ("pred_o2o", "sigreg_o", "fut_abs"),
+            head="fut",
+            summary="visual + head (z^o_t, a_t) -> s_{t+1}",
+        ),
+        ArmSpec(
+            "fut_delta",
+            ("pred_o2o", "sigreg_o", "fut_delta"),
+            head="fut",
+            summary="visual + head (z^o_t, a_t) -> s_{t+1} - s_t",
+        ),
     )
-}  # fmt: skip
+}
 
 _WEIGHT_FIELD = {
     "pred_o2o": "pred",
@@ -223,8 +256,9 @@ def check_batch(batch: Mapping[str, torch.Tensor], history: int) -> tuple[int, i
         raise KeyError(f"window batch lacks {missing}; expected keys {list(WINDOW_KEYS)}")
     px = batch["pixels"]
     if px.ndim != 5 or px.dtype != torch.uint8 or px.shape[-1] != 3:
-        raise ValueError(f"batch['pixels'] must be uint8 (B, T, S, S, 3), got {px.dtype} "
-                         f"{tuple(px.shape)}")  # fmt: skip
+        raise ValueError(
+            f"batch['pixels'] must be uint8 (B, T, S, S, 3), got {px.dtype} {tuple(px.shape)}"
+        )
     B, T = px.shape[:2]
     H = T - 1
     if not 1 <= H <= history:
@@ -239,7 +273,9 @@ def check_batch(batch: Mapping[str, torch.Tensor], history: int) -> tuple[int, i
     }
     for key, shape in expect.items():
         got = tuple(batch[key].shape)
-        if len(got) != len(shape) or any(s is not None and s != g for s, g in zip(shape, got)):
+        if len(got) != len(shape) or any(
+            s is not None and s != g for s, g in zip(shape, got, strict=True)
+        ):
             raise ValueError(f"batch[{key!r}] has shape {got}, expected {shape} (B={B}, T={T})")
     for key in ("slot_mask", "pose_mask"):
         if batch[key].dtype != torch.bool:
@@ -383,12 +419,17 @@ def combine(
     names = list(terms)
     values = torch.stack([terms[k].float() for k in names])
     if not bool(torch.isfinite(values).all()):  # one host sync for all terms
-        bad = {k: float(v) for k, v in zip(names, values.detach().cpu()) if not torch.isfinite(v)}
+        bad = {
+            k: float(v)
+            for k, v in zip(names, values.detach().cpu(), strict=True)
+            if not torch.isfinite(v)
+        }
         raise NonFiniteLossError(
-            f"non-finite loss term(s) {bad}" + (f" at {where}" if where else "")
+            f"non-finite loss term(s) {bad}"
+            + (f" at {where}" if where else "")
             + "; stopping. Check the inputs of these terms (corpus normalization, NaN in the "
             "batch) and the learning rate."
-        )  # fmt: skip
+        )
     return sum(weights[k] * terms[k] for k in names)
 
 

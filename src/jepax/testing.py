@@ -73,9 +73,9 @@ class SyntheticWindows(Dataset):
         colours = torch.rand(K, 3, generator=g) * 200 + 55
         grid = (torch.arange(S) + 0.5) / S * 2 - 1
         yy, xx = torch.meshgrid(grid, grid, indexing="ij")
-        inside = (
-            (xx[None, None, None] - pos[..., 0, None, None]).abs() < 0.15
-        ) & ((yy[None, None, None] - pos[..., 1, None, None]).abs() < 0.15)  # (N, T, K, S, S)
+        inside = ((xx[None, None, None] - pos[..., 0, None, None]).abs() < 0.15) & (
+            (yy[None, None, None] - pos[..., 1, None, None]).abs() < 0.15
+        )  # (N, T, K, S, S)
         inside = inside & slot_mask[:, None, :, None, None]
         img = torch.full((N, T, S, S, 3), 20.0)
         for k in range(K):

@@ -200,12 +200,14 @@ class JepaxModule(L.LightningModule):
     """The training system of one arm wrapped for Lightning (one code path for every arm).
 
     Args:
-        cfg: the run config (``RunConfig`` layout).
+        config: the run config (``RunConfig`` layout). The argument is named like the saved
+            hyperparameter, so ``JepaxModule.load_from_checkpoint("ckpt/last.ckpt")`` rebuilds
+            the whole training system (physical branch and heads included) from a checkpoint.
     """
 
-    def __init__(self, cfg: DictConfig | dict) -> None:
+    def __init__(self, config: DictConfig | dict) -> None:
         super().__init__()
-        cfg = resolve_config(cfg)
+        cfg = resolve_config(config)
         self.cfg = cfg
         # The checkpoint carries the resolved config, so a checkpoint alone rebuilds its run.
         self.save_hyperparameters({"config": OmegaConf.to_container(cfg)})
@@ -352,7 +354,7 @@ class MetricsLog(L.Callback):
             vec = vec.mean(0)
         vals = vec.cpu().tolist()
         row = {"split": split, "step": step, "epoch": pl_module.current_epoch, "loss": vals[0]}
-        row.update({f"loss/{k}": v for k, v in zip(names, vals[1:])})
+        row.update({f"loss/{k}": v for k, v in zip(names, vals[1:], strict=True)})
         return row
 
     def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:

@@ -50,8 +50,9 @@ def test_two_gloo_ranks_equal_one_process_on_the_concatenated_batch(tmp_path):
     world = 2
     z = torch.randn(3, 64, 8) * 1.5 + 0.2
     full = z.clone().requires_grad_(True)
-    ref = SIGReg(num_proj=64, seed=1)(full)
-    ref.backward()
+    ref_t = SIGReg(num_proj=64, seed=1)(full)
+    ref_t.backward()
+    ref = ref_t.item()
     init_file = str(tmp_path / "pg")
     with mp.Manager() as manager:
         out = manager.dict()
@@ -60,6 +61,6 @@ def test_two_gloo_ranks_equal_one_process_on_the_concatenated_batch(tmp_path):
         out = dict(out)
     for rank in range(world):
         value, grad = out[rank]
-        assert abs(value - float(ref)) < 1e-5 * max(1.0, abs(float(ref)))
+        assert abs(value - ref) < 1e-5 * max(1.0, abs(ref))
         # Each rank gets world x its samples' gradient; DDP's averaging divides it back out.
         torch.testing.assert_close(grad / world, full.grad[:, rank::world], rtol=1e-4, atol=1e-7)

@@ -248,7 +248,9 @@ def load_lewm_state(model: VisualWorldModel, state_dict: dict[str, torch.Tensor]
         )
 
 
-def load_lewm(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> VisualWorldModel:
+def load_lewm(
+    path: str | os.PathLike, map_location: str | torch.device = "cpu"
+) -> VisualWorldModel:
     """Load a LeWM checkpoint directory (``weights.pt`` + ``config.json``) as a jepax model.
 
     Args:

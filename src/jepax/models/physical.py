@@ -147,14 +147,16 @@ class PhysicalEncoder(nn.Module):
         """
         B, T, K, F_obj = obj_tokens.shape
         assert (K, F_obj) == (NUM_SLOTS, OBJ_TOKEN_DIM), (
-            f"obj_tokens must be (B, T, {NUM_SLOTS}, {OBJ_TOKEN_DIM}), got {tuple(obj_tokens.shape)}"
+            f"obj_tokens must be (B, T, {NUM_SLOTS}, {OBJ_TOKEN_DIM}), "
+            f"got {tuple(obj_tokens.shape)}"
         )
         assert ee_token.shape == (B, T, EE_TOKEN_DIM), (
             f"ee_token must be (B, T, {EE_TOKEN_DIM}) = {(B, T, EE_TOKEN_DIM)}, "
             f"got {tuple(ee_token.shape)}"
         )
         assert slot_mask.shape == (B, K) and slot_mask.dtype == torch.bool, (
-            f"slot_mask must be bool (B, K) = {(B, K)}, got {slot_mask.dtype} {tuple(slot_mask.shape)}"
+            f"slot_mask must be bool (B, K) = {(B, K)}, "
+            f"got {slot_mask.dtype} {tuple(slot_mask.shape)}"
         )
         N = B * T
         occupied = repeat(slot_mask, "b k -> (b t) k", t=T)

@@ -3,4 +3,6 @@ epochs: 5
 batch_size: 64
 num_workers: 0
 optim:
+  # The paper's 7e-5 is tuned for 40 epochs over 1.44M transitions; these few-epoch CPU
+  # runs need a larger step to learn anything.
   lr: 1.0e-3
