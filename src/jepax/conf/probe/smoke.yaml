@@ -1,0 +1,9 @@
+# @package _global_
+# Seconds, for tests.
+preset: smoke
+progress: false
+probe:
+  steps: 100
+  batch: 128
+  width: 128
+  horizon: 5

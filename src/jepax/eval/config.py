@@ -1,0 +1,179 @@
+"""Structured config of `jepax probe <kind>` (presets live in conf/probe/*.yaml).
+
+The paper's probe protocols (Appendix C) are the defaults. Fields whose default depends on the
+protocol (`steps`, `batch`, `head`, `cosine`) default to ``None`` and are filled from one table,
+:data:`FIT_DEFAULTS`, by :func:`resolve_fit`; an explicit value always wins. The resolved values
+(never the ``None`` placeholders) are what a probe writes into its ``protocol`` record.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+PROBE_KINDS = ("forecast", "decode", "rank")
+"""Probe kinds that `jepax probe <kind>` runs on a latents file."""
+
+FIT_DEFAULTS: dict[str, dict[str, object]] = {
+    # Appendix C, "Fresh-predictor probe": the multi-task suite uses a direct head, 20k steps,
+    # batch 512 and cosine decay; the single-task environments a residual head, 30k steps at
+    # batch 256 (no schedule is stated, so the learning rate is constant).
+    "multitask": {"head": "direct", "steps": 20_000, "batch": 512, "cosine": True},
+    "singletask": {"head": "residual", "steps": 30_000, "batch": 256, "cosine": False},
+    # Appendix C, "Manipulated-object decoding probe": 6000 steps at batch 1024.
+    "decode": {"head": "direct", "steps": 6_000, "batch": 1024, "cosine": False},
+}
+"""Protocol-dependent defaults, the one place they are written."""
+
+
+@dataclass
+class SplitConfig:
+    """The episode-level fit/evaluation split used when the latents file has no `split`."""
+
+    eval_fraction: float = 0.2
+    """Fraction of episodes held out for evaluation (the paper does not state it; at least one
+    episode is held out and at least one is kept for fitting)."""
+    seed: int = 0
+    """Seed of the split's permutation of episode ids. Shared by every probe kind so that the
+    forecast, decode and rank probes of one latents file see the same partition."""
+
+
+@dataclass
+class ProbeFitConfig:
+    """The probe network and its optimisation (forecast and rank probes; decode reads the fit
+    fields: steps, batch, cosine, lr, weight_decay, width, depth, seeds)."""
+
+    protocol: str = "multitask"
+    """multitask | singletask: which of the paper's forecast protocols fills the ``None``
+    fields below. The decode probe has its own protocol and ignores this field."""
+    head: str | None = None
+    """residual | direct. Residual predicts z_{t+1} = z_t + MLP(x); direct predicts MLP(x).
+    Default: direct for multitask, residual for singletask."""
+    steps: int | None = None
+    """Optimiser steps. Default: 20,000 (multitask), 30,000 (singletask), 6,000 (decode)."""
+    batch: int | None = None
+    """Batch size (sampled uniformly with replacement). Default: 512, 256, 1024 respectively."""
+    cosine: bool | None = None
+    """Cosine decay of the learning rate to 0 over `steps`. Default: on for multitask only."""
+    lr: float = 1.0e-3
+    """AdamW learning rate."""
+    weight_decay: float = 1.0e-5
+    """AdamW weight decay."""
+    width: int = 512
+    """Hidden width of the MLP."""
+    depth: int = 3
+    """Number of linear layers of the MLP (3: in -> width -> width -> out, GELU between)."""
+    history: int = 3
+    """H: latents (and aligned action chunks) in the forecast probe's input."""
+    horizon: int = 20
+    """Autoregressive rollout length; drift is reported for h = 1..horizon. Evaluation episodes
+    shorter than history + horizon rows contribute no start points (reported in the protocol)."""
+    seeds: list[int] = field(default_factory=lambda: [0])
+    """Probe seeds (initialisation and batch sampling); results are means over seeds, with the
+    per-seed values and the sample SD beside them."""
+    eval_batch: int = 4096
+    """Rows per forward pass at evaluation (memory only; results do not depend on it)."""
+
+
+@dataclass
+class RankConfig:
+    """Rank-controlled forecastability (Appendix C, Table 8)."""
+
+    ks: list[int] = field(default_factory=lambda: [57, 32, 16, 8])
+    """Numbers of leading principal components to project onto; k >= D is skipped with a note."""
+    native: bool = True
+    """Also fit the probe on the unprojected latents (Table 8's "None (native)" row)."""
+
+
+@dataclass
+class ProbeConfig:
+    """`jepax probe <kind> latents=<file> out=<dir> [key=value ...]`."""
+
+    kind: str = "forecast"
+    """Which probe: forecast | decode | rank (the first positional token of `jepax probe`)."""
+    preset: str = "paper"
+    """smoke | tiny | paper: probe budgets only (paper = the paper's protocol)."""
+    latents: str | None = None
+    """The latents file (.npz, layout in jepax.eval.latents)."""
+    out: str | None = None
+    """Output directory for <kind>.json (default: a new directory under runs/)."""
+    progress: bool = True
+    """Print training progress (about every tenth of the steps) to stderr."""
+    split: SplitConfig = field(default_factory=SplitConfig)
+    probe: ProbeFitConfig = field(default_factory=ProbeFitConfig)
+    rank: RankConfig = field(default_factory=RankConfig)
+
+
+@dataclass
+class ResolvedFit:
+    """A :class:`ProbeFitConfig` with every protocol default filled in (see :func:`resolve_fit`)."""
+
+    protocol: str
+    head: str
+    steps: int
+    batch: int
+    cosine: bool
+    lr: float
+    weight_decay: float
+    width: int
+    depth: int
+    history: int
+    horizon: int
+    seeds: list[int]
+    eval_batch: int
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def resolve_fit(cfg: ProbeFitConfig, task: str = "forecast") -> ResolvedFit:
+    """Fill the protocol-dependent ``None`` fields of ``cfg`` from :data:`FIT_DEFAULTS`.
+
+    Args:
+        cfg: the `probe` node (a dataclass or an OmegaConf node with the same fields).
+        task: ``"forecast"`` (protocol from ``cfg.protocol``) or ``"decode"``.
+
+    Returns:
+        The resolved, validated fit settings.
+
+    Raises:
+        ValueError: an unknown protocol / head, or a non-positive size.
+    """
+    if task == "decode":
+        protocol = "decode"
+    elif task == "forecast":
+        protocol = str(cfg.protocol)
+        if protocol not in ("multitask", "singletask"):
+            raise ValueError(f"probe.protocol must be multitask or singletask, got {protocol!r}")
+    else:
+        raise ValueError(f"task must be forecast or decode, got {task!r}")
+    d = FIT_DEFAULTS[protocol]
+
+    def pick(name: str):
+        v = getattr(cfg, name)
+        return d[name] if v is None else v
+
+    r = ResolvedFit(
+        protocol=protocol,
+        head=str(pick("head")),
+        steps=int(pick("steps")),
+        batch=int(pick("batch")),
+        cosine=bool(pick("cosine")),
+        lr=float(cfg.lr),
+        weight_decay=float(cfg.weight_decay),
+        width=int(cfg.width),
+        depth=int(cfg.depth),
+        history=int(cfg.history),
+        horizon=int(cfg.horizon),
+        seeds=[int(s) for s in cfg.seeds],
+        eval_batch=int(cfg.eval_batch),
+    )
+    if r.head not in ("residual", "direct"):
+        raise ValueError(f"probe.head must be residual or direct, got {r.head!r}")
+    for name in ("steps", "batch", "width", "depth", "history", "horizon", "eval_batch"):
+        if getattr(r, name) < 1:
+            raise ValueError(f"probe.{name} must be >= 1, got {getattr(r, name)}")
+    if r.depth < 2:
+        raise ValueError(f"probe.depth counts linear layers and must be >= 2, got {r.depth}")
+    if not r.seeds:
+        raise ValueError("probe.seeds must list at least one seed")
+    return r

@@ -1,0 +1,178 @@
+"""`jepax probe <kind>`: run one probe from a composed :class:`~jepax.eval.config.ProbeConfig`.
+
+Each kind is a function ``ProbeConfig -> dict`` in :data:`PROBES`; the dispatcher
+(:func:`run_probe`) writes the dict as ``<out>/<kind>.json`` (atomically) and prints a summary.
+The kinds that read a latents file share :func:`load_inputs`, so their ``protocol`` records
+carry the same file, split and fit description. Kinds that need a run directory or a corpus
+(``latents``, ``imagine``) register here the same way.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import platform
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import torch
+from omegaconf import DictConfig, OmegaConf
+
+from jepax.eval.config import ProbeConfig, resolve_fit
+from jepax.eval.latents import Latents, load_latents, resolve_split
+
+
+def load_inputs(c: ProbeConfig) -> tuple[Latents, np.ndarray, dict]:
+    """Load ``c.latents`` and its split; return ``(latents, split (N,), protocol record)``."""
+    if not c.latents:
+        raise SystemExit(f"jepax probe {c.kind}: latents=<file> is required")
+    lat = load_latents(c.latents)
+    split, split_info = resolve_split(lat, c.split.eval_fraction, c.split.seed)
+    protocol = {
+        "kind": c.kind,
+        "preset": c.preset,
+        "latents": str(Path(c.latents).resolve()),
+        "rows": lat.n,
+        "dim": lat.dim,
+        "action_dim": int(lat.action.shape[1]),
+        "split": split_info,
+        "torch": torch.__version__,
+        "python": platform.python_version(),
+        "threads": torch.get_num_threads(),
+    }
+    return lat, split, protocol
+
+
+def probe_forecast(c: ProbeConfig) -> dict:
+    """Fresh-predictor forecast probe -> ``forecast.json`` (:mod:`jepax.eval.forecast`)."""
+    from jepax.eval.forecast import forecast_probe
+
+    lat, split, protocol = load_inputs(c)
+    fit = resolve_fit(c.probe, "forecast")
+    t0 = time.perf_counter()
+    r = forecast_probe(lat.z, lat.action, lat.episode, split, fit, progress=c.progress)
+    protocol.update(fit.to_dict(), **r.pop("data"), wall_s=time.perf_counter() - t0)
+    return {**r, "protocol": protocol}
+
+
+def probe_decode(c: ProbeConfig) -> dict:
+    """Decoding probe -> ``decode.json`` (:mod:`jepax.eval.decode`)."""
+    from jepax.eval.decode import decode_probe
+
+    lat, split, protocol = load_inputs(c)
+    if lat.target is None:
+        raise SystemExit(f"{lat.path}: the decoding probe needs `target` and `target_groups`")
+    fit = resolve_fit(c.probe, "decode")
+    t0 = time.perf_counter()
+    r = decode_probe(lat.z, lat.target, lat.target_groups, split, fit, progress=c.progress)
+    d = fit.to_dict()
+    for unused in ("head", "history", "horizon"):  # forecast-only fields
+        d.pop(unused)
+    protocol.update(d, **r.pop("data"), wall_s=time.perf_counter() - t0)
+    return {**r, "protocol": protocol}
+
+
+def probe_rank(c: ProbeConfig) -> dict:
+    """Rank-controlled forecastability -> ``rank.json`` (:mod:`jepax.eval.rank`)."""
+    from jepax.eval.rank import rank_probe
+
+    lat, split, protocol = load_inputs(c)
+    fit = resolve_fit(c.probe, "forecast")
+    t0 = time.perf_counter()
+    r = rank_probe(
+        lat.z,
+        lat.action,
+        lat.episode,
+        split,
+        fit,
+        list(c.rank.ks),
+        native=c.rank.native,
+        progress=c.progress,
+    )
+    protocol.update(
+        fit.to_dict(),
+        ks=list(c.rank.ks),
+        basis="PCA of centred raw latents of the fit episodes, applied to all rows",
+        effective_rank_of="covariance of the fit rows (projected rows for k)",
+        wall_s=time.perf_counter() - t0,
+    )
+    return {**r, "protocol": protocol}
+
+
+PROBES: dict[str, Callable[[ProbeConfig], dict]] = {
+    "forecast": probe_forecast,
+    "decode": probe_decode,
+    "rank": probe_rank,
+}
+
+
+def _json_safe(x):
+    """NaN/inf -> None (strict JSON); numpy scalars -> Python."""
+    if isinstance(x, dict):
+        return {str(k): _json_safe(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_json_safe(v) for v in x]
+    if isinstance(x, np.generic):
+        x = x.item()
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x
+
+
+def write_json(path: Path, obj: dict) -> Path:
+    """Write ``obj`` as strict JSON atomically (temporary name, then rename)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    tmp.write_text(json.dumps(_json_safe(obj), indent=2, allow_nan=False) + "\n")
+    os.replace(tmp, path)
+    return path
+
+
+def _summary(kind: str, r: dict) -> str:
+    if kind == "forecast":
+        return (
+            f"drift_mean {r['drift_mean']:.4f}  raw_mean {r['raw_mean']:.4f}  "
+            f"copy_mean {r['copy_mean']:.4f}  ({r['protocol']['eval_starts']} starts)"
+        )
+    if kind == "decode":
+        return "  ".join(f"R2[{g}] {v:.4f}" for g, v in r["r2"].items())
+    if kind == "rank":
+        lines = [f"{'projection':>10} {'eff.rank':>9} {'retained':>9} {'drift':>8}"]
+        for row in r["rows"]:
+            lines.append(
+                f"{row['projection']:>10} {row['effective_rank']:9.2f} "
+                f"{row['retained_variance']:9.3f} {row['drift_mean']:8.4f}"
+            )
+        lines += [f"skipped k={s['k']}: {s['reason']}" for s in r["skipped"]]
+        return "\n".join(lines)
+    return ""
+
+
+def run_probe(cfg: DictConfig | ProbeConfig, default_out: str | None = None) -> Path:
+    """Run the probe ``cfg.kind`` and write ``<out>/<kind>.json``.
+
+    Args:
+        cfg: the composed config (schema :class:`ProbeConfig`).
+        default_out: output directory when ``cfg.out`` is unset.
+
+    Returns:
+        The JSON file written.
+    """
+    if not isinstance(cfg, ProbeConfig):
+        cfg = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(ProbeConfig), cfg))
+    if cfg.kind not in PROBES:
+        raise SystemExit(f"jepax probe: unknown probe {cfg.kind!r}; probes: {', '.join(PROBES)}")
+    out = Path(cfg.out or default_out or Path("runs") / f"probe-{time.strftime('%Y%m%d-%H%M%S')}")
+    print(f"jepax probe {cfg.kind}: latents={cfg.latents} -> {out}", file=sys.stderr)
+    try:
+        result = PROBES[cfg.kind](cfg)
+    except ValueError as e:  # bad data or settings: report without a traceback
+        raise SystemExit(f"jepax probe {cfg.kind}: {e}") from e
+    path = write_json(out / f"{cfg.kind}.json", result)
+    print(_summary(cfg.kind, result))
+    print(f"{cfg.kind} results written to {path}")
+    return path

@@ -1,0 +1,193 @@
+"""Statistics of the paper (Appendix B, "Statistical tests"), as pure functions.
+
+- :func:`mean_sd`: mean ± sample SD over training seeds (the tables' ``mean_{±SD}``).
+- :func:`sign_flip_test`: episode-clustered paired sign-flip (randomisation) test with Monte
+  Carlo assignments, used for the multi-task suite (10^5 assignments; scenarios from the same
+  source episode share a sign); :func:`sign_flip_exact` enumerates all assignments.
+- :func:`mcnemar_exact`: the exact McNemar test for paired binary outcomes (single-task
+  environments), a two-sided binomial test on the discordant pairs.
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+
+def mean_sd(values: Sequence[float]) -> tuple[float, float]:
+    """Mean and sample standard deviation (ddof = 1).
+
+    Args:
+        values: one value per seed (n >= 1).
+
+    Returns:
+        ``(mean, sd)``; sd is NaN when n = 1.
+    """
+    v = np.asarray(values, dtype=np.float64)
+    if v.ndim != 1 or v.size == 0:
+        raise ValueError(f"mean_sd expects a non-empty 1-d sequence, got shape {v.shape}")
+    return float(v.mean()), float(v.std(ddof=1)) if v.size > 1 else float("nan")
+
+
+@dataclass
+class SignFlipResult:
+    """Outcome of a clustered paired sign-flip test."""
+
+    mean_diff: float
+    """Observed mean of the per-scenario differences (a − b)."""
+    p_value: float
+    """Two-sided p: (count + 1) / (n_mc + 1) for Monte Carlo, count / 2^G when exact."""
+    p_resolution: float
+    """Smallest p the test can report: 1 / (n_mc + 1), or 1 / 2^(G-1) when exact."""
+    n_mc: int | None
+    """Monte Carlo assignments (None when exact)."""
+    n_scenarios: int
+    n_clusters: int
+    """G, the number of independent signs."""
+    exact: bool
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def _cluster_sums(diff: np.ndarray, clusters: np.ndarray | None) -> np.ndarray:
+    d = np.asarray(diff, dtype=np.float64)
+    if d.ndim != 1 or d.size == 0:
+        raise ValueError(f"diff must be a non-empty 1-d array of paired differences, got {d.shape}")
+    if clusters is None:
+        return d
+    c = np.asarray(clusters)
+    if c.shape != d.shape:
+        raise ValueError(f"clusters must have the shape of diff {d.shape}, got {c.shape}")
+    _, inv = np.unique(c, return_inverse=True)
+    return np.bincount(inv.ravel(), weights=d)
+
+
+def _tol(s: np.ndarray) -> float:
+    # Assignments whose statistic equals the observed one up to rounding count as extreme.
+    return 1e-9 * max(1.0, float(np.abs(s).sum()))
+
+
+def sign_flip_test(
+    diff: np.ndarray,
+    clusters: np.ndarray | None = None,
+    *,
+    n_mc: int = 100_000,
+    seed: int = 0,
+    chunk: int = 10_000,
+) -> SignFlipResult:
+    """Episode-clustered paired sign-flip test of H0: the paired differences are symmetric
+    about 0 (exchangeable signs), two-sided.
+
+    Under H0 every cluster's differences share one random sign; the statistic is
+    |Σ_g ε_g s_g| with s_g the sum of cluster g's differences (equivalent to |mean diff|, the
+    number of scenarios being fixed). The observed assignment is counted once, giving
+    p = (count + 1) / (n_mc + 1) >= 1 / (n_mc + 1), the resolution limit.
+
+    Args:
+        diff: (N,) paired per-scenario differences, e.g. success_a − success_b in {−1, 0, 1}.
+        clusters: (N,) source-episode id of each scenario (None: each scenario its own cluster).
+        n_mc: Monte Carlo sign assignments.
+        seed: seed of the ``numpy.random.Generator`` drawing the signs.
+        chunk: assignments drawn at a time (memory only).
+
+    Returns:
+        :class:`SignFlipResult`.
+    """
+    d = np.asarray(diff, dtype=np.float64)
+    s = _cluster_sums(d, clusters)
+    if n_mc < 1:
+        raise ValueError(f"n_mc must be >= 1, got {n_mc}")
+    obs = abs(s.sum())
+    rng = np.random.default_rng(seed)
+    count, done = 0, 0
+    tol = _tol(s)
+    while done < n_mc:
+        m = min(chunk, n_mc - done)
+        signs = rng.integers(0, 2, size=(m, s.size), dtype=np.int8) * 2 - 1
+        count += int((np.abs(signs @ s) >= obs - tol).sum())
+        done += m
+    return SignFlipResult(
+        mean_diff=float(d.mean()),
+        p_value=(count + 1) / (n_mc + 1),
+        p_resolution=1.0 / (n_mc + 1),
+        n_mc=n_mc,
+        n_scenarios=int(d.size),
+        n_clusters=int(s.size),
+        exact=False,
+    )
+
+
+def sign_flip_exact(diff: np.ndarray, clusters: np.ndarray | None = None) -> SignFlipResult:
+    """The same test by enumerating all 2^G sign assignments (small G only, G <= 20).
+
+    Args:
+        diff: (N,) paired differences.
+        clusters: (N,) cluster ids or None.
+
+    Returns:
+        :class:`SignFlipResult` with p = (#assignments at least as extreme) / 2^G.
+    """
+    d = np.asarray(diff, dtype=np.float64)
+    s = _cluster_sums(d, clusters)
+    if s.size > 20:
+        raise ValueError(f"exact enumeration is for G <= 20 clusters, got {s.size}")
+    signs = np.array(list(itertools.product((-1.0, 1.0), repeat=s.size)))
+    count = int((np.abs(signs @ s) >= abs(s.sum()) - _tol(s)).sum())
+    return SignFlipResult(
+        mean_diff=float(d.mean()),
+        p_value=count / 2**s.size,
+        p_resolution=2.0 / 2**s.size,
+        n_mc=None,
+        n_scenarios=int(d.size),
+        n_clusters=int(s.size),
+        exact=True,
+    )
+
+
+@dataclass
+class McNemarResult:
+    """Outcome of an exact McNemar test."""
+
+    n: int
+    """Paired scenarios."""
+    a_only: int
+    """Discordant pairs where only a succeeded."""
+    b_only: int
+    """Discordant pairs where only b succeeded."""
+    p_value: float
+    """Two-sided exact binomial p on the discordant pairs (1.0 when there are none)."""
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def mcnemar_exact(a: np.ndarray, b: np.ndarray) -> McNemarResult:
+    """Exact McNemar test for paired binary outcomes.
+
+    Under H0 each discordant pair is equally likely to favour a or b, so
+    ``a_only ~ Binomial(a_only + b_only, 1/2)``; the p-value is the two-sided exact binomial
+    test of :func:`scipy.stats.binomtest`.
+
+    Args:
+        a: (N,) bool/0-1 outcomes of method a on each scenario.
+        b: (N,) outcomes of method b on the same scenarios.
+
+    Returns:
+        :class:`McNemarResult`.
+    """
+    from scipy.stats import binomtest
+
+    a, b = np.asarray(a), np.asarray(b)
+    if a.shape != b.shape or a.ndim != 1:
+        raise ValueError(f"a and b must be paired 1-d outcome arrays, got {a.shape} and {b.shape}")
+    for name, x in (("a", a), ("b", b)):
+        if not np.isin(x, (0, 1)).all():
+            raise ValueError(f"{name} must hold binary outcomes (0/1 or bool)")
+    a, b = a.astype(bool), b.astype(bool)
+    n10, n01 = int((a & ~b).sum()), int((~a & b).sum())
+    p = 1.0 if n10 + n01 == 0 else float(binomtest(n10, n10 + n01, 0.5).pvalue)
+    return McNemarResult(n=int(a.size), a_only=n10, b_only=n01, p_value=p)
