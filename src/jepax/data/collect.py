@@ -161,7 +161,9 @@ def collect(cfg, log=print) -> Path:
     groups: dict[str, list[str]] = {}
     for name in cfg.configs:
         groups.setdefault(get_config(name).group, []).append(name)
-    if cfg.stage in ("all", "collect"):
+    if cfg.stage not in ("all", "calibrate", "collect", "merge"):
+        raise ValueError(f"stage must be all, calibrate, collect or merge, got {cfg.stage!r}")
+    if cfg.stage in ("all", "calibrate", "collect"):
         noisy = [t for t, n in cfg.episodes.items() if n > 0 and TIERS[t] is not None]
         cal_path = Path(cfg.calibration.file) if cfg.calibration.file else out / "calibration.json"
         cals = load_or_calibrate(
@@ -174,6 +176,9 @@ def collect(cfg, log=print) -> Path:
             (cfg.calibration.k_min, cfg.calibration.k_max),
             log=log,
         )
+        if cfg.stage == "calibrate":
+            log(f"calibration written to {cal_path}")
+            return out
         jobs = make_jobs(cfg, cals)
         mine = jobs[cfg.shard_index :: cfg.shard_count]
         todo = [j for j in mine if not (shard_dir / j.filename).exists()]

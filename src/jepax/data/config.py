@@ -42,7 +42,8 @@ class CollectConfig:
     """This process's index among `shard_count` (cluster array jobs); jobs[index::count]."""
     shard_count: int = 1
     stage: str = "all"
-    """all | collect | merge. Array jobs run `collect`; one final `merge` writes the manifest."""
+    """all | calibrate | collect | merge. `calibrate` only fits and saves k; array jobs run
+    `collect` (calibrating first if needed); one final `merge` writes the manifest."""
     split: list[float] = field(default_factory=lambda: [0.8, 0.1, 0.1])
     """Episode-level train/val/test fractions (drawn per configuration)."""
     calibration: CalibrationConfig = field(default_factory=CalibrationConfig)

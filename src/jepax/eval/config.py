@@ -75,6 +75,20 @@ class ProbeFitConfig:
 
 
 @dataclass
+class EncodeConfig:
+    """How `jepax probe latents` encodes a corpus."""
+
+    splits: list[str] = field(default_factory=lambda: ["train", "test"])
+    """Corpus splits to encode; training-split episodes are marked fit, the others evaluate."""
+    batch: int = 256
+    """Frames per encoder call."""
+    device: str = "auto"
+    """auto | cpu | cuda (bf16 autocast on CUDA)."""
+    max_episodes: int | None = None
+    """Encode at most this many episodes (quick checks)."""
+
+
+@dataclass
 class RankConfig:
     """Rank-controlled forecastability (Appendix C, Table 8)."""
 
@@ -89,13 +103,20 @@ class ProbeConfig:
     """`jepax probe <kind> latents=<file> out=<dir> [key=value ...]`."""
 
     kind: str = "forecast"
-    """Which probe: forecast | decode | rank (the first positional token of `jepax probe`)."""
+    """Which probe: latents | forecast | decode | rank (the first positional token of
+    `jepax probe`)."""
     preset: str = "paper"
     """smoke | tiny | paper: probe budgets only (paper = the paper's protocol)."""
     latents: str | None = None
     """The latents file (.npz, layout in jepax.eval.latents)."""
     out: str | None = None
-    """Output directory for <kind>.json (default: a new directory under runs/)."""
+    """Output directory for <kind>.json (default: a new directory under runs/); for
+    `probe latents`, the latents file to write."""
+    run: str | None = None
+    """`probe latents`: a run directory (its deploy/) or a LeWM checkpoint folder."""
+    data: str | None = None
+    """`probe latents`: the corpus to encode."""
+    encode: EncodeConfig = field(default_factory=lambda: EncodeConfig())
     progress: bool = True
     """Print training progress (about every tenth of the steps) to stderr."""
     split: SplitConfig = field(default_factory=SplitConfig)

@@ -103,7 +103,18 @@ def probe_rank(c: ProbeConfig) -> dict:
     return {**r, "protocol": protocol}
 
 
+def probe_latents(c: ProbeConfig) -> dict:
+    """Encode a corpus with a frozen deployed encoder -> the latents file ``c.out``."""
+    from jepax.eval.encode import encode_corpus
+
+    if not c.run or not c.data or not c.out:
+        raise SystemExit("jepax probe latents needs run=<run dir> data=<corpus> out=<file.npz>")
+    e = c.encode
+    return encode_corpus(c.run, c.data, c.out, tuple(e.splits), e.batch, e.device, e.max_episodes)
+
+
 PROBES: dict[str, Callable[[ProbeConfig], dict]] = {
+    "latents": probe_latents,
     "forecast": probe_forecast,
     "decode": probe_decode,
     "rank": probe_rank,
@@ -167,11 +178,17 @@ def run_probe(cfg: DictConfig | ProbeConfig, default_out: str | None = None) -> 
     if cfg.kind not in PROBES:
         raise SystemExit(f"jepax probe: unknown probe {cfg.kind!r}; probes: {', '.join(PROBES)}")
     out = Path(cfg.out or default_out or Path("runs") / f"probe-{time.strftime('%Y%m%d-%H%M%S')}")
-    print(f"jepax probe {cfg.kind}: latents={cfg.latents} -> {out}", file=sys.stderr)
+    source = f"run={cfg.run} data={cfg.data}" if cfg.kind == "latents" else f"latents={cfg.latents}"
+    print(f"jepax probe {cfg.kind}: {source} -> {out}", file=sys.stderr)
     try:
         result = PROBES[cfg.kind](cfg)
     except ValueError as e:  # bad data or settings: report without a traceback
         raise SystemExit(f"jepax probe {cfg.kind}: {e}") from e
+    if cfg.kind == "latents":  # the protocol goes beside the latents file
+        out = out if out.suffix == ".npz" else out.with_name(out.name + ".npz")
+        path = write_json(out.with_suffix(".json"), result)
+        print(f"latents ({result['rows']} rows, D={result['dim']}) written to {out}")
+        return out
     path = write_json(out / f"{cfg.kind}.json", result)
     print(_summary(cfg.kind, result))
     print(f"{cfg.kind} results written to {path}")

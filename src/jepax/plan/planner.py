@@ -1,0 +1,205 @@
+"""The planner interface that the MPC loop calls, its result, the random reference planner and
+the factory.
+
+One MPC replan step::
+
+    planner = build_planner(cfg, model)                      # cfg: PlannerConfig
+    planner.reset()                                           # at the start of each scenario
+    result = planner.plan(obs, goal, action_hist)             # obs (B, H0, S_px, S_px, 3) uint8
+    env_actions = result.env_actions()                        # (B, T * 5, 5): execute
+    # ... execute cfg.receding_horizon macro-steps, observe, replan; with a receding horizon
+    # shorter than the plan, pass init_mean=result.tail(cfg.receding_horizon) to warm-start.
+
+``obs``/``goal`` may also be latents (``encoded=True``): (B, H0, D) and (B, D). Planners are
+batched over B independent scenarios; the elites are selected per scenario.
+
+Shape letters: B batch, S samples, T horizon (macro-steps), A action chunk (25), I iterations.
+"""
+
+from __future__ import annotations
+
+import time
+from abc import ABC, abstractmethod
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import torch
+
+from jepax.data.batch import ACTION_DIM
+from jepax.plan.config import PlannerConfig, check_planner_config
+from jepax.plan.protocols import ActionDecoder, PlanningWorldModel
+
+
+@dataclass
+class PlanResult:
+    """A plan and its diagnostics.
+
+    Attributes:
+        actions: (B, T, A) the selected plan, clipped to [-1, 1]; row t is the chunk of
+            action_block env actions (time-major, ACTION_DIM each) for macro-step t.
+        cost: (B,) cost J of the best evaluated candidate (the returned plan when
+            ``search.select == "best"``); NaN for the random planner, which evaluates nothing.
+        best_costs: (I, B) lowest candidate cost in each iteration.
+        mean_costs: (I, B) cost of the current mean (always candidate 0) in each iteration.
+        elite_costs: (I, B) average cost of each iteration's elites.
+        mean: (B, ...) final search mean, in the search space (actions for CEM, prior latents
+            for z-CEM); None for the random planner.
+        std: (B, ...) final search standard deviation, same space; None for random.
+        evaluations: candidates scored per scenario (S x I).
+        wall_s: seconds spent in ``plan``, encoding included.
+        mean_row_steps: macro-steps covered by one row of ``mean`` (1 for CEM; the prior's
+            macro_steps for z-CEM).
+    """
+
+    actions: torch.Tensor
+    cost: torch.Tensor
+    best_costs: torch.Tensor
+    mean_costs: torch.Tensor
+    elite_costs: torch.Tensor
+    mean: torch.Tensor | None
+    std: torch.Tensor | None
+    evaluations: int
+    wall_s: float
+    mean_row_steps: int = 1
+
+    def env_actions(self) -> torch.Tensor:
+        """(B, T * action_block, ACTION_DIM): the plan as the env actions to execute, in order."""
+        B, T, A = self.actions.shape
+        return self.actions.reshape(B, T * (A // ACTION_DIM), ACTION_DIM)
+
+    def tail(self, executed: int) -> torch.Tensor | None:
+        """The search mean's unexecuted rows after ``executed`` macro-steps (a warm start for
+        ``init_mean``), or None when nothing remains."""
+        if executed % self.mean_row_steps:
+            raise ValueError(
+                f"executed={executed} macro-steps is not a multiple of the {self.mean_row_steps} "
+                "macro-steps one search row covers"
+            )
+        rows = executed // self.mean_row_steps
+        if self.mean is None or rows >= self.mean.shape[1]:
+            return None
+        return self.mean[:, rows:]
+
+
+class Planner(ABC):
+    """A seeded planner. Subclasses implement ``plan``.
+
+    Args:
+        cfg: the planner config (checked here).
+    """
+
+    def __init__(self, cfg: PlannerConfig) -> None:
+        check_planner_config(cfg)
+        self.cfg = cfg
+        self.generator = torch.Generator().manual_seed(cfg.seed)
+
+    @property
+    def chunk_dim(self) -> int:
+        """A: width of one macro-step's chunk (action_block x ACTION_DIM)."""
+        return self.cfg.action_block * ACTION_DIM
+
+    def reset(self, seed: int | None = None) -> None:
+        """Reseed the generator (``cfg.seed`` by default), e.g. at the start of a scenario."""
+        self.generator.manual_seed(self.cfg.seed if seed is None else seed)
+
+    @abstractmethod
+    def plan(
+        self,
+        obs: torch.Tensor,
+        goal: torch.Tensor,
+        action_hist: torch.Tensor | None = None,
+        *,
+        encoded: bool = False,
+        init_mean: torch.Tensor | None = None,
+    ) -> PlanResult:
+        """Plan T macro-steps from the observed history towards the goal.
+
+        Args:
+            obs: (B, H0, ...) observed frames, or (B, H0, D) latents when ``encoded``.
+            goal: (B, ...) goal frames, or (B, D) latents when ``encoded``.
+            action_hist: (B, H0 - 1, A) the chunks taken between the observed rows (None when
+                H0 = 1).
+            encoded: whether ``obs`` and ``goal`` are latents already.
+            init_mean: (B, T', ...) with T' <= T: the first rows of the initial search mean (a
+                warm start, e.g. ``previous.tail(receding_horizon)``); the rest start at zero.
+
+        Returns:
+            The plan and its diagnostics.
+        """
+
+
+class RandomPlanner(Planner):
+    """The chance reference row: uniform random chunks in [-1, 1], drawn from its generator.
+
+    It never evaluates the world model (``model`` is not needed); ``obs`` only fixes B.
+    """
+
+    def plan(
+        self,
+        obs: torch.Tensor,
+        goal: torch.Tensor,
+        action_hist: torch.Tensor | None = None,
+        *,
+        encoded: bool = False,
+        init_mean: torch.Tensor | None = None,
+    ) -> PlanResult:
+        t0 = time.perf_counter()
+        B = obs.shape[0]
+        u = torch.rand(B, self.cfg.horizon, self.chunk_dim, generator=self.generator)
+        empty = torch.zeros(0, B)
+        return PlanResult(
+            actions=(u * 2 - 1).to(obs.device),
+            cost=torch.full((B,), float("nan")),
+            best_costs=empty,
+            mean_costs=empty,
+            elite_costs=empty,
+            mean=None,
+            std=None,
+            evaluations=0,
+            wall_s=time.perf_counter() - t0,
+        )
+
+
+def build_planner(
+    cfg: PlannerConfig | Mapping,
+    model: PlanningWorldModel | None = None,
+    prior: ActionDecoder | None = None,
+) -> Planner:
+    """Build the planner ``cfg.name`` names.
+
+    Args:
+        cfg: the planner config: a ``PlannerConfig``, or a DictConfig / dict merged onto it
+            (unknown keys and wrong types raise).
+        model: the world model (cem, zcem); must be in eval mode.
+        prior: the action prior (zcem); loaded from ``cfg.prior`` when None.
+
+    Returns:
+        A ``CEMPlanner``, ``ZCEMPlanner`` or ``RandomPlanner``.
+    """
+    if not isinstance(cfg, PlannerConfig):
+        from omegaconf import OmegaConf
+
+        cfg = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(PlannerConfig), cfg))
+    check_planner_config(cfg)
+    if cfg.name == "random":
+        return RandomPlanner(cfg)
+    if model is None:
+        raise ValueError(f"planner {cfg.name!r} needs a world model")
+    from jepax.plan.cost import TerminalLatentCost
+
+    cost = TerminalLatentCost(model, bf16=cfg.bf16)
+    if cfg.name == "cem":
+        from jepax.plan.cem import CEMPlanner
+
+        return CEMPlanner(cfg, cost)
+    from jepax.plan.action_vae import load_action_prior
+    from jepax.plan.zcem import ZCEMPlanner
+
+    if prior is None:
+        if cfg.prior is None:
+            raise ValueError(
+                "planner zcem needs an action prior: set planner.prior=<dir written by "
+                "`jepax train-action-prior`>"
+            )
+        prior = load_action_prior(cfg.prior)
+    return ZCEMPlanner(cfg, cost, prior)

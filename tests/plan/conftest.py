@@ -1,0 +1,21 @@
+"""Fixtures of the planner tests (the toys themselves live in plan_toys.py)."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from jepax.plan.action_vae import fit_action_vae, load_action_chunks
+from jepax.plan.config import ActionPriorConfig
+
+# The test machine has 2 cores shared with other jobs; one intra-op thread avoids OpenMP
+# spin-wait contention that otherwise slows small ops down by 10-100x.
+torch.set_num_threads(1)
+
+
+@pytest.fixture(scope="session")
+def smoke_prior(smoke_corpus):
+    """An action VAE trained for 300 steps on the smoke corpus's training chunks (seconds)."""
+    chunks = load_action_chunks(smoke_corpus, "train")
+    cfg = ActionPriorConfig(steps=300, batch_size=64, log_every=1000)
+    return fit_action_vae(chunks, cfg, seed=0), chunks
