@@ -13,3 +13,35 @@ def smoke_corpus(tmp_path_factory):
     out = tmp_path_factory.mktemp("smoke_corpus")
     main(["collect", "preset=smoke", f"out={out}"])
     return out
+
+
+@pytest.fixture(scope="session")
+def smoke_run(smoke_corpus, tmp_path_factory):
+    """A `visual` arm trained for 1 epoch at the smoke preset on the smoke corpus."""
+    import torch
+
+    from jepax.cli import main
+
+    torch.set_num_threads(1)
+    out = tmp_path_factory.mktemp("smoke_run") / "visual"
+    main(
+        [
+            "train",
+            "arm=visual",
+            f"data={smoke_corpus}",
+            "preset=smoke",
+            f"out={out}",
+            "train.epochs=1",
+        ]
+    )
+    return out
+
+
+@pytest.fixture(scope="session")
+def smoke_prior(smoke_corpus, tmp_path_factory):
+    """An action VAE trained for a few steps on the smoke corpus."""
+    from jepax.cli import main
+
+    out = tmp_path_factory.mktemp("smoke_prior")
+    main(["train-action-prior", f"data={smoke_corpus}", "preset=smoke", f"out={out}"])
+    return out / "action_prior"

@@ -30,6 +30,8 @@ COMMANDS = {
     "collect": ("collect", ("collect",)),
     "train": ("jepax_train", ("model", "train")),
     "experts": ("experts", ()),
+    "control": ("control", ("search", "control")),
+    "stats": ("stats", ()),
     "probe": ("probe", ("probe",)),
     "train-action-prior": ("action_prior", ("prior",)),
 }
@@ -70,16 +72,18 @@ def _register_schemas() -> None:
 
     from jepax.data.config import CollectConfig, ExpertsConfig
     from jepax.eval.config import ProbeConfig
-    from jepax.train import register_configs
+    from jepax.eval.control_config import ControlConfig, StatsConfig
+    from jepax.plan.config import register_configs as register_plan_configs
+    from jepax.train import register_configs as register_train_configs
 
-    register_configs()
+    register_train_configs()  # jepax_train_schema
+    register_plan_configs()  # action_prior_schema, planner/schema
     cs = ConfigStore.instance()
     cs.store(name="collect_schema", node=CollectConfig)
     cs.store(name="experts_schema", node=ExpertsConfig)
     cs.store(name="probe_schema", node=ProbeConfig)
-    from jepax.plan.config import register_configs as register_plan_configs
-
-    register_plan_configs()  # action_prior_schema, planner/schema
+    cs.store(name="control_schema", node=ControlConfig)
+    cs.store(name="stats_schema", node=StatsConfig)
 
 
 def default_out(kind: str) -> str:
@@ -164,12 +168,58 @@ def cmd_train_action_prior(cfg: DictConfig) -> None:
     print(f"action prior written to {path}")
 
 
+def cmd_control(cfg: DictConfig) -> None:
+    from jepax.eval.control import run_control
+    from jepax.eval.control_config import ControlConfig
+
+    c = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(ControlConfig), cfg))
+    if not c.data:
+        raise SystemExit("jepax control needs data=<corpus dir>")
+    c.out = c.out or default_out(f"control-{c.planner.name}")
+    print(f"jepax control: planner={c.planner.name} preset={c.preset} run={c.run} -> {c.out}")
+    path = run_control(c)
+    print(f"control results written to {path}")
+
+
+def cmd_stats(cfg: DictConfig) -> None:
+    import json
+
+    from jepax.data.corpus import write_json_atomic
+    from jepax.eval.control_config import StatsConfig
+    from jepax.eval.stats import compare_control
+
+    c = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(StatsConfig), cfg))
+    if not c.a or not c.b:
+        raise SystemExit("jepax stats needs a=<control.json> b=<control.json>")
+    paths = [Path(p) / "control.json" if Path(p).is_dir() else Path(p) for p in (c.a, c.b)]
+    for p in paths:
+        if not p.is_file():
+            raise SystemExit(f"{p}: no such control.json")
+    a, b = (json.loads(p.read_text()) for p in paths)
+    try:
+        res = compare_control(a, b, c.n_mc, c.seed)
+    except ValueError as e:
+        raise SystemExit(f"jepax stats: {e}") from None
+    res = {"a": str(paths[0]), "b": str(paths[1]), "comparisons": res}
+    out = Path(c.out) if c.out else paths[0].parent
+    out.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(out / "stats.json", res)
+    for name, r in res["comparisons"].items():
+        print(
+            f"{name:10s} a {r['success_a']:.2f}  b {r['success_b']:.2f}  "
+            f"sign-flip p {r['sign_flip']['p_value']:.2g}  McNemar p {r['mcnemar']['p_value']:.2g}"
+        )
+    print(f"stats written to {out / 'stats.json'}")
+
+
 HANDLERS = {
     "collect": cmd_collect,
     "train": cmd_train,
     "experts": cmd_experts,
     "probe": cmd_probe,
     "train-action-prior": cmd_train_action_prior,
+    "control": cmd_control,
+    "stats": cmd_stats,
 }
 
 

@@ -191,3 +191,46 @@ def mcnemar_exact(a: np.ndarray, b: np.ndarray) -> McNemarResult:
     n10, n01 = int((a & ~b).sum()), int((~a & b).sum())
     p = 1.0 if n10 + n01 == 0 else float(binomtest(n10, n10 + n01, 0.5).pvalue)
     return McNemarResult(n=int(a.size), a_only=n10, b_only=n01, p_value=p)
+
+
+def compare_control(a: dict, b: dict, n_mc: int = 100_000, seed: int = 0) -> dict:
+    """Paired comparison of two `control.json` results on the same scenarios.
+
+    Scenarios are matched by id and must agree on source episode, configuration and family
+    (i.e. both runs drew them from the same corpus with the same scenario seed). Reports, per
+    family and over all scenarios, each run's success, the mean paired difference (a - b), the
+    episode-clustered sign-flip p-value and the exact McNemar p-value.
+    """
+    sa = {s["id"]: s for s in a["scenarios"]}
+    sb = {s["id"]: s for s in b["scenarios"]}
+    if sa.keys() != sb.keys():
+        raise ValueError(
+            f"the two runs evaluated different scenario sets ({len(sa)} vs {len(sb)} ids); "
+            "use the same corpus, scenarios.seed and scenarios.per_family"
+        )
+    for i, x in sa.items():
+        y = sb[i]
+        if (x["episode"], x["config"], x["family"], x["start_row"]) != (
+            y["episode"],
+            y["config"],
+            y["family"],
+            y["start_row"],
+        ):
+            raise ValueError(f"scenario {i} differs between the runs: {x} vs {y}")
+    ids = sorted(sa)
+    fam = np.array([sa[i]["family"] for i in ids])
+    ep = np.array([sa[i]["episode"] for i in ids])
+    ya = np.array([sa[i]["success"] for i in ids], dtype=float)
+    yb = np.array([sb[i]["success"] for i in ids], dtype=float)
+    groups = {"all": np.ones(len(ids), bool)} | {f: fam == f for f in sorted(set(fam))}
+    out = {}
+    for name, m in groups.items():
+        sf = sign_flip_test(ya[m] - yb[m], ep[m], n_mc=n_mc, seed=seed)
+        mc = mcnemar_exact(ya[m].astype(bool), yb[m].astype(bool))
+        out[name] = {
+            "success_a": float(ya[m].mean()),
+            "success_b": float(yb[m].mean()),
+            "sign_flip": sf.to_dict(),
+            "mcnemar": mc.to_dict(),
+        }
+    return out

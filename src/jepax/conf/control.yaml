@@ -1,0 +1,8 @@
+# jepax control: MPC in the simulator on held-out scenarios. Schema:
+# jepax.eval.control_config.ControlConfig; `preset=` selects search/<p> and control/<p>.
+defaults:
+  - control_schema
+  - planner: zcem
+  - search: tiny
+  - control: tiny
+  - _self_

@@ -1,0 +1,4 @@
+# @package _global_
+# Appendix A: 50 held-out scenarios per family.
+preset: paper
+scenarios: {per_family: 50}

@@ -1,0 +1,3 @@
+# @package _global_
+preset: smoke
+scenarios: {per_family: 2}

@@ -1,0 +1,3 @@
+# @package _global_
+preset: tiny
+scenarios: {per_family: 10}

@@ -1,0 +1,222 @@
+"""Closed-loop control evaluation in the simulator (paper Section 4 "Deployment", Appendix A).
+
+For every scenario (`jepax.eval.scenarios`) the simulator is restored to the segment's start
+state, the goal image is the segment's end frame, and an MPC loop plans with the deployed
+visual world model: each plan covers `horizon` macro-steps, the first `receding_horizon` of them
+(all 5 = 25 environment actions by default) are executed open loop, and planning repeats from
+the resulting observation until the scenario's budget of rows is spent. Success is the family's
+predicate on the executed physical trajectory, never a latent distance.
+
+Reference rows in the same harness: `planner=random` (uniform random actions) and
+`planner=expert`, which replays the source episode's recorded expert actions over the segment
+(restore + replay is exact), i.e. what the data's own expert achieved on these scenarios.
+"""
+
+from __future__ import annotations
+
+import json
+import statistics
+import time
+from pathlib import Path
+
+import h5py
+import numpy as np
+import torch
+
+from jepax.data.batch import ACTION_DIM, CHUNK
+from jepax.data.corpus import read_manifest, write_json_atomic
+from jepax.envs.tabletop.env import TabletopEnv
+from jepax.envs.tabletop.tasks import get_config
+from jepax.envs.tabletop.tasks.base import Scenario as TaskScenario
+from jepax.eval.scenarios import Scenario, sample_scenarios
+
+
+class _ScenarioData:
+    """What one scenario needs from the corpus: start state, history, goal frame, task goal."""
+
+    def __init__(self, corpus: Path, manifest: dict, sc: Scenario, history: int):
+        e = manifest["episodes"][sc.episode]
+        first = max(0, sc.start_row - history + 1)
+        with h5py.File(corpus / manifest["shards"][e["shard"]]["file"], "r") as h:
+            o = e["offset"]
+            self.state = h["sim_state"][o + sc.start_row]
+            self.frames = list(h["pixels"][o + first : o + sc.start_row + 1])
+            self.actions = list(h["action"][o + first : o + sc.start_row])
+            self.goal_frame = h["pixels"][o + sc.goal_row]
+            self.expert_actions = h["action"][o + sc.start_row : o + sc.goal_row]
+            goal = json.loads(h["goal"][e["index"]])
+        self.task = TaskScenario([], {k: np.asarray(v) for k, v in goal.items()})
+
+
+def run_scenario(
+    sc: Scenario,
+    data: _ScenarioData,
+    env: TabletopEnv,
+    planner,
+    history: int,
+    receding: int,
+    record: bool = False,
+) -> dict:
+    """Run one scenario; returns its outcome record (and frames when `record`)."""
+    cfg = get_config(sc.config)
+    env.set_state(data.state)
+    frames, actions = list(data.frames), list(data.actions)
+    executed = [frames[-1]] if record else []
+    plan_times = []
+    rows_done = 0
+    if planner == "expert":
+        # The expert's own segment, replayed exactly; it ends where the goal frame was taken
+        # (holding on for the rest of the budget would test creep, not the expert).
+        for chunk in data.expert_actions:
+            env.step_chunk(chunk.reshape(CHUNK, ACTION_DIM))
+            rows_done += 1
+            if record:
+                executed.append(env.render())
+    else:
+        planner.reset(seed=sc.id)
+        goal = torch.from_numpy(data.goal_frame)[None]
+        while rows_done < sc.budget_rows:
+            obs = torch.from_numpy(np.stack(frames[-history:]))[None]
+            n_hist = obs.shape[1] - 1
+            hist = torch.from_numpy(np.stack(actions[-n_hist:]))[None] if n_hist else None
+            t0 = time.perf_counter()
+            result = planner.plan(obs, goal, hist)
+            plan_times.append(time.perf_counter() - t0)
+            for chunk in result.actions[0, :receding].cpu().numpy():
+                if rows_done >= sc.budget_rows:
+                    break
+                env.step_chunk(chunk.reshape(CHUNK, ACTION_DIM))
+                rows_done += 1
+                frame = env.render()
+                frames.append(frame)
+                actions.append(chunk.astype(np.float32))
+                if record:
+                    executed.append(frame)
+    success = bool(cfg.success(env.log.arrays(), data.task, sc.family))
+    out = {
+        **sc.to_json(),
+        "success": success,
+        "rows": rows_done,
+        "plans": len(plan_times),
+        "plan_s": plan_times,
+    }
+    if record:
+        out["frames"] = executed
+    return out
+
+
+def write_video(path: Path, frames: list[np.ndarray], goal: np.ndarray, fps: int = 4) -> Path:
+    """A GIF of the executed frames, each shown beside the goal image."""
+    import imageio.v2 as imageio
+
+    side = [
+        np.concatenate([f, np.full((f.shape[0], 2, 3), 255, np.uint8), goal], 1) for f in frames
+    ]
+    tmp = path.with_name(path.name + ".tmp.gif")
+    imageio.mimsave(tmp, side, duration=1000 / fps, loop=0)
+    tmp.replace(path)
+    return path
+
+
+def evaluate_control(c, log=print) -> dict:
+    """Run `jepax control` from its `jepax.eval.control_config.ControlConfig`."""
+    from jepax.eval.encode import load_deployed, pick_device
+    from jepax.plan.planner import build_planner
+
+    corpus = Path(c.data)
+    m = read_manifest(corpus)
+    scenarios = sample_scenarios(
+        corpus,
+        c.scenarios.per_family,
+        c.scenarios.seed,
+        c.scenarios.split,
+        list(c.scenarios.families) or None,
+    )
+    if not scenarios:
+        raise SystemExit(f"{corpus}: no {c.scenarios.split}-split segment the expert completed")
+    name = c.planner.name
+    device = pick_device(c.device)
+    planner, history, receding = "expert", 1, 0
+    protocol = {
+        "planner": name,
+        "scenarios": {
+            "per_family": c.scenarios.per_family,
+            "seed": c.scenarios.seed,
+            "split": c.scenarios.split,
+        },
+        "data": str(corpus.resolve()),
+        "device": device,
+    }
+    if name == "random":
+        planner, history, receding = build_planner(c.planner), 1, c.planner.receding_horizon
+    elif name != "expert":
+        if not c.run:
+            raise SystemExit(f"jepax control planner={name} needs run=<run dir>")
+        model = load_deployed(c.run, device)
+        if m["image_size"] != model.cfg.vision.image_size:
+            raise SystemExit(
+                f"{corpus}: {m['image_size']} px frames, the model expects "
+                f"{model.cfg.vision.image_size} px"
+            )
+        planner = build_planner(c.planner, model)
+        history = min(c.history, model.cfg.history)
+        receding = c.planner.receding_horizon
+        from omegaconf import OmegaConf
+
+        protocol.update(
+            run=str(Path(c.run).resolve()),
+            history=history,
+            planner_settings=OmegaConf.to_container(OmegaConf.structured(c.planner)),
+        )
+    envs: dict[str, TabletopEnv] = {}
+    records = []
+    video_dir = Path(c.out) / "videos"
+    t_start = time.time()
+    for i, sc in enumerate(scenarios):
+        if sc.config not in envs:
+            envs[sc.config] = TabletopEnv(get_config(sc.config).asset_names, m["image_size"])
+        data = _ScenarioData(corpus, m, sc, history)
+        rec = run_scenario(
+            sc, data, envs[sc.config], planner, history, receding, record=i < c.videos
+        )
+        if "frames" in rec:
+            video_dir.mkdir(parents=True, exist_ok=True)
+            write_video(
+                video_dir / f"scenario{sc.id:03d}-{sc.family}.gif",
+                rec.pop("frames"),
+                data.goal_frame,
+            )
+        records.append(rec)
+        if (i + 1) % max(1, len(scenarios) // 10) == 0 or i + 1 == len(scenarios):
+            done = np.mean([r["success"] for r in records])
+            log(
+                f"control {name}: {i + 1}/{len(scenarios)} scenarios, success so far "
+                f"{done:.2f} ({time.time() - t_start:.0f}s)"
+            )
+    for env in envs.values():
+        env.close()
+    families = sorted({r["family"] for r in records})
+    per_family = {
+        f: float(np.mean([r["success"] for r in records if r["family"] == f])) for f in families
+    }
+    plan_s = [t for r in records for t in r["plan_s"]]
+    return {
+        "success": {"overall": float(np.mean(list(per_family.values()))), **per_family},
+        "success_pooled": float(np.mean([r["success"] for r in records])),
+        "n_scenarios": len(records),
+        "median_plan_s": statistics.median(plan_s) if plan_s else None,
+        "scenarios": [{k: v for k, v in r.items() if k != "plan_s"} for r in records],
+        "protocol": protocol,
+        "wall_s": time.time() - t_start,
+    }
+
+
+def run_control(c, log=print) -> Path:
+    out = Path(c.out)
+    out.mkdir(parents=True, exist_ok=True)
+    result = evaluate_control(c, log)
+    path = out / "control.json"
+    write_json_atomic(path, result)
+    fam = "  ".join(f"{k} {v:.2f}" for k, v in result["success"].items())
+    log(f"control ({c.planner.name}): {fam}")
+    return path

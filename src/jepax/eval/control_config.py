@@ -1,0 +1,56 @@
+"""Structured config of `jepax control` (presets in conf/control/ and conf/search/)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from jepax.plan.config import PlannerConfig
+
+
+@dataclass
+class ScenarioConfig:
+    per_family: int = 50
+    """Held-out scenarios per evaluated family (paper: 50)."""
+    seed: int = 0
+    """Seed of the stratified draw; the same seed gives every method the same scenarios."""
+    split: str = "test"
+    """Corpus split the source episodes come from."""
+    families: list[str] = field(default_factory=list)
+    """Restrict to these families (empty: every family the corpus has)."""
+
+
+@dataclass
+class ControlConfig:
+    """`jepax control run=<run dir> data=<corpus> planner=<cem|zcem|random|expert> out=<dir>`."""
+
+    preset: str = "tiny"
+    """smoke | tiny | paper: search budget and scenario count only."""
+    run: str | None = None
+    """Run directory (its deploy/) or LeWM checkpoint folder; not needed for random/expert."""
+    data: str | None = None
+    """Corpus the scenarios are drawn from (and restored from)."""
+    out: str | None = None
+    """Output directory for control.json (and videos/)."""
+    device: str = "auto"
+    """auto | cpu | cuda."""
+    history: int = 3
+    """Observed frames given to the planner (capped at the model's history H)."""
+    videos: int = 0
+    """Write GIFs (executed frames beside the goal) of the first this-many scenarios."""
+    planner: PlannerConfig = field(default_factory=PlannerConfig)
+    scenarios: ScenarioConfig = field(default_factory=ScenarioConfig)
+
+
+@dataclass
+class StatsConfig:
+    """`jepax stats a=<control.json> b=<control.json> out=<dir>`."""
+
+    a: str | None = None
+    """control.json of method a (or its directory)."""
+    b: str | None = None
+    """control.json of method b, on the same scenarios."""
+    out: str | None = None
+    """Directory for stats.json (default: beside a)."""
+    n_mc: int = 100_000
+    """Monte Carlo sign assignments (p resolution 1 / (n_mc + 1))."""
+    seed: int = 0
