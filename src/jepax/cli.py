@@ -100,7 +100,8 @@ def cmd_collect(cfg: DictConfig) -> None:
     c.out = c.out or default_out("corpus")
     print(f"jepax collect: preset={c.preset} -> {c.out}")
     collect(c)
-    print(f"corpus written to {c.out} (manifest: {Path(c.out) / 'manifest.json'})")
+    if c.stage in ("all", "merge"):
+        print(f"corpus written to {c.out} (manifest: {Path(c.out) / 'manifest.json'})")
 
 
 def _known_configs(names: list[str]) -> list[str]:
