@@ -1,5 +1,6 @@
 """The `jepax` command: `jepax <command> [key=value ...]` (Hydra overrides).
 
+    jepax demo [preset=tiny] [out=runs/demo] [fresh=true]  # the whole pipeline, then a report
     jepax collect preset=smoke out=data/smoke          # calibrate, collect, merge a corpus
     jepax collect preset=paper out=/data/jepax shard_index=3 shard_count=64 stage=collect
     jepax collect out=/data/jepax stage=merge           # after an array job
@@ -8,7 +9,13 @@
     jepax probe forecast latents=runs/z.npz out=runs/probe probe.steps=3000 probe.head=residual
     jepax probe decode latents=runs/z.npz out=runs/probe      # decode.json (needs `target`)
     jepax probe rank latents=runs/z.npz out=runs/probe rank.ks=[32,16]
+    jepax probe latents run=runs/jepax data=data/smoke out=runs/z.npz  # encode a corpus
+    jepax probe imagine run=runs/jepax data=data/smoke out=runs/imagine  # Figure 9 rollouts
     jepax train-action-prior data=data/smoke out=runs/prior preset=smoke  # z-CEM's action VAE
+    jepax control run=runs/jepax data=data/smoke planner=zcem planner.prior=runs/prior/action_prior
+    jepax control data=data/smoke planner=random|expert   # reference rows, same scenarios
+    jepax stats a=runs/a/eval b=runs/b/eval              # paired sign-flip + McNemar
+    jepax report runs=[runs/visual,runs/jepax] refs=[runs/random] out=runs/report
 
 A token without `=` right after the command names a sub-command and becomes `kind=<token>`
 (`jepax probe forecast` is `jepax probe kind=forecast`; kinds: jepax.eval.probe.PROBES).
@@ -32,6 +39,8 @@ COMMANDS = {
     "experts": ("experts", ()),
     "control": ("control", ("search", "control")),
     "stats": ("stats", ()),
+    "report": ("report", ()),
+    "demo": ("demo", ()),
     "probe": ("probe", ("probe",)),
     "train-action-prior": ("action_prior", ("prior",)),
 }
@@ -54,7 +63,7 @@ def compose(command: str, overrides: list[str]) -> DictConfig:
             if value not in ("smoke", "tiny", "paper"):
                 raise SystemExit(f"preset must be smoke, tiny or paper, got {value!r}")
             out += [f"{g}={value}" for g in groups]
-            if command == "train":
+            if command == "train" or not groups:  # a plain `preset` field of the schema
                 out.append(f"preset={value}")
         else:
             out.append(o)
@@ -72,7 +81,7 @@ def _register_schemas() -> None:
 
     from jepax.data.config import CollectConfig, ExpertsConfig
     from jepax.eval.config import ProbeConfig
-    from jepax.eval.control_config import ControlConfig, StatsConfig
+    from jepax.eval.control_config import ControlConfig, DemoConfig, ReportConfig, StatsConfig
     from jepax.plan.config import register_configs as register_plan_configs
     from jepax.train import register_configs as register_train_configs
 
@@ -84,6 +93,8 @@ def _register_schemas() -> None:
     cs.store(name="probe_schema", node=ProbeConfig)
     cs.store(name="control_schema", node=ControlConfig)
     cs.store(name="stats_schema", node=StatsConfig)
+    cs.store(name="report_schema", node=ReportConfig)
+    cs.store(name="demo_schema", node=DemoConfig)
 
 
 def default_out(kind: str) -> str:
@@ -213,6 +224,28 @@ def cmd_stats(cfg: DictConfig) -> None:
     print(f"stats written to {out / 'stats.json'}")
 
 
+def cmd_report(cfg: DictConfig) -> None:
+    from jepax.eval.control_config import ReportConfig
+    from jepax.eval.report import build_report
+
+    c = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(ReportConfig), cfg))
+    if not c.runs:
+        raise SystemExit("jepax report needs runs=[<run dir>,...]")
+    try:
+        path = build_report(c.runs, c.refs, c.out or default_out("report"), c.n_mc)
+    except FileNotFoundError as e:
+        raise SystemExit(f"jepax report: {e}") from None
+    print(f"report written to {path}")
+
+
+def cmd_demo(cfg: DictConfig) -> None:
+    from jepax.demo import run_demo
+    from jepax.eval.control_config import DemoConfig
+
+    c = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(DemoConfig), cfg))
+    run_demo(c.preset, c.out, c.arms, c.fresh, c.seed)
+
+
 HANDLERS = {
     "collect": cmd_collect,
     "train": cmd_train,
@@ -221,6 +254,8 @@ HANDLERS = {
     "train-action-prior": cmd_train_action_prior,
     "control": cmd_control,
     "stats": cmd_stats,
+    "report": cmd_report,
+    "demo": cmd_demo,
 }
 
 

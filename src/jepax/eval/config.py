@@ -99,11 +99,41 @@ class RankConfig:
 
 
 @dataclass
+class ImagineConfig:
+    """Imagined trajectories under the recorded expert actions (Appendix C, Figure 9;
+    `jepax probe imagine`). The state decoder's fit reads the `probe` fields with the decode
+    protocol (steps, batch, lr, weight_decay, width, depth; one seed)."""
+
+    split: str = "test"
+    """Corpus split of the evaluation episodes (the decoder is always fitted on `train`)."""
+    episodes: int = 8
+    """Evaluate at most this many episodes of `split` (after the `configs` filter), in episode-id
+    order; the first one is plotted (and rendered)."""
+    configs: list[str] = field(default_factory=list)
+    """Only episodes of these configurations (e.g. [stack-eraser-on-block]); empty: all."""
+    cycle: int = 5
+    """Rows per planning cycle: the planner's executed segment of 5 macro-steps (25 actions)."""
+    cycles: int = 3
+    """Planning cycles per episode, starting at rows 0, cycle, 2*cycle, ...; a cycle whose
+    terminal row lies past the episode's end is dropped (counted in the protocol)."""
+    history: int = 3
+    """Observed rows given to the predictor at a cycle's start (capped at the model's history H
+    and at the rows observed so far, as in `jepax control`)."""
+    fit_episodes: int | None = None
+    """Fit the state decoder on at most this many training episodes (quick checks); None: all."""
+    render: bool = True
+    """Also write the decoded states back into the simulator and render them beside the true
+    frames for the first episode (`imagine_render.png`, Figure 7 style)."""
+    render_size: int = 128
+    """Side of the rendered frames (px)."""
+
+
+@dataclass
 class ProbeConfig:
     """`jepax probe <kind> latents=<file> out=<dir> [key=value ...]`."""
 
     kind: str = "forecast"
-    """Which probe: latents | forecast | decode | rank (the first positional token of
+    """Which probe: latents | forecast | decode | rank | imagine (the first positional token of
     `jepax probe`)."""
     preset: str = "paper"
     """smoke | tiny | paper: probe budgets only (paper = the paper's protocol)."""
@@ -113,15 +143,17 @@ class ProbeConfig:
     """Output directory for <kind>.json (default: a new directory under runs/); for
     `probe latents`, the latents file to write."""
     run: str | None = None
-    """`probe latents`: a run directory (its deploy/) or a LeWM checkpoint folder."""
+    """`probe latents` / `probe imagine`: a run directory (its deploy/) or a LeWM checkpoint
+    folder."""
     data: str | None = None
-    """`probe latents`: the corpus to encode."""
+    """`probe latents` / `probe imagine`: the corpus to encode."""
     encode: EncodeConfig = field(default_factory=lambda: EncodeConfig())
     progress: bool = True
     """Print training progress (about every tenth of the steps) to stderr."""
     split: SplitConfig = field(default_factory=SplitConfig)
     probe: ProbeFitConfig = field(default_factory=ProbeFitConfig)
     rank: RankConfig = field(default_factory=RankConfig)
+    imagine: ImagineConfig = field(default_factory=ImagineConfig)
 
 
 @dataclass

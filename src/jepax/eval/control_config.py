@@ -54,3 +54,32 @@ class StatsConfig:
     n_mc: int = 100_000
     """Monte Carlo sign assignments (p resolution 1 / (n_mc + 1))."""
     seed: int = 0
+
+
+@dataclass
+class ReportConfig:
+    """`jepax report runs=[<run dir>,...] refs=[<control dir>,...] out=<dir>`."""
+
+    runs: list[str] = field(default_factory=list)
+    """Run directories (each with config.yaml and eval/*.json)."""
+    refs: list[str] = field(default_factory=list)
+    """Control directories of reference planners (random, expert) on the same scenarios."""
+    out: str | None = None
+    """Report directory (report.md, report.json, figures/)."""
+    n_mc: int = 100_000
+    """Monte Carlo assignments of the paired sign-flip tests."""
+
+
+@dataclass
+class DemoConfig:
+    """`jepax demo [preset=tiny] [out=runs/demo] [fresh=false]`."""
+
+    preset: str = "tiny"
+    """smoke | tiny | paper, passed to every stage."""
+    out: str = "runs/demo"
+    """Directory holding the corpus, runs, references and report."""
+    arms: list[str] = field(default_factory=lambda: ["visual", "jepax", "regress", "shuffle"])
+    """Arms to train and evaluate."""
+    fresh: bool = False
+    """Delete `out` first instead of reusing finished stages."""
+    seed: int = 0

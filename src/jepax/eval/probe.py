@@ -113,11 +113,34 @@ def probe_latents(c: ProbeConfig) -> dict:
     return encode_corpus(c.run, c.data, c.out, tuple(e.splits), e.batch, e.device, e.max_episodes)
 
 
+def probe_imagine(c: ProbeConfig) -> dict:
+    """Imagined trajectories of a run's own predictor -> ``imagine.json`` + ``imagine.png``
+    (:mod:`jepax.eval.imagine`)."""
+    from jepax.eval.encode import pick_device
+    from jepax.eval.imagine import imagine_probe
+
+    if not c.run or not c.data or not c.out:
+        raise SystemExit("jepax probe imagine needs run=<run dir> data=<corpus> out=<dir>")
+    fit = resolve_fit(c.probe, "decode")
+    device = pick_device(c.encode.device)
+    return imagine_probe(
+        c.run,
+        c.data,
+        c.out,
+        c.imagine,
+        fit,
+        batch=c.encode.batch,
+        device=device,
+        progress=c.progress,
+    )
+
+
 PROBES: dict[str, Callable[[ProbeConfig], dict]] = {
     "latents": probe_latents,
     "forecast": probe_forecast,
     "decode": probe_decode,
     "rank": probe_rank,
+    "imagine": probe_imagine,
 }
 
 
@@ -160,6 +183,14 @@ def _summary(kind: str, r: dict) -> str:
             )
         lines += [f"skipped k={s['k']}: {s['reason']}" for s in r["skipped"]]
         return "\n".join(lines)
+    if kind == "imagine":
+        d = r["decoder"]
+        return (
+            f"mean terminal error {r['mean_terminal_error_cm']:.2f} cm "
+            f"({r['protocol']['cycles_evaluated']} cycles; decoder floor "
+            f"{r['mean_decoder_terminal_error_cm']:.2f} cm)  decoder R2 "
+            + "  ".join(f"[{g}] {v:.4f}" for g, v in d["r2"].items())
+        )
     return ""
 
 
@@ -178,7 +209,8 @@ def run_probe(cfg: DictConfig | ProbeConfig, default_out: str | None = None) -> 
     if cfg.kind not in PROBES:
         raise SystemExit(f"jepax probe: unknown probe {cfg.kind!r}; probes: {', '.join(PROBES)}")
     out = Path(cfg.out or default_out or Path("runs") / f"probe-{time.strftime('%Y%m%d-%H%M%S')}")
-    source = f"run={cfg.run} data={cfg.data}" if cfg.kind == "latents" else f"latents={cfg.latents}"
+    by_run = cfg.kind in ("latents", "imagine")
+    source = f"run={cfg.run} data={cfg.data}" if by_run else f"latents={cfg.latents}"
     print(f"jepax probe {cfg.kind}: {source} -> {out}", file=sys.stderr)
     try:
         result = PROBES[cfg.kind](cfg)

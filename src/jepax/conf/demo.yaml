@@ -1,0 +1,4 @@
+# jepax demo: the whole pipeline at one preset (schema: DemoConfig).
+defaults:
+  - demo_schema
+  - _self_

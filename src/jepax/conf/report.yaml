@@ -1,0 +1,4 @@
+# jepax report: tables and figures from run directories (schema: ReportConfig).
+defaults:
+  - report_schema
+  - _self_
