@@ -3,6 +3,7 @@
 Usage:
     python benchmarks/bench_train_step.py --preset tiny --steps 10 --threads 2
     python benchmarks/bench_train_step.py --preset tiny --arms visual jepax
+    python benchmarks/bench_train_step.py --smoke    # smoke preset, 1 step: checks it runs
 
 Prints ms/step per arm and the ratio to the visual arm, and writes the numbers as JSON
 (``--out``, default ``bench_train_step.json``). The data are ``jepax.testing.SyntheticWindows`` at
@@ -61,7 +62,10 @@ def main() -> None:
     p.add_argument("--threads", type=int, default=torch.get_num_threads())
     p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     p.add_argument("--out", default="bench_train_step.json")
+    p.add_argument("--smoke", action="store_true", help="smoke preset, 1 step, no warm-up")
     args = p.parse_args()
+    if args.smoke:
+        args.preset, args.steps, args.warmup = "smoke", 1, 0
     torch.set_num_threads(args.threads)
     cfg = compose_config(args.preset)
     B, S, H = cfg.train.batch_size, cfg.model.vision.image_size, cfg.model.history

@@ -2,6 +2,7 @@
 
     python benchmarks/plan_latency.py --model paper --search paper --plans 3
     python benchmarks/plan_latency.py --model tiny --search tiny --threads 1 --device cuda
+    python benchmarks/plan_latency.py --smoke    # smoke model and budget, 1 plan
 
 The world model is ``VisualWorldModel`` with random weights (latency does not depend on them),
 in eval mode; the prior is an untrained paper-sized ``ActionVAE``. One plan = encoding the
@@ -46,7 +47,10 @@ def main() -> None:
     ap.add_argument("--plans", type=int, default=3)
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--device", default="cpu")
+    ap.add_argument("--smoke", action="store_true", help="smoke model and budget, 1 plan")
     args = ap.parse_args()
+    if args.smoke:
+        args.model, args.search, args.plans = "smoke", "smoke", 1
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
     mcfg = compose_config(args.model).model

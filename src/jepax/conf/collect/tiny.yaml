@@ -1,9 +1,10 @@
 # @package _global_
-# The CPU default (minutes on 2 cores): every implemented configuration, clean + two noise tiers.
+# The CPU default (a few minutes on 2 cores, part of the ~20-minute `jepax demo`): every
+# implemented configuration, clean + two noise tiers.
 preset: tiny
 configs: []
-episodes: {clean: 16, band: 6, s50: 6}
-episodes_per_shard: 8
+episodes: {clean: 12, band: 4, s50: 4}
+episodes_per_shard: 6
 image_size: 64
 workers: 2
-calibration: {episodes: 16, max_iters: 7}
+calibration: {episodes: 12, max_iters: 6}

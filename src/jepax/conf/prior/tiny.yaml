@@ -1,5 +1,5 @@
 # @package _global_
-# The CPU default: the paper's VAE on a tenth of its schedule (about 2 minutes on one core).
+# The CPU default: the paper's VAE on a twentieth of its schedule (about a minute on one core).
 preset: tiny
 prior:
-  steps: 2000
+  steps: 1000

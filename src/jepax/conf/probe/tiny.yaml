@@ -3,6 +3,6 @@
 # episodes of ~15-40 rows (a start needs history + horizon rows of its episode).
 preset: tiny
 probe:
-  steps: 2000
+  steps: 1500
   batch: 256
   horizon: 10

@@ -1,5 +1,5 @@
 # CPU default: a few minutes per arm on 2 cores.
-epochs: 5
+epochs: 3
 batch_size: 64
 num_workers: 0
 optim:

@@ -1,0 +1,83 @@
+"""Every script in benchmarks/ runs in its --smoke mode and writes the numbers it promises.
+
+These are not timed tests: they only keep the benchmark scripts from rotting as the code they
+drive changes. Each runs as a subprocess, the way a user runs it (~45 s in all on 2 cores).
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+BENCH = Path(__file__).resolve().parents[1] / "benchmarks"
+
+
+def run_bench(script: str, *args: str, cwd: Path) -> str:
+    """Run ``benchmarks/<script> --smoke *args`` in ``cwd``; return its stdout."""
+    proc = subprocess.run(
+        [sys.executable, str(BENCH / script), "--smoke", *args],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert proc.returncode == 0, (
+        f"{script} exited {proc.returncode}\n--- stdout\n{proc.stdout}\n--- stderr\n{proc.stderr}"
+    )
+    return proc.stdout
+
+
+def test_collect_throughput(tmp_path):
+    run_bench("collect_throughput.py", "--out", "out.json", cwd=tmp_path)
+    rows = json.loads((tmp_path / "out.json").read_text())
+    assert len(rows) == 1
+    keys = {"image_size", "workers", "episodes", "episodes_per_hour", "ratio_vs_1_process"}
+    assert keys <= rows[0].keys()
+    assert rows[0]["episodes_per_hour"] > 0 and rows[0]["ratio_vs_1_process"] == 1.0
+
+
+def test_bench_train_step(tmp_path):
+    run_bench("bench_train_step.py", "--threads", "1", "--out", "out.json", cwd=tmp_path)
+    res = json.loads((tmp_path / "out.json").read_text())
+    assert res["preset"] == "smoke"
+    assert {"visual", "jepax"} <= res["seconds_per_step"].keys()
+    assert all(t > 0 for t in res["seconds_per_step"].values())
+
+
+def test_plan_latency(tmp_path):
+    out = run_bench("plan_latency.py", cwd=tmp_path)
+    rows = [json.loads(line) for line in out.splitlines() if line.startswith("{")]
+    assert [r["planner"] for r in rows] == ["cem", "zcem"]
+    for r in rows:
+        assert r["model"] == "smoke" and r["median_s"] > 0 and len(r["times_s"]) == 1
+
+
+def test_window_loading(tmp_path, smoke_corpus):
+    out = run_bench(
+        "window_loading.py", "--corpus", str(smoke_corpus), "--out", "out.json", cwd=tmp_path
+    )
+    res = json.loads((tmp_path / "out.json").read_text())
+    assert res["rows"].keys() == {"h5py", "getitem", "loader_w0", "loader_w2"}
+    assert res["rows"]["h5py"]["ratio_vs_h5py"] == 1.0
+    for r in res["rows"].values():
+        assert r["windows_per_s"] > 0
+    assert "vs plain h5py" in out
+
+
+def test_plan_vs_swm(tmp_path):
+    out = run_bench("plan_vs_swm.py", "--out", "out.json", cwd=tmp_path)
+    res = json.loads((tmp_path / "out.json").read_text())
+    rows = res["rows"]
+    assert rows.keys() == {"jepax_cem", "jepax_zcem", "swm_cem"}
+    for name in ("jepax_cem", "jepax_zcem"):
+        assert rows[name]["median_s"] > 0
+    if importlib.util.find_spec("stable_worldmodel") is None:
+        assert "skipped" in rows["swm_cem"] and "swm_cem    skipped:" in out
+        pytest.skip("stable-worldmodel not installed: only the jepax rows ran")
+    assert res["swm_version"] == "0.1.1"
+    assert rows["swm_cem"]["median_s"] > 0 and rows["swm_cem"]["ratio_vs_jepax_cem"] > 0
