@@ -25,6 +25,7 @@ def test_demo_writes_every_stage(demo):
         for f in ("latents.npz", "forecast.json", "decode.json", "control.json"):
             assert (ev / f).exists(), f
         assert list((ev / "videos").glob("*.gif"))
+        assert (ev / "imagine.json").exists() and (ev / "imagine.png").exists()
     for ref in ("random", "expert"):
         assert (demo / "refs" / ref / "control.json").exists()
     md = (demo / "report" / "report.md").read_text()
@@ -34,6 +35,7 @@ def test_demo_writes_every_stage(demo):
     assert numbers["control"]["Expert"]["overall"] == [1.0]
     assert (demo / "report" / "figures" / "drift_vs_horizon.png").exists()
     assert (demo / "report" / "figures" / "control_per_family.png").exists()
+    assert (demo / "report" / "figures" / "imagine_jepax_seed0.png").exists()
 
 
 def test_second_run_reuses_finished_stages(demo, capsys):

@@ -215,6 +215,10 @@ def cmd_stats(cfg: DictConfig) -> None:
     res = {"a": str(paths[0]), "b": str(paths[1]), "comparisons": res}
     out = Path(c.out) if c.out else paths[0].parent
     out.mkdir(parents=True, exist_ok=True)
+    if c.rollouts:
+        from jepax.eval.paired import paired_rollouts
+
+        res["paired_rollouts"] = paired_rollouts(a, b, out, tuple(c.labels), c.rollouts)
     write_json_atomic(out / "stats.json", res)
     for name, r in res["comparisons"].items():
         print(

@@ -11,6 +11,7 @@ Stages (each skipped when its output already exists, so a second run reuses ever
     <out>/runs/<arm>                    jepax train arm=<arm>          for each arm
     <out>/runs/<arm>/eval/latents.npz   jepax probe latents
     <out>/runs/<arm>/eval/{forecast,decode}.json   jepax probe forecast | decode
+    <out>/runs/<arm>/eval/imagine.*     jepax probe imagine            (visual, jepax)
     <out>/runs/<arm>/eval/control.json  jepax control planner=zcem
     <out>/refs/{random,expert}          jepax control planner=random | expert
     <out>/report                        jepax report
@@ -23,6 +24,7 @@ import time
 from pathlib import Path
 
 from jepax.cli import main as jepax
+from jepax.data.corpus import read_manifest
 
 
 class _Stages:
@@ -65,6 +67,14 @@ def run_demo(preset: str, out: str, arms: list[str], fresh: bool, seed: int) -> 
         prior / "action_prior" / "weights.pt",
         ["train-action-prior", f"data={corpus}", p, f"out={prior}", f"seed={seed}"],
     )
+    # Figure 9 uses a stacking episode (the paper's eraser-on-block when the corpus has it).
+    configs = read_manifest(corpus)["configs"]
+    stacks = [c for c in configs if c.startswith("stack-")]
+    imagine_cfg = (
+        "stack-eraser-on-block"
+        if "stack-eraser-on-block" in stacks
+        else (stacks[0] if stacks else configs[0])
+    )
     runs = []
     for arm in arms:
         run = out / "runs" / arm
@@ -97,6 +107,23 @@ def run_demo(preset: str, out: str, arms: list[str], fresh: bool, seed: int) -> 
                 ev / f"{kind}.json",
                 ["probe", kind, f"latents={ev / 'latents.npz'}", p, f"out={ev}", "progress=false"],
                 after=ev / "latents.npz",
+            )
+        if arm in ("visual", "jepax"):  # Figure 9: imagined rollouts of a stacking episode
+            s.run(
+                f"imagine {arm}",
+                ev / "imagine.json",
+                [
+                    "probe",
+                    "imagine",
+                    f"run={run}",
+                    f"data={corpus}",
+                    p,
+                    f"out={ev}",
+                    f"imagine.configs=[{imagine_cfg}]",
+                    "imagine.episodes=2",
+                    "progress=false",
+                ],
+                after=weights,
             )
         s.run(
             f"control {arm}",

@@ -71,9 +71,25 @@ def test_control_end_to_end(smoke_corpus, smoke_run, smoke_prior, tmp_path):
     assert e["success"]["overall"] == 1.0, "exact replay of the expert's own segment succeeds"
     r, rdir = _control(tmp_path, "random", f"data={smoke_corpus}", "planner=random")
     assert [s["id"] for s in r["scenarios"]] == [s["id"] for s in z["scenarios"]]
-    main(["stats", f"a={edir}", f"b={rdir}", f"out={tmp_path / 'st'}", "n_mc=2000"])
-    st = json.loads((tmp_path / "st" / "stats.json").read_text())["comparisons"]
+    main(
+        [
+            "stats",
+            f"a={edir}",
+            f"b={rdir}",
+            f"out={tmp_path / 'st'}",
+            "n_mc=2000",
+            "rollouts=1",
+            "labels=[expert,random]",
+        ]
+    )
+    res = json.loads((tmp_path / "st" / "stats.json").read_text())
+    st = res["comparisons"]
     assert st["all"]["success_a"] == 1.0 and st["all"]["mcnemar"]["n"] == n
+    paired = res["paired_rollouts"]
+    lost = {s["family"] for s in r["scenarios"] if not s["success"]}
+    assert set(paired["figures"]) == lost, "one figure per family where random failed"
+    assert all(row["reproduced"] for row in paired["scenarios"]), "re-runs reproduce outcomes"
+    assert all((tmp_path / "st" / f"paired_{f}.png").exists() for f in lost)
     assert c["n_scenarios"] == n
 
 

@@ -118,10 +118,42 @@ def write_video(path: Path, frames: list[np.ndarray], goal: np.ndarray, fps: int
     return path
 
 
+def make_planner(planner_cfg, run: str | None, device: str, history: int, image_size: int):
+    """The MPC planner for a planner config: (planner | "expert", history, receding, settings).
+
+    `planner_cfg` is a `PlannerConfig` or a dict of its fields (as stored in control.json).
+    """
+    from omegaconf import OmegaConf
+
+    from jepax.eval.encode import load_deployed
+    from jepax.plan.config import PlannerConfig
+    from jepax.plan.planner import build_planner
+
+    cfg = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(PlannerConfig), planner_cfg))
+    settings = OmegaConf.to_container(OmegaConf.structured(cfg))
+    if cfg.name == "expert":
+        return "expert", 1, 0, settings
+    if cfg.name == "random":
+        return build_planner(cfg), 1, cfg.receding_horizon, settings
+    if not run:
+        raise SystemExit(f"jepax control planner={cfg.name} needs run=<run dir>")
+    model = load_deployed(run, device)
+    if image_size != model.cfg.vision.image_size:
+        raise SystemExit(
+            f"the corpus has {image_size} px frames, the model expects "
+            f"{model.cfg.vision.image_size} px"
+        )
+    return (
+        build_planner(cfg, model),
+        min(history, model.cfg.history),
+        cfg.receding_horizon,
+        settings,
+    )
+
+
 def evaluate_control(c, log=print) -> dict:
     """Run `jepax control` from its `jepax.eval.control_config.ControlConfig`."""
-    from jepax.eval.encode import load_deployed, pick_device
-    from jepax.plan.planner import build_planner
+    from jepax.eval.encode import pick_device
 
     corpus = Path(c.data)
     m = read_manifest(corpus)
@@ -134,9 +166,11 @@ def evaluate_control(c, log=print) -> dict:
     )
     if not scenarios:
         raise SystemExit(f"{corpus}: no {c.scenarios.split}-split segment the expert completed")
-    name = c.planner.name
     device = pick_device(c.device)
-    planner, history, receding = "expert", 1, 0
+    planner, history, receding, settings = make_planner(
+        c.planner, c.run, device, c.history, m["image_size"]
+    )
+    name = c.planner.name
     protocol = {
         "planner": name,
         "scenarios": {
@@ -146,28 +180,11 @@ def evaluate_control(c, log=print) -> dict:
         },
         "data": str(corpus.resolve()),
         "device": device,
+        "history": history,
+        "planner_settings": settings,
     }
-    if name == "random":
-        planner, history, receding = build_planner(c.planner), 1, c.planner.receding_horizon
-    elif name != "expert":
-        if not c.run:
-            raise SystemExit(f"jepax control planner={name} needs run=<run dir>")
-        model = load_deployed(c.run, device)
-        if m["image_size"] != model.cfg.vision.image_size:
-            raise SystemExit(
-                f"{corpus}: {m['image_size']} px frames, the model expects "
-                f"{model.cfg.vision.image_size} px"
-            )
-        planner = build_planner(c.planner, model)
-        history = min(c.history, model.cfg.history)
-        receding = c.planner.receding_horizon
-        from omegaconf import OmegaConf
-
-        protocol.update(
-            run=str(Path(c.run).resolve()),
-            history=history,
-            planner_settings=OmegaConf.to_container(OmegaConf.structured(c.planner)),
-        )
+    if c.run:
+        protocol["run"] = str(Path(c.run).resolve())
     envs: dict[str, TabletopEnv] = {}
     records = []
     video_dir = Path(c.out) / "videos"

@@ -54,6 +54,11 @@ class StatsConfig:
     n_mc: int = 100_000
     """Monte Carlo sign assignments (p resolution 1 / (n_mc + 1))."""
     seed: int = 0
+    rollouts: int = 0
+    """Per family, re-run and draw this many scenarios where a succeeded and b failed
+    (paired_<family>.png, Figures 10-11 style); 0 skips it."""
+    labels: list[str] = field(default_factory=lambda: ["a", "b"])
+    """Names of a and b in figures."""
 
 
 @dataclass

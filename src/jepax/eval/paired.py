@@ -1,0 +1,106 @@
+"""Paired qualitative rollouts of two control runs (paper Figures 10-11 style).
+
+For scenarios on which run a succeeded and run b failed, both controllers are re-run from the
+same restored state (planners are seeded per scenario, so a re-run reproduces the recorded
+outcome on the same machine; a mismatch is reported), and one PNG per family shows a's frames
+above b's with the shared goal image at the end of both rows.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from jepax.data.corpus import read_manifest
+from jepax.envs.tabletop.env import TabletopEnv
+from jepax.envs.tabletop.tasks import get_config
+from jepax.eval.control import _ScenarioData, make_planner, run_scenario
+from jepax.eval.scenarios import Scenario
+
+_FIELDS = ("id", "episode", "config", "family", "start_row", "goal_row", "budget_rows")
+
+
+def _rerun(result: dict, sc: Scenario, image_size: int, corpus: Path, manifest: dict):
+    p = result["protocol"]
+    planner, history, receding, _ = make_planner(
+        p["planner_settings"], p.get("run"), "cpu", p["history"], image_size
+    )
+    env = TabletopEnv(get_config(sc.config).asset_names, image_size)
+    data = _ScenarioData(corpus, manifest, sc, history)
+    rec = run_scenario(sc, data, env, planner, history, receding, record=True)
+    env.close()
+    return rec, data.goal_frame
+
+
+def _strip(frames: list[np.ndarray], n: int) -> list[np.ndarray]:
+    idx = np.linspace(0, len(frames) - 1, min(n, len(frames))).round().astype(int)
+    return [frames[i] for i in idx]
+
+
+def paired_rollouts(
+    a: dict, b: dict, out: Path, labels=("a", "b"), per_family: int = 1, n_frames: int = 6
+) -> dict:
+    """Re-run and draw up to `per_family` scenarios per family where a succeeded and b failed.
+
+    Returns:
+        {"figures": {family: png path}, "scenarios": [{id, family, a_success, b_success,
+        reproduced}]}.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    corpus = Path(a["protocol"]["data"])
+    m = read_manifest(corpus)
+    sb = {s["id"]: s for s in b["scenarios"]}
+    picked: dict[str, list[dict]] = {}
+    for s in a["scenarios"]:
+        if s["success"] and not sb[s["id"]]["success"]:
+            if len(picked.setdefault(s["family"], [])) < per_family:
+                picked[s["family"]].append(s)
+    out.mkdir(parents=True, exist_ok=True)
+    figures, rows = {}, []
+    for fam, scs in picked.items():
+        fig, axes = plt.subplots(
+            2 * len(scs), n_frames + 1, figsize=(1.3 * (n_frames + 1), 2.7 * len(scs))
+        )
+        axes = np.atleast_2d(axes)
+        for k, s in enumerate(scs):
+            sc = Scenario(**{f: s[f] for f in _FIELDS})
+            for j, (res, label) in enumerate(zip((a, b), labels, strict=True)):
+                rec, goal = _rerun(res, sc, m["image_size"], corpus, m)
+                expected = res is a
+                rows.append(
+                    {
+                        "id": sc.id,
+                        "family": fam,
+                        "run": label,
+                        "success": rec["success"],
+                        "reproduced": rec["success"] == expected,
+                    }
+                )
+                for c, frame in enumerate(_strip(rec["frames"], n_frames)):
+                    ax = axes[2 * k + j, c]
+                    ax.imshow(frame)
+                    ax.set_xticks([])
+                    ax.set_yticks([])
+                    if c == 0:
+                        ax.set_ylabel(
+                            f"{label}\n{'success' if rec['success'] else 'failure'}", fontsize=7
+                        )
+                axes[2 * k + j, -1].imshow(goal)
+                axes[2 * k + j, -1].set_title("goal" if j == 0 else "", fontsize=7)
+                for ax in axes[2 * k + j]:
+                    ax.set_xticks([])
+                    ax.set_yticks([])
+        fig.suptitle(
+            f"{fam}: {labels[0]} above, {labels[1]} below (same scenario, same planner)", fontsize=8
+        )
+        fig.tight_layout()
+        path = out / f"paired_{fam}.png"
+        fig.savefig(path, dpi=130)
+        plt.close(fig)
+        figures[fam] = str(path)
+    return {"figures": figures, "scenarios": rows}
