@@ -63,11 +63,14 @@ def main() -> None:
     p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     p.add_argument("--out", default="bench_train_step.json")
     p.add_argument("--smoke", action="store_true", help="smoke preset, 1 step, no warm-up")
+    p.add_argument(
+        "--batch", type=int, default=None, help="override the preset's batch (paper on a CPU)"
+    )
     args = p.parse_args()
     if args.smoke:
         args.preset, args.steps, args.warmup = "smoke", 1, 0
     torch.set_num_threads(args.threads)
-    cfg = compose_config(args.preset)
+    cfg = compose_config(args.preset, [f"train.batch_size={args.batch}"] if args.batch else [])
     B, S, H = cfg.train.batch_size, cfg.model.vision.image_size, cfg.model.history
     ds = SyntheticWindows(num_windows=B, image_size=S, history=H, seed=0)
     batch = default_collate([ds[i] for i in range(B)])
