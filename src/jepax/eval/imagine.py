@@ -256,29 +256,10 @@ def plot_heights(ep: Episode, cycles: list[dict], path: Path, title: str = "") -
 
 
 def _pose_env(env, sim_state: np.ndarray, y: np.ndarray, settle_steps: int) -> None:
-    """Restore ``sim_state``, then put the object (slot 0) at y[:3] and the tool centre near
-    y[3:] (metres).
-
-    The object's free joint is set directly (orientation kept). The hand hangs from a mocap
-    weld, so moving it means moving the mocap target by the decoded displacement of the tool
-    centre and simulating ``settle_steps`` physics steps with every object pinned to its pose.
-    """
-    import mujoco
-
+    """Restore ``sim_state``, then show the object (slot 0) at y[:3] and the tool centre near
+    y[3:] (metres); see `TabletopEnv.pose_for_display`."""
     env.set_state(sim_state)
-    d = env.data
-    tcp0 = env.tcp()
-    pinned = [d.qpos[a : a + 7].copy() for a in env._obj_qadr]
-    pinned[0][:3] = y[:3]
-    env.target = env.target + (y[3:6] - tcp0)
-    env._apply_targets()
-    for step in range(settle_steps + 1):
-        for adr, vadr, q in zip(env._obj_qadr, env._obj_vadr, pinned, strict=True):
-            d.qpos[adr : adr + 7] = q
-            d.qvel[vadr : vadr + 6] = 0.0
-        mujoco.mj_forward(env.model, d)
-        if step < settle_steps:
-            mujoco.mj_step(env.model, d)
+    env.pose_for_display({0: y[:3]}, y[3:6], settle_steps)
 
 
 def render_strip(

@@ -179,6 +179,34 @@ class TabletopEnv(gym.Env):
         self.log = StepLog()
         self._log_step()
 
+    def pose_for_display(
+        self, obj_positions: dict[int, np.ndarray], tcp: np.ndarray, settle_steps: int = 200
+    ) -> None:
+        """Put objects and the hand at given positions to render them (not a physical state).
+
+        Used to render decoded (imagined) states: each listed object's free joint is moved to
+        its position (orientation kept); the hand hangs from a mocap weld, so its target moves
+        by the wanted tool-centre displacement and the physics settles for `settle_steps` steps
+        with every object pinned in place.
+
+        Args:
+            obj_positions: slot -> (3,) position of the slot's canonical origin (m).
+            tcp: (3,) wanted tool-centre position (m).
+        """
+        d = self.data
+        pinned = [d.qpos[a : a + 7].copy() for a in self._obj_qadr]
+        for slot, pos in obj_positions.items():
+            pinned[slot][:3] = pos
+        self.target = self.target + (np.asarray(tcp) - self.tcp())
+        self._apply_targets()
+        for step in range(settle_steps + 1):
+            for adr, vadr, q in zip(self._obj_qadr, self._obj_vadr, pinned, strict=True):
+                d.qpos[adr : adr + 7] = q
+                d.qvel[vadr : vadr + 6] = 0.0
+            mujoco.mj_forward(self.model, d)
+            if step < settle_steps:
+                mujoco.mj_step(self.model, d)
+
     @property
     def qpos(self) -> np.ndarray:
         return self.data.qpos.copy()
