@@ -38,3 +38,8 @@ def test_train_rejects_mismatched_image_size(smoke_corpus, tmp_path):
 def test_train_rejects_unknown_arm(smoke_corpus, tmp_path):
     with pytest.raises((SystemExit, KeyError, ValueError), match="arm"):
         main(["train", "arm=telepathy", f"data={smoke_corpus}", "preset=smoke", f"out={tmp_path}"])
+
+
+def test_missing_corpus_is_one_clear_line(tmp_path):
+    with pytest.raises(SystemExit, match="manifest.json"):
+        main(["train", f"data={tmp_path / 'nowhere'}", "preset=smoke"])

@@ -272,7 +272,14 @@ def main(argv: list[str] | None = None) -> None:
     if overrides and "=" not in overrides[0]:  # `jepax probe forecast ...`: a sub-command
         overrides = [f"kind={overrides[0]}", *overrides[1:]]
     cfg = compose(command, overrides)
-    HANDLERS[command](cfg)
+    from jepax.data.corpus import CorpusError
+    from jepax.eval.latents import LatentsFileError
+
+    try:
+        HANDLERS[command](cfg)
+    except (CorpusError, LatentsFileError, FileNotFoundError) as e:
+        # Bad input files: one clear line naming the file, not a traceback.
+        raise SystemExit(f"jepax {command}: {e}") from None
 
 
 if __name__ == "__main__":
