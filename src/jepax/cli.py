@@ -16,6 +16,7 @@
     jepax control data=data/smoke planner=random|expert   # reference rows, same scenarios
     jepax stats a=runs/a/eval b=runs/b/eval              # paired sign-flip + McNemar
     jepax report runs=[runs/visual,runs/jepax] refs=[runs/random] out=runs/report
+    jepax import-lewm src=tworoom.h5 env=tworoom out=data/tworoom   # LeWM's released datasets
 
 A token without `=` right after the command names a sub-command and becomes `kind=<token>`
 (`jepax probe forecast` is `jepax probe kind=forecast`; kinds: jepax.eval.probe.PROBES).
@@ -43,6 +44,7 @@ COMMANDS = {
     "demo": ("demo", ()),
     "probe": ("probe", ("probe",)),
     "train-action-prior": ("action_prior", ("prior",)),
+    "import-lewm": ("import_lewm", ()),
 }
 
 
@@ -80,6 +82,7 @@ def _register_schemas() -> None:
     from hydra.core.config_store import ConfigStore
 
     from jepax.data.config import CollectConfig, ExpertsConfig
+    from jepax.data.lewm_import import ImportLeWMConfig
     from jepax.eval.config import ProbeConfig
     from jepax.eval.control_config import ControlConfig, DemoConfig, ReportConfig, StatsConfig
     from jepax.plan.config import register_configs as register_plan_configs
@@ -95,6 +98,7 @@ def _register_schemas() -> None:
     cs.store(name="stats_schema", node=StatsConfig)
     cs.store(name="report_schema", node=ReportConfig)
     cs.store(name="demo_schema", node=DemoConfig)
+    cs.store(name="import_lewm_schema", node=ImportLeWMConfig)
 
 
 def default_out(kind: str) -> str:
@@ -250,6 +254,23 @@ def cmd_demo(cfg: DictConfig) -> None:
     run_demo(c.preset, c.out, c.arms, c.fresh, c.seed)
 
 
+def cmd_import_lewm(cfg: DictConfig) -> None:
+    from jepax.data.lewm_import import ImportLeWMConfig, LeWMImportError, import_lewm
+
+    c = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(ImportLeWMConfig), cfg))
+    if not c.src or not c.env:
+        raise SystemExit(
+            "jepax import-lewm needs src=<LeWM .h5 file> env=<pusht|tworoom|cube|reacher>"
+        )
+    c.out = c.out or default_out(f"lewm-{c.env}")
+    print(f"jepax import-lewm: {c.src} (env={c.env}, frameskip={c.frameskip}) -> {c.out}")
+    try:
+        out = import_lewm(c)
+    except LeWMImportError as e:
+        raise SystemExit(f"jepax import-lewm: {e}") from None
+    print(f"corpus written to {out} (manifest: {Path(out) / 'manifest.json'})")
+
+
 HANDLERS = {
     "collect": cmd_collect,
     "train": cmd_train,
@@ -260,6 +281,7 @@ HANDLERS = {
     "stats": cmd_stats,
     "report": cmd_report,
     "demo": cmd_demo,
+    "import-lewm": cmd_import_lewm,
 }
 
 

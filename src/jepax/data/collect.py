@@ -375,6 +375,8 @@ def _norm_stats(out: Path, shards, episodes) -> dict:
             n_ee += len(ee)
 
     def finish(s, sq, n):
+        if n == 0:  # no occupied slot in the training split (e.g. an agent-only scene)
+            return np.zeros_like(s).tolist(), np.ones_like(s).tolist()
         mean = s / n
         std = np.sqrt(np.maximum(sq / n - mean**2, 0.0))
         return mean.tolist(), np.maximum(std, NORM_STD_FLOOR).tolist()
