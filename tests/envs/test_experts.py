@@ -24,15 +24,50 @@ def test_expert_succeeds(name):
     env.close()
 
 
-def test_registry_has_the_ten_configurations_of_three_groups():
+def test_registry_has_the_seventeen_configurations_of_five_groups():
     groups = {}
     for cfg in REGISTRY.values():
         groups.setdefault(cfg.group, []).append(cfg.name)
-    assert sorted(groups) == ["grasp_move_place", "pushing", "stacking"]
+    assert sorted(groups) == ["grasp_move_place", "insertion", "pushing", "stacking", "tossing"]
     assert len(groups["grasp_move_place"]) == 4 and len(groups["pushing"]) == 3
     assert len(groups["stacking"]) == 3
+    assert sorted(groups["tossing"]) == [
+        "toss-battery",
+        "toss-block",
+        "toss-eraser",
+        "toss-tennis-ball",
+    ]
+    assert sorted(groups["insertion"]) == ["peg-align-insert", "peg-insert-pull", "plug-insert"]
     with pytest.raises(KeyError, match="known"):
         get_config("push-piano")
+
+
+NEW_CONFIGS = [
+    "toss-battery",
+    "toss-block",
+    "toss-eraser",
+    "toss-tennis-ball",
+    "peg-align-insert",
+    "peg-insert-pull",
+    "plug-insert",
+]
+
+
+@pytest.mark.parametrize("name", NEW_CONFIGS)
+def test_tossing_and_insertion_experts_succeed(name):
+    """One seeded clean episode per tossing/insertion configuration (rendered for the first)."""
+    cfg = get_config(name)
+    env = TabletopEnv(cfg.asset_names, image_size=16)
+    rng = np.random.default_rng(0)
+    scenario = cfg.sample(rng)
+    ep = run_episode(cfg, env, scenario, NoiseLevel(), rng, render=name == NEW_CONFIGS[0])
+    env.close()
+    assert ep.success, (name, ep.subtask_success)
+    assert {FAMILIES[i] for i in np.unique(ep.subtask)} == set(cfg.subtasks)
+    # The fixtures are free bodies: the expert must not drag them around.
+    fixtures = [i for i, a in enumerate(cfg.assets) if a.fixture]
+    moved = np.linalg.norm(ep.obj_pos[-1, fixtures] - ep.obj_pos[0, fixtures], axis=-1)
+    assert np.all(moved < 0.005), moved
 
 
 def test_subtask_segments_are_ordered():

@@ -94,3 +94,63 @@ def test_symmetric_angle_error():
     assert symmetric_angle_error(a, quat_to_mat(quat_yaw(1.0)), "zinf") < 1e-6
     tilt = quat_to_mat(np.array([np.cos(0.25), np.sin(0.25), 0, 0]))
     assert abs(symmetric_angle_error(a, tilt, "zinf") - np.degrees(0.5)) < 1e-6
+
+
+def still(pos, n=30):
+    """A trajectory of n steps at constant positions (K, 3)."""
+    return np.tile(np.asarray(pos, float), (n, 1, 1))
+
+
+CARTON = dict(container_slot=1, inner_half_xy=(0.06, 0.06), floor_z_top=-0.024, rim_z=0.03)
+
+
+def test_inside_container():
+    carton = [0.1, 0.6, 0.03]
+    inside = [0.12, 0.58, 0.01]
+    assert P.inside_container(traj(still([inside, carton])), **CARTON)
+    assert not P.inside_container(traj(still([[0.2, 0.6, 0.02], carton])), **CARTON), "beside it"
+    assert not P.inside_container(traj(still([[0.1, 0.6, 0.12], carton])), **CARTON), "held above"
+    on_wall = [0.1 + 0.063, 0.6, 0.065]
+    assert not P.inside_container(traj(still([on_wall, carton])), **CARTON), "on the rim"
+    moving = still([inside, carton])
+    moving[-6:, 0, 0] += np.linspace(0.0, 0.02, 6)  # still sliding at the end
+    assert not P.inside_container(traj(moving), **CARTON), "not at rest"
+    # In the carton's frame: a carton turned 45 degrees has its corners further out along x.
+    r = quat_to_mat(quat_yaw(np.pi / 4))
+    rot = np.broadcast_to(np.eye(3), (30, 2, 3, 3)).copy()
+    rot[:, 1] = r
+    corner = [0.1 + 0.075, 0.6, 0.01]  # outside the axis-aligned walls, inside the turned ones
+    assert P.inside_container(traj(still([corner, carton]), rot=rot), **CARTON)
+    assert not P.inside_container(traj(still([corner, carton])), **CARTON)
+
+
+PEG_HOLE = dict(
+    peg_slot=0,
+    hole_slot=1,
+    cavity_depth=0.046,
+    cavity_top_z=0.025,
+    cavity_half_xy=(0.013, 0.013),
+    peg_half_length=0.04,
+)
+
+
+def test_inserted():
+    block = [0.0, 0.6, 0.025]
+    seated = [0.0, 0.6, 0.004 + 0.04]  # bottom on the cavity floor (block z - 0.021)
+    assert P.inserted(traj(still([seated, block])), **PEG_HOLE)
+    shallow = [0.0, 0.6, seated[2] + 0.01]  # 3.6 of 4.6 cm deep: below 90%
+    assert not P.inserted(traj(still([shallow, block])), **PEG_HOLE), "not deep enough"
+    grip = np.full(30, -1.0)
+    grip[-1] = 1.0
+    assert not P.inserted(traj(still([seated, block]), gripper=grip), **PEG_HOLE), "still held"
+    beside = [0.1, 0.6, 0.04]  # standing on the table next to the block, bottom below the mouth
+    assert not P.inserted(traj(still([beside, block])), **PEG_HOLE), "outside the cavity"
+    rot = np.broadcast_to(np.eye(3), (30, 2, 3, 3)).copy()
+    tilt = quat_to_mat(np.array([np.cos(np.radians(2.5)), np.sin(np.radians(2.5)), 0, 0]))
+    rot[:, 0] = tilt  # 5 degrees about x
+    assert not P.inserted(traj(still([seated, block]), rot=rot), **PEG_HOLE), "tilted 5 deg"
+    rot[:, 0] = quat_to_mat(np.array([np.cos(np.radians(1)), np.sin(np.radians(1)), 0, 0]))
+    assert P.inserted(traj(still([seated, block]), rot=rot), **PEG_HOLE), "2 deg is fine"
+    # Upside down is the same peg (end-for-end symmetric) and still inserted.
+    rot[:, 0] = quat_to_mat(np.array([0.0, 1.0, 0.0, 0.0]))
+    assert P.inserted(traj(still([seated, block]), rot=rot), **PEG_HOLE)

@@ -3,8 +3,8 @@
 # implemented configuration, clean + two noise tiers.
 preset: tiny
 configs: []
-episodes: {clean: 12, band: 4, s50: 4}
-episodes_per_shard: 6
+episodes: {clean: 8, band: 3, s50: 3}
+episodes_per_shard: 7
 image_size: 64
 workers: 2
 calibration: {episodes: 12, max_iters: 6}

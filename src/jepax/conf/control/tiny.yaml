@@ -1,3 +1,3 @@
 # @package _global_
 preset: tiny
-scenarios: {per_family: 8}
+scenarios: {per_family: 6}

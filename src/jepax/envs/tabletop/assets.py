@@ -127,10 +127,12 @@ def _container(
     )
 
 
-# Hole of the peg block: 14 mm square for a 12 mm peg (SIM-NOTES: a 12 mm peg entered a 14 mm
-# box-built hole to full depth).
-PEG_HALF = 0.006
-HOLE_HALF = 0.008
+# Hole of the peg block: 26 mm square for a 22 mm peg (SIM-NOTES: a 12 mm peg entered a 14 mm
+# box-built hole to full depth). The peg must be wider than the Sawyer gripper's fully closed gap
+# (~17.7 mm between the pads; the finger joints stop there), or it cannot be grasped at all: a
+# 12 mm peg slips through the closed fingers.
+PEG_HALF = 0.011
+HOLE_HALF = 0.013
 HOLE_DEPTH = 0.05
 PLUG_HALF = (0.008, 0.012)
 SOCKET_HALF = (0.010, 0.014)

@@ -95,3 +95,80 @@ def stacked(traj: dict, base_symmetry: str, top: int = 0, base: int = 1) -> bool
     above = bool(traj["obj_pos"][-1, top, 2] > traj["obj_pos"][-1, base, 2])
     err = symmetric_angle_error(traj["obj_rot"][-1, base], traj["obj_rot"][0, base], base_symmetry)
     return settle_open and contact and above and err <= BASE_ROT_TOL_DEG
+
+
+INSIDE_RIM_MARGIN = 0.02
+"""Tossing: the object's centre may sit at most this far above the container's rim (m): an
+object lying on top of a full container still counts, one balanced on a wall or held above does
+not (the xy test rejects one on the wall)."""
+INSERT_MIN_DEPTH_FRAC = 0.9
+"""Insertion: the peg's bottom must be at least this fraction of the cavity depth inside it."""
+INSERT_MAX_TILT_DEG = 3.0
+"""Insertion: largest angle between the peg's axis and the hole's axis (degrees)."""
+
+
+def _local(traj: dict, frame_slot: int, step: int = -1) -> tuple[np.ndarray, np.ndarray]:
+    """World-from-body rotation (3, 3) and position (3,) of slot `frame_slot` at `step`."""
+    return traj["obj_rot"][step, frame_slot], traj["obj_pos"][step, frame_slot]
+
+
+def inside_container(
+    traj: dict,
+    container_slot: int,
+    inner_half_xy: tuple[float, float],
+    floor_z_top: float,
+    rim_z: float,
+    slot: int = 0,
+    rim_margin: float = INSIDE_RIM_MARGIN,
+) -> bool:
+    """Tossing: at the end of the trajectory the object is at rest inside the container.
+
+    The object's centre, expressed in the container's frame, lies within the inner walls
+    (|x| <= inner_half_x, |y| <= inner_half_y), above the floor's top face and at most
+    `rim_margin` above the rim. Heights are in the container's canonical frame (origin at the
+    centre of its bounding box), so a container that was pushed or tilted is handled too.
+    """
+    rot, origin = _local(traj, container_slot)
+    p = rot.T @ (traj["obj_pos"][-1, slot] - origin)
+    within = abs(p[0]) <= inner_half_xy[0] and abs(p[1]) <= inner_half_xy[1]
+    between = floor_z_top < p[2] <= rim_z + rim_margin
+    return bool(within and between and at_rest(traj, slot))
+
+
+def inserted(
+    traj: dict,
+    peg_slot: int,
+    hole_slot: int,
+    cavity_depth: float,
+    cavity_top_z: float,
+    cavity_half_xy: tuple[float, float],
+    peg_half_length: float,
+    min_depth_frac: float = INSERT_MIN_DEPTH_FRAC,
+    max_tilt_deg: float = INSERT_MAX_TILT_DEG,
+) -> bool:
+    """Insertion: depth >= 90% of the cavity depth, tilt <= 3 degrees, gripper open at the end.
+
+    Everything is measured in the hole fixture's frame at the last step: the peg's bottom point
+    (its centre minus `peg_half_length` along its own z axis) must lie at least
+    `min_depth_frac * cavity_depth` below the cavity's top face (`cavity_top_z`, in the
+    fixture's canonical frame) and within the cavity's cross-section (`cavity_half_xy`; without
+    this a peg standing on the table beside the fixture would count as deep), the angle between
+    the peg's z axis and the fixture's z axis must be at most `max_tilt_deg`, and the last
+    gripper command must be "open" (< 0): the peg stays in by itself.
+    """
+    rot_h, p_h = _local(traj, hole_slot)
+    rot_p, p_p = _local(traj, peg_slot)
+    axis = rot_h.T @ rot_p[:, 2]  # the peg's axis in the hole's frame
+    bottom = rot_h.T @ (p_p - p_h) - axis * peg_half_length
+    if axis[2] < 0:  # the peg is symmetric end for end: its lower end is the bottom
+        bottom = rot_h.T @ (p_p - p_h) + axis * peg_half_length
+    depth = cavity_top_z - bottom[2]
+    in_section = abs(bottom[0]) <= cavity_half_xy[0] and abs(bottom[1]) <= cavity_half_xy[1]
+    tilt = float(np.degrees(np.arccos(np.clip(abs(axis[2]), -1.0, 1.0))))
+    gripper_open = float(traj["gripper_cmd"][-1]) < 0
+    return bool(
+        in_section
+        and depth >= min_depth_frac * cavity_depth
+        and tilt <= max_tilt_deg
+        and gripper_open
+    )
