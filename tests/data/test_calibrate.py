@@ -47,3 +47,14 @@ def test_results_are_saved_and_reused(logistic_failure, tmp_path):
     assert len(logistic_failure) == n, "reused, not recomputed"
     assert again[("g", "band")].k == first[("g", "band")].k
     assert "g/band" in json.loads(path.read_text())
+
+
+def test_parallel_calibration_equals_serial(tmp_path):
+    """Real bisections on 2 processes give exactly the serial results (same episode seeds)."""
+    args = ({"pushing": ["push-block"]}, ["band", "s0"], 2, 1, 0, (0.1, 100.0))
+    serial = calibrate.load_or_calibrate(tmp_path / "a.json", *args, log=lambda s: None)
+    parallel = calibrate.load_or_calibrate(tmp_path / "b.json", *args, log=lambda s: None,
+                                           workers=2)
+    assert serial == parallel
+    assert json.loads((tmp_path / "a.json").read_text()) == json.loads(
+        (tmp_path / "b.json").read_text())

@@ -98,6 +98,10 @@ def calibrate_group(
     return Calibration(group, tier, k, f, lo <= f <= hi, episodes, trace)
 
 
+def _calibrate_star(args) -> Calibration:
+    return calibrate_group(*args)
+
+
 def load_or_calibrate(
     path: Path,
     groups: dict[str, list[str]],
@@ -107,25 +111,46 @@ def load_or_calibrate(
     seed: int,
     k_range: tuple[float, float],
     log=print,
+    workers: int = 1,
 ) -> dict[tuple[str, str], Calibration]:
-    """Calibrations for every (group, tier); reuses `path` where it has a matching entry."""
+    """Calibrations for every (group, tier); reuses `path` where it has a matching entry.
+
+    Missing (group, tier) pairs are independent bisections, run on `workers` processes; each
+    result is saved as soon as it arrives, so an interrupted calibration resumes.
+    """
     path = Path(path)
     saved: dict[str, dict] = json.loads(path.read_text()) if path.exists() else {}
     out: dict[tuple[str, str], Calibration] = {}
+    todo = []
     for group, configs in groups.items():
         for tier in tiers:
-            key = f"{group}/{tier}"
-            entry = saved.get(key)
+            entry = saved.get(f"{group}/{tier}")
             if entry is not None and entry["episodes"] >= episodes * (TIERS[tier] is not None):
                 entry = {**entry, "trace": [tuple(t) for t in entry["trace"]]}
                 out[(group, tier)] = Calibration(**entry)
-                continue
-            cal = calibrate_group(group, configs, tier, episodes, max_iters, seed, k_range)
+            else:
+                todo.append((group, configs, tier, episodes, max_iters, seed, k_range))
+    if not todo:
+        return out
+    if workers > 1 and len(todo) > 1:
+        import multiprocessing as mp
+
+        pool = mp.get_context("spawn").Pool(min(workers, len(todo)))
+        results = pool.imap_unordered(_calibrate_star, todo)
+    else:
+        pool, results = None, map(_calibrate_star, todo)
+    try:
+        for cal in results:
+            key = f"{cal.group}/{cal.tier}"
             log(
                 f"calibrated {key}: k={cal.k:.4g} failure={cal.failure_rate:.2f} "
                 f"({'in band' if cal.in_band else 'closest found'}, {len(cal.trace)} evaluations)"
             )
-            out[(group, tier)] = cal
+            out[(cal.group, cal.tier)] = cal
             saved[key] = asdict(cal)
             write_json_atomic(path, saved)
+    finally:
+        if pool is not None:
+            pool.close()
+            pool.join()
     return out

@@ -175,6 +175,7 @@ def collect(cfg, log=print) -> Path:
             cfg.seed,
             (cfg.calibration.k_min, cfg.calibration.k_max),
             log=log,
+            workers=cfg.workers,
         )
         if cfg.stage == "calibrate":
             log(f"calibration written to {cal_path}")
