@@ -201,3 +201,21 @@ def _json_default(o):
     if isinstance(o, np.generic):
         return o.item()
     raise TypeError(f"not JSON serializable: {type(o)}")
+
+
+def iter_episodes(corpus: Path, manifest: dict, ids):
+    """Yield (episode id, open shard file, row slice) for episodes `ids`, one shard at a time.
+
+    Episodes are grouped by shard (each shard is opened once) and yielded in shard order, then
+    in the order given within a shard.
+    """
+    import h5py
+
+    by_shard: dict[int, list[int]] = {}
+    for i in ids:
+        by_shard.setdefault(manifest["episodes"][i]["shard"], []).append(i)
+    for si in sorted(by_shard):
+        with h5py.File(Path(corpus) / manifest["shards"][si]["file"], "r") as h:
+            for i in by_shard[si]:
+                e = manifest["episodes"][i]
+                yield i, h, slice(e["offset"], e["offset"] + e["length"])

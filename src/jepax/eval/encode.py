@@ -16,11 +16,10 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-import h5py
 import numpy as np
 import torch
 
-from jepax.data.corpus import CorpusError, read_manifest
+from jepax.data.corpus import CorpusError, iter_episodes, read_manifest
 from jepax.eval.latents import save_latents
 from jepax.models.world_model import VisualWorldModel
 from jepax.state.schema import POS_SLICE
@@ -93,23 +92,17 @@ def encode_corpus(
         ids = ids[:max_episodes]
     fit = set(m["splits"]["train"])
     cols: dict[str, list] = {k: [] for k in ("z", "action", "episode", "target", "split")}
-    by_shard: dict[int, list[int]] = {}
-    for i in ids:
-        by_shard.setdefault(m["episodes"][i]["shard"], []).append(i)
-    for si in sorted(by_shard):
-        with h5py.File(data / m["shards"][si]["file"], "r") as h:
-            for i in by_shard[si]:
-                e = m["episodes"][i]
-                r = slice(e["offset"], e["offset"] + e["length"])
-                cols["z"].append(encode_frames(model, h["pixels"][r], batch, device))
-                cols["action"].append(h["action"][r].astype(np.float32))
-                cols["episode"].append(np.full(e["length"], i, np.int64))
-                obj_pos = (h["obj_pos"][r][:, 0] - obj_mean) / obj_std
-                ee_pos = (h["ee_pos"][r] - ee_mean) / ee_std
-                cols["target"].append(
-                    np.concatenate([obj_pos, h["obj_rot"][r][:, 0], ee_pos], -1).astype(np.float32)
-                )
-                cols["split"].append(np.full(e["length"], 0 if i in fit else 1, np.int8))
+    for i, h, r in iter_episodes(data, m, ids):
+        n = r.stop - r.start
+        cols["z"].append(encode_frames(model, h["pixels"][r], batch, device))
+        cols["action"].append(h["action"][r].astype(np.float32))
+        cols["episode"].append(np.full(n, i, np.int64))
+        obj_pos = (h["obj_pos"][r][:, 0] - obj_mean) / obj_std
+        ee_pos = (h["ee_pos"][r] - ee_mean) / ee_std
+        cols["target"].append(
+            np.concatenate([obj_pos, h["obj_rot"][r][:, 0], ee_pos], -1).astype(np.float32)
+        )
+        cols["split"].append(np.full(n, 0 if i in fit else 1, np.int8))
     arrays = {k: np.concatenate(v, 0) for k, v in cols.items()}
     save_latents(
         out,

@@ -198,29 +198,21 @@ def read_episodes(
     data: Path, m: dict, ids: list[int], model, batch: int, device: str, full: bool
 ) -> list[Episode]:
     """Encode and read episodes ``ids`` (``full``: also their sim states and frames)."""
+    from jepax.data.corpus import iter_episodes
     from jepax.eval.encode import encode_frames
 
     eps: dict[int, Episode] = {}
-    by_shard: dict[int, list[int]] = {}
-    for i in ids:
-        by_shard.setdefault(m["episodes"][i]["shard"], []).append(i)
-    for si in sorted(by_shard):
-        with h5py.File(data / m["shards"][si]["file"], "r") as h:
-            for i in by_shard[si]:
-                e = m["episodes"][i]
-                r = slice(e["offset"], e["offset"] + e["length"])
-                pixels = h["pixels"][r]
-                eps[i] = Episode(
-                    id=i,
-                    config=e["config"],
-                    z=encode_frames(model, pixels, batch, device),
-                    action=h["action"][r].astype(np.float32),
-                    state=np.concatenate([h["obj_pos"][r][:, 0], h["ee_pos"][r]], 1).astype(
-                        np.float64
-                    ),
-                    sim_state=h["sim_state"][r] if full else None,
-                    pixels=pixels if full else None,
-                )
+    for i, h, r in iter_episodes(data, m, ids):
+        pixels = h["pixels"][r]
+        eps[i] = Episode(
+            id=i,
+            config=m["episodes"][i]["config"],
+            z=encode_frames(model, pixels, batch, device),
+            action=h["action"][r].astype(np.float32),
+            state=np.concatenate([h["obj_pos"][r][:, 0], h["ee_pos"][r]], 1).astype(np.float64),
+            sim_state=h["sim_state"][r] if full else None,
+            pixels=pixels if full else None,
+        )
     return [eps[i] for i in ids]
 
 
