@@ -155,6 +155,8 @@ def cmd_train(cfg: DictConfig) -> None:
         )
     partner = cfg.seed if get_arm(cfg.arm).partner else None
     train_ds = WindowDataset(cfg.data, "train", history=cfg.model.history, partner_seed=partner)
+    # Validation keeps the true pairing for every arm, so shuffle's val loss shows what its
+    # mispaired training does to correctly paired data.
     val_ds = WindowDataset(cfg.data, "val", history=cfg.model.history, partner_seed=None)
     cfg.out = cfg.out or default_out(f"train-{cfg.arm}")
     print(
