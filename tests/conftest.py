@@ -3,6 +3,12 @@
 from __future__ import annotations
 
 import pytest
+import torch
+
+# The test machine has 2 cores shared with other jobs; one intra-op thread avoids OpenMP
+# spin-wait contention that otherwise slows small ops down by 10-100x. Set once for the whole
+# session (spawned worker processes set it themselves).
+torch.set_num_threads(1)
 
 
 @pytest.fixture(scope="session")
@@ -18,11 +24,8 @@ def smoke_corpus(tmp_path_factory):
 @pytest.fixture(scope="session")
 def smoke_run(smoke_corpus, tmp_path_factory):
     """A `visual` arm trained for 1 epoch at the smoke preset on the smoke corpus."""
-    import torch
-
     from jepax.cli import main
 
-    torch.set_num_threads(1)
     out = tmp_path_factory.mktemp("smoke_run") / "visual"
     main(
         [

@@ -11,7 +11,6 @@ from jepax.objectives import ARMS
 
 @pytest.mark.parametrize("arm", sorted(ARMS))
 def test_train_every_arm_on_smoke_corpus(arm, smoke_corpus, tmp_path):
-    torch.set_num_threads(1)
     out = tmp_path / arm
     main(
         [

@@ -9,9 +9,6 @@ from jepax.cli import main
 
 @pytest.fixture(scope="module")
 def demo(tmp_path_factory):
-    import torch
-
-    torch.set_num_threads(1)
     out = tmp_path_factory.mktemp("demo")
     main(["demo", "preset=smoke", f"out={out}", "arms=[visual,jepax]"])
     return out

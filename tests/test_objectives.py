@@ -20,8 +20,6 @@ from jepax.objectives import (
 from jepax.testing import SyntheticWindows
 from jepax.train import compose_config
 
-torch.set_num_threads(1)  # 2 shared cores: avoid OpenMP contention (see tests/models/conftest.py)
-
 EXPECTED_TERMS = {
     "visual": {"pred_o2o", "sigreg_o"},
     "jepax": {"pred_o2o", "pred_o2s", "pred_s2o", "pred_s2s", "sigreg_o", "sigreg_s"},

@@ -27,8 +27,6 @@ from jepax.objectives import (
 from jepax.testing import SyntheticWindows
 from jepax.train import JepaxModule, compose_config, git_commit, train
 
-torch.set_num_threads(1)  # 2 shared cores: avoid OpenMP contention (see tests/models/conftest.py)
-
 
 def _cfg(out: Path, *overrides: str):
     return compose_config("smoke", [f"out={out}", *overrides])

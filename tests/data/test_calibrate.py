@@ -53,8 +53,10 @@ def test_parallel_calibration_equals_serial(tmp_path):
     """Real bisections on 2 processes give exactly the serial results (same episode seeds)."""
     args = ({"pushing": ["push-block"]}, ["band", "s0"], 2, 1, 0, (0.1, 100.0))
     serial = calibrate.load_or_calibrate(tmp_path / "a.json", *args, log=lambda s: None)
-    parallel = calibrate.load_or_calibrate(tmp_path / "b.json", *args, log=lambda s: None,
-                                           workers=2)
+    parallel = calibrate.load_or_calibrate(
+        tmp_path / "b.json", *args, log=lambda s: None, workers=2
+    )
     assert serial == parallel
     assert json.loads((tmp_path / "a.json").read_text()) == json.loads(
-        (tmp_path / "b.json").read_text())
+        (tmp_path / "b.json").read_text()
+    )

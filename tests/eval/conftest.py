@@ -4,10 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-import torch
-
-# 2 shared cores: one intra-op thread avoids OpenMP spin-wait contention on small ops.
-torch.set_num_threads(1)
 
 
 def linear_latents(

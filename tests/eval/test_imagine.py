@@ -80,7 +80,6 @@ def test_perfect_predictor_terminal_error_is_the_decoders_own(episode):
 def test_probe_imagine_cli(smoke_run, smoke_corpus, tmp_path):
     from jepax.cli import main
 
-    torch.set_num_threads(1)
     out = tmp_path / "imagine"
     main(
         [

@@ -3,15 +3,10 @@
 from __future__ import annotations
 
 import pytest
-import torch
 from torch.utils.data import default_collate
 
 from jepax.testing import SyntheticWindows
 from jepax.train import compose_config
-
-# The test machine has 2 cores shared with other jobs; one intra-op thread avoids OpenMP
-# spin-wait contention that otherwise slows small ops down by 10-100x.
-torch.set_num_threads(1)
 
 
 @pytest.fixture(scope="session")

@@ -3,14 +3,9 @@
 from __future__ import annotations
 
 import pytest
-import torch
 
 from jepax.plan.action_vae import fit_action_vae, load_action_chunks
 from jepax.plan.config import ActionPriorConfig
-
-# The test machine has 2 cores shared with other jobs; one intra-op thread avoids OpenMP
-# spin-wait contention that otherwise slows small ops down by 10-100x.
-torch.set_num_threads(1)
 
 
 @pytest.fixture(scope="session")
