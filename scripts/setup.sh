@@ -21,4 +21,7 @@ python -m pip install -q --upgrade pip
 # CPU machines: take the CPU wheel of PyTorch first (an unpinned torch pulls a multi-GB CUDA
 # build). GPU machines: set JEPAX_TORCH="torch" (or a CUDA wheel spec) to keep your CUDA build.
 python -c "import torch" 2>/dev/null || python -m pip install -q "${JEPAX_TORCH:-torch==2.13.0}"
-python -m pip install -q -e ".[dev]"
+# LeWM's single-task envs: stable-worldmodel 0.1.1 without its declared deps (see pyproject's
+# `lewm` extra), then the modules its env files need.
+python -m pip install -q --no-deps "stable-worldmodel==0.1.1"
+python -m pip install -q -e ".[dev,lewm]"

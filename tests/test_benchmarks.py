@@ -81,3 +81,15 @@ def test_plan_vs_swm(tmp_path):
         pytest.skip("stable-worldmodel not installed: only the jepax rows ran")
     assert res["swm_version"] == "0.1.1"
     assert rows["swm_cem"]["median_s"] > 0 and rows["swm_cem"]["ratio_vs_jepax_cem"] > 0
+
+
+def test_collect_lewm_throughput(tmp_path):
+    from jepax.envs.lewm.swm import swm_available
+
+    ok, why = swm_available()
+    if not ok:
+        pytest.skip(why)
+    run_bench("collect_lewm_throughput.py", "--envs", "tworoom", "--out", "out.json", cwd=tmp_path)
+    rows = json.loads((tmp_path / "out.json").read_text())
+    assert [r["env"] for r in rows] == ["tworoom"]
+    assert rows[0]["episodes_per_hour"] > 0 and rows[0]["ratio_vs_first_size"] == 1.0

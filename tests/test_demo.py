@@ -58,3 +58,32 @@ def test_report_numbers_match_the_probe_files(demo, tmp_path):
 def test_report_rejects_a_directory_that_is_not_a_run(tmp_path):
     with pytest.raises(SystemExit, match="config.yaml"):
         main(["report", f"runs=[{tmp_path}]", f"out={tmp_path / 'r'}"])
+
+
+def test_lewm_demo_end_to_end(tmp_path):
+    """`jepax demo suite=tworoom`: visual, jepax, shuffle; probes, LeWM control, Tables 1-2."""
+    from jepax.envs.lewm.swm import swm_available
+
+    ok, why = swm_available()
+    if not ok:
+        pytest.skip(why)
+    main(["demo", "suite=tworoom", "preset=smoke", f"out={tmp_path}"])
+    for arm in ("visual", "jepax", "shuffle"):
+        ev = tmp_path / "runs" / arm / "eval"
+        f = json.loads((ev / "forecast.json").read_text())
+        assert f["protocol"]["protocol"] == "singletask" and f["protocol"]["head"] == "residual"
+        assert "effector_pos" in json.loads((ev / "decode.json").read_text())["r2"]
+        c = json.loads((ev / "control.json").read_text())
+        assert c["protocol"]["suite"] == "tworoom" and c["protocol"]["planner"] == "cem"
+    assert (
+        json.loads((tmp_path / "refs" / "expert" / "control.json").read_text())["success_pooled"]
+        == 1.0
+    )
+    md = (tmp_path / "report" / "report.md").read_text()
+    assert "Table 1 layout" in md and "Table 2 layout" in md and "Two-Room" in md
+    assert "Table 5 layout" not in md  # no tabletop runs, no tabletop tables
+
+
+def test_unknown_demo_suite(tmp_path):
+    with pytest.raises(SystemExit, match="unknown suite"):
+        main(["demo", "suite=atari", f"out={tmp_path}"])

@@ -4,6 +4,7 @@
     jepax collect preset=smoke out=data/smoke          # calibrate, collect, merge a corpus
     jepax collect preset=paper out=/data/jepax shard_index=3 shard_count=64 stage=collect
     jepax collect out=/data/jepax stage=merge           # after an array job
+    jepax collect suite=tworoom preset=tiny out=data/tworoom  # LeWM's Push-T/Two-Room/Cube/Reacher
     jepax experts episodes=50 out=runs/experts          # success of the scripted experts
     jepax train arm=jepax data=data/smoke preset=smoke out=runs/jepax-smoke
     jepax probe forecast latents=runs/z.npz out=runs/probe probe.steps=3000 probe.head=residual
@@ -55,7 +56,7 @@ def compose(command: str, overrides: list[str]) -> DictConfig:
 
     if command not in COMMANDS:
         raise SystemExit(f"unknown command {command!r}; commands: {', '.join(COMMANDS)}")
-    name, groups = COMMANDS[command]
+    name, groups = _variant(command, overrides)
     out: list[str] = []
     for o in overrides:
         if "=" not in o:
@@ -77,14 +78,48 @@ def compose(command: str, overrides: list[str]) -> DictConfig:
             raise SystemExit(f"jepax {command}: bad arguments: {e}") from None
 
 
+def _variant(command: str, overrides: list[str]) -> tuple[str, tuple[str, ...]]:
+    """(primary config, preset groups) of `command`; LeWM single-task environments have their
+    own configs for `collect` (`suite=<env>`) and `control` (a corpus of such an env)."""
+    name, groups = COMMANDS[command]
+    values = dict(o.split("=", 1) for o in overrides if "=" in o)
+    suite = values.get("suite", "tabletop")
+    if command == "control" and "suite" not in values and values.get("data"):
+        suite = _corpus_suite(values["data"])
+    if suite == "tabletop":
+        return name, groups
+    from jepax.envs.lewm import SUITES
+
+    if suite not in SUITES:
+        raise SystemExit(f"unknown suite {suite!r}; suites: tabletop, {', '.join(SUITES)}")
+    if command == "collect":
+        return "collect_lewm", ("collect_lewm",)
+    if command == "control":
+        return "control_lewm", ("search", "control_lewm")
+    return name, groups
+
+
+def _corpus_suite(data: str) -> str:
+    """The environment a corpus was collected in (`manifest.json`'s suite), tabletop if unknown."""
+    import json
+
+    p = Path(data) / "manifest.json"
+    try:
+        return json.loads(p.read_text()).get("suite", "tabletop")
+    except (OSError, ValueError):
+        return "tabletop"  # the command itself reports the missing / bad manifest
+
+
 def _register_schemas() -> None:
     """Structured schemas, so that unknown keys and wrong types fail at composition."""
     from hydra.core.config_store import ConfigStore
 
+    from jepax.data.collect_lewm import LeWMCollectConfig
     from jepax.data.config import CollectConfig, ExpertsConfig
     from jepax.data.lewm_import import ImportLeWMConfig
     from jepax.eval.config import ProbeConfig
     from jepax.eval.control_config import ControlConfig, DemoConfig, ReportConfig, StatsConfig
+    from jepax.eval.lewm_control import LeWMControlConfig
     from jepax.plan.config import register_configs as register_plan_configs
     from jepax.train import register_configs as register_train_configs
 
@@ -99,6 +134,8 @@ def _register_schemas() -> None:
     cs.store(name="report_schema", node=ReportConfig)
     cs.store(name="demo_schema", node=DemoConfig)
     cs.store(name="import_lewm_schema", node=ImportLeWMConfig)
+    cs.store(name="collect_lewm_schema", node=LeWMCollectConfig)
+    cs.store(name="control_lewm_schema", node=LeWMControlConfig)
 
 
 def default_out(kind: str) -> str:
@@ -108,6 +145,16 @@ def default_out(kind: str) -> str:
 def cmd_collect(cfg: DictConfig) -> None:
     from jepax.data.collect import collect
     from jepax.data.config import CollectConfig
+
+    if cfg.get("suite", "tabletop") != "tabletop":
+        from jepax.data.collect_lewm import LeWMCollectConfig, collect_lewm
+
+        c = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(LeWMCollectConfig), cfg))
+        c.out = c.out or default_out(f"corpus-{c.suite}")
+        print(f"jepax collect: suite={c.suite} preset={c.preset} -> {c.out}")
+        collect_lewm(c)
+        print(f"corpus written to {c.out} (manifest: {Path(c.out) / 'manifest.json'})")
+        return
 
     schema = OmegaConf.structured(CollectConfig)
     c = OmegaConf.to_object(OmegaConf.merge(schema, cfg))
@@ -153,6 +200,12 @@ def cmd_train(cfg: DictConfig) -> None:
             f"{cfg.model.vision.image_size} px (model.vision.image_size); collect with the same "
             "preset or override one of them"
         )
+    chunk = manifest.get("action", {}).get("chunk_dim", cfg.model.action_dim)
+    if chunk != cfg.model.action_dim:  # the corpus fixes the action encoder's input width
+        print(
+            f"jepax train: model.action_dim {cfg.model.action_dim} -> {chunk} (the corpus's chunk)"
+        )
+        cfg.model.action_dim = chunk
     partner = cfg.seed if get_arm(cfg.arm).partner else None
     train_ds = WindowDataset(cfg.data, "train", history=cfg.model.history, partner_seed=partner)
     # Validation keeps the true pairing for every arm, so shuffle's val loss shows what its
@@ -190,6 +243,18 @@ def cmd_control(cfg: DictConfig) -> None:
     from jepax.eval.control import run_control
     from jepax.eval.control_config import ControlConfig
 
+    if "budget" in cfg.get("scenarios", {}):  # composed from control_lewm.yaml
+        from jepax.eval.lewm_control import LeWMControlConfig, run_lewm_control
+
+        c = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(LeWMControlConfig), cfg))
+        if not c.data:
+            raise SystemExit("jepax control needs data=<corpus dir>")
+        c.out = c.out or default_out(f"control-{c.planner.name}")
+        print(f"jepax control (LeWM protocol): planner={c.planner.name} run={c.run} -> {c.out}")
+        path = run_lewm_control(c)
+        print(f"control results written to {path}")
+        return
+
     c = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(ControlConfig), cfg))
     if not c.data:
         raise SystemExit("jepax control needs data=<corpus dir>")
@@ -224,6 +289,12 @@ def cmd_stats(cfg: DictConfig) -> None:
     if c.rollouts:
         from jepax.eval.paired import paired_rollouts
 
+        if a["protocol"].get("suite", "tabletop") != "tabletop":
+            raise SystemExit(
+                "jepax stats rollouts= draws tabletop-suite rollouts; for "
+                f"{a['protocol']['suite']} use control videos= instead"
+            )
+
         res["paired_rollouts"] = paired_rollouts(a, b, out, tuple(c.labels), c.rollouts)
     write_json_atomic(out / "stats.json", res)
     for name, r in res["comparisons"].items():
@@ -253,7 +324,16 @@ def cmd_demo(cfg: DictConfig) -> None:
     from jepax.eval.control_config import DemoConfig
 
     c = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(DemoConfig), cfg))
-    run_demo(c.preset, c.out, c.arms, c.fresh, c.seed)
+    if c.suite != "tabletop":
+        from jepax.demo import LEWM_ARMS, run_lewm_demo
+        from jepax.envs.lewm import SUITES
+
+        if c.suite not in SUITES:
+            raise SystemExit(f"unknown suite {c.suite!r}; suites: tabletop, {', '.join(SUITES)}")
+        out = c.out if c.out != "runs/demo" else f"runs/demo-{c.suite}"
+        run_lewm_demo(c.suite, c.preset, out, c.arms or LEWM_ARMS, c.fresh, c.seed)
+        return
+    run_demo(c.preset, c.out, c.arms or ["visual", "jepax", "regress", "shuffle"], c.fresh, c.seed)
 
 
 def cmd_import_lewm(cfg: DictConfig) -> None:

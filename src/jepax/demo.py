@@ -3,6 +3,7 @@
     jepax demo                          # preset=tiny, out=runs/demo (the CPU default)
     jepax demo preset=smoke out=/tmp/d  # a minute or two: what CI runs
     jepax demo fresh=true               # start clean instead of reusing finished stages
+    jepax demo suite=tworoom            # LeWM's Two-Room: visual, jepax, shuffle (Tables 1-2)
 
 Stages (each skipped when its output already exists, so a second run reuses everything):
 
@@ -47,6 +48,101 @@ class _Stages:
         t = time.time()
         jepax(argv)
         self.timings[name] = time.time() - t
+
+
+LEWM_ARMS = ["visual", "jepax", "shuffle"]
+"""Arms of `jepax demo suite=<env>` unless `arms=` is given."""
+
+
+def run_lewm_demo(suite: str, preset: str, out: str, arms: list[str], fresh: bool, seed: int):
+    """`jepax demo suite=<pusht|tworoom|cube|reacher>`: collect -> train each arm -> latents,
+    forecast (single-task residual protocol), decode -> control with LeWM's protocol (CEM) and
+    the random / expert references -> report (Tables 1-2 layout)."""
+    import torch
+
+    out = Path(out)
+    if fresh and out.exists():
+        shutil.rmtree(out)
+    out.mkdir(parents=True, exist_ok=True)
+    if torch.get_num_threads() > 2:
+        torch.set_num_threads(2)
+    s = _Stages(out)
+    corpus = out / "corpus"
+    p = f"preset={preset}"
+    s.run(
+        "collect",
+        corpus / "manifest.json",
+        ["collect", f"suite={suite}", p, f"out={corpus}", f"seed={seed}"],
+    )
+    runs = []
+    for arm in arms:
+        run = out / "runs" / arm
+        ev = run / "eval"
+        runs.append(str(run))
+        s.run(
+            f"train {arm}",
+            None,
+            [
+                "train",
+                f"arm={arm}",
+                f"data={corpus}",
+                p,
+                f"out={run}",
+                f"seed={seed}",
+                "train.progress=false",
+            ],
+        )
+        weights = run / "deploy" / "weights.pt"
+        s.run(
+            f"latents {arm}",
+            ev / "latents.npz",
+            ["probe", "latents", f"run={run}", f"data={corpus}", f"out={ev / 'latents.npz'}"],
+            after=weights,
+        )
+        for kind in ("forecast", "decode"):
+            s.run(
+                f"{kind} {arm}",
+                ev / f"{kind}.json",
+                [
+                    "probe",
+                    kind,
+                    f"latents={ev / 'latents.npz'}",
+                    p,
+                    f"out={ev}",
+                    "probe.protocol=singletask",
+                    "progress=false",
+                ],
+                after=ev / "latents.npz",
+            )
+        s.run(
+            f"control {arm}",
+            ev / "control.json",
+            ["control", f"run={run}", f"data={corpus}", "planner=cem", p, f"out={ev}", "videos=2"],
+            after=weights,
+        )
+    refs = []
+    for ref in ("random", "expert"):
+        d = out / "refs" / ref
+        refs.append(str(d))
+        s.run(
+            f"control {ref}",
+            d / "control.json",
+            ["control", f"data={corpus}", f"planner={ref}", p, f"out={d}"],
+        )
+    report = out / "report"
+    s.run(
+        "report",
+        None,
+        ["report", f"runs=[{','.join(runs)}]", f"refs=[{','.join(refs)}]", f"out={report}"],
+    )
+    total = time.time() - s.t0
+    print(
+        f"[demo {total:6.0f}s] done. Stage times (s): "
+        + ", ".join(f"{k} {v:.0f}" for k, v in s.timings.items())
+    )
+    print(f"report: {report / 'report.md'}\ncorpus: {corpus}\nruns: {out / 'runs'}")
+    print((report / "report.md").read_text())
+    return report / "report.md"
 
 
 def run_demo(preset: str, out: str, arms: list[str], fresh: bool, seed: int) -> Path:

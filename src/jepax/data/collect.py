@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from jepax.data.batch import ACTION_DIM, CHUNK, CHUNK_ACTION_DIM
 from jepax.data.calibrate import TIERS, Calibration, load_or_calibrate
 from jepax.data.corpus import (
     MANIFEST,
@@ -235,9 +236,17 @@ def merge(out: Path, split_fractions=(0.8, 0.1, 0.1), seed: int = 0, log=print) 
         raise CorpusError(f"{out / 'shards'}: no shards to merge")
     import h5py
 
-    shards, episodes = [], []
+    shards, episodes, suites = [], [], set()
     for si, f in enumerate(files):
         info = validate_shard(f)
+        suites.add(
+            (
+                info.get("env", "tabletop"),
+                int(info.get("action_dim", ACTION_DIM)),
+                int(info.get("frameskip", CHUNK)),
+                int(info.get("chunk_action_dim", CHUNK_ACTION_DIM)),
+            )
+        )
         shards.append(
             {
                 "file": f"shards/{f.name}",
@@ -273,6 +282,12 @@ def merge(out: Path, split_fractions=(0.8, 0.1, 0.1), seed: int = 0, log=print) 
                     "success": bool(succ[e]),
                 }
             )
+    if len(suites) != 1:
+        raise CorpusError(
+            f"{out}: shards of different environments / action layouts "
+            f"(env, action_dim, frameskip, chunk width): {sorted(suites)}"
+        )
+    suite, action_dim, frameskip, chunk_dim = suites.pop()
     configs = sorted({e["config"] for e in episodes})
     sizes = {(s["image_size"]) for s in shards}
     if len(sizes) != 1:
@@ -298,6 +313,8 @@ def merge(out: Path, split_fractions=(0.8, 0.1, 0.1), seed: int = 0, log=print) 
         "configs": configs,
         "tiers": sorted({e["tier"] for e in episodes}),
         "image_size": sizes.pop(),
+        "suite": suite,
+        "action": {"dim": action_dim, "frameskip": frameskip, "chunk_dim": chunk_dim},
         "seed": seed,
         "counts": {
             "episodes": len(episodes),

@@ -21,6 +21,9 @@ class CalibrationConfig:
 
 @dataclass
 class CollectConfig:
+    suite: str = "tabletop"
+    """tabletop (this config), or pusht | tworoom | cube | reacher (LeWM's single-task envs:
+    `jepax.data.collect_lewm.LeWMCollectConfig`)."""
     preset: str = "tiny"
     """smoke | tiny | paper: sizes only, never code paths."""
     out: str | None = None

@@ -709,6 +709,42 @@ def resize_frames(frames: np.ndarray, size: int) -> np.ndarray:
 
 
 # ------------------------------------------------------------------ conversion
+def episode_record(
+    state: dict[str, np.ndarray],
+    frames: np.ndarray,
+    chunks: np.ndarray,
+    seed: int,
+    success: bool | None,
+    goal: dict,
+) -> dict:
+    """One episode in `corpus.write_shard`'s form, from a mapping's output.
+
+    Args:
+        state: `EnvMapping.episode` output cut to the M kept rows.
+        frames: (M, S, S, 3) uint8.
+        chunks: (M, f * A) float32 action chunks (zeros on the last row).
+        success: the episode's success, None where unknown (-1 in `subtask_success`).
+        goal: JSON-able description stored in the `goal` column.
+    """
+    m = len(chunks)
+    return {
+        "pixels": frames,
+        "action": chunks,
+        **{k: state[k] for k in ("obj_pos", "obj_rot", "ee_rot", "ee_pos", "ee_open")},
+        "subtask": np.zeros(m, np.int8),
+        "qpos": state["qpos"].astype(np.float64),
+        "qvel": state["qvel"].astype(np.float64),
+        "sim_state": state["sim_state"].astype(np.float64),
+        "seed": int(seed),
+        "success": bool(success),
+        "subtask_success": np.array([-1 if success is None else int(success)], np.int8),
+        "slot_mask": state["slot_mask"],
+        "obj_geom": state["obj_geom"],
+        "obj_extent": state["obj_extent"],
+        "goal": json.dumps(goal),
+    }
+
+
 def import_lewm(cfg: ImportLeWMConfig, log=print) -> Path:
     """Convert `cfg.src` into a jepax corpus at `cfg.out`; return the corpus directory."""
     from jepax.data.collect import merge
@@ -814,22 +850,14 @@ def import_lewm(cfg: ImportLeWMConfig, log=print) -> Path:
             state = {k: (v if k in _STATIC else v[:m]) for k, v in mapping.episode(e, f).items()}
             success, known = _episode_success(src, succ_key, o, n)
             batch.append(
-                {
-                    "pixels": resize_frames(frames, size),
-                    "action": chunks,
-                    **{k: state[k] for k in ("obj_pos", "obj_rot", "ee_rot", "ee_pos", "ee_open")},
-                    "subtask": np.zeros(m, np.int8),
-                    "qpos": state["qpos"].astype(np.float64),
-                    "qvel": state["qvel"].astype(np.float64),
-                    "sim_state": state["sim_state"].astype(np.float64),
-                    "seed": int(e),
-                    "success": success,
-                    "subtask_success": np.array([int(success) if known else -1], np.int8),
-                    "slot_mask": state["slot_mask"],
-                    "obj_geom": state["obj_geom"],
-                    "obj_extent": state["obj_extent"],
-                    "goal": json.dumps({"source_episode": int(e)}),
-                }
+                episode_record(
+                    state,
+                    resize_frames(frames, size),
+                    chunks,
+                    seed=int(e),
+                    success=success if known else None,
+                    goal={"source_episode": int(e)},
+                )
             )
             rows_out += m
             if sum(len(b["action"]) for b in batch) >= per_shard_rows:

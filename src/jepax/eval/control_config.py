@@ -81,10 +81,13 @@ class DemoConfig:
 
     preset: str = "tiny"
     """smoke | tiny | paper, passed to every stage."""
+    suite: str = "tabletop"
+    """tabletop, or one of LeWM's single-task envs (pusht | tworoom | cube | reacher)."""
     out: str = "runs/demo"
     """Directory holding the corpus, runs, references and report."""
-    arms: list[str] = field(default_factory=lambda: ["visual", "jepax", "regress", "shuffle"])
-    """Arms to train and evaluate."""
+    arms: list[str] | None = None
+    """Arms to train and evaluate (default: visual, jepax, regress, shuffle on the tabletop
+    suite; visual, jepax, shuffle on a LeWM env)."""
     fresh: bool = False
     """Delete `out` first instead of reusing finished stages."""
     seed: int = 0

@@ -32,6 +32,12 @@ TARGET_GROUPS = {
 EE_POS = slice(9, 12)  # position columns inside the effector token [R | t | opening]
 
 
+def _slot0(data: Path, m: dict, ids):
+    """(episode id, open shard, index of the episode in its shard) for `ids`."""
+    for i, h, _ in iter_episodes(data, m, ids):
+        yield i, h, m["episodes"][i]["index"]
+
+
 def load_deployed(run: str | Path, device: str = "cpu") -> VisualWorldModel:
     """The deployed visual world model of a run directory or LeWM checkpoint folder."""
     from jepax.models.lewm_interop import load_lewm
@@ -91,6 +97,9 @@ def encode_corpus(
     if max_episodes is not None:
         ids = ids[:max_episodes]
     fit = set(m["splits"]["train"])
+    # Scenes without any object (Two-Room's agent-only scene) decode the effector alone.
+    has_object = any(bool(h["slot_mask"][h_ep][0]) for _, h, h_ep in _slot0(data, m, ids))
+    groups = TARGET_GROUPS if has_object else {"effector_pos": [0, 1, 2]}
     cols: dict[str, list] = {k: [] for k in ("z", "action", "episode", "target", "split")}
     for i, h, r in iter_episodes(data, m, ids):
         n = r.stop - r.start
@@ -99,9 +108,8 @@ def encode_corpus(
         cols["episode"].append(np.full(n, i, np.int64))
         obj_pos = (h["obj_pos"][r][:, 0] - obj_mean) / obj_std
         ee_pos = (h["ee_pos"][r] - ee_mean) / ee_std
-        cols["target"].append(
-            np.concatenate([obj_pos, h["obj_rot"][r][:, 0], ee_pos], -1).astype(np.float32)
-        )
+        target = [obj_pos, h["obj_rot"][r][:, 0], ee_pos] if has_object else [ee_pos]
+        cols["target"].append(np.concatenate(target, -1).astype(np.float32))
         cols["split"].append(np.full(n, 0 if i in fit else 1, np.int8))
     arrays = {k: np.concatenate(v, 0) for k, v in cols.items()}
     save_latents(
@@ -110,7 +118,7 @@ def encode_corpus(
         action=arrays["action"],
         episode=arrays["episode"],
         target=arrays["target"],
-        target_groups=TARGET_GROUPS,
+        target_groups=groups,
         split=arrays["split"],
     )
     return {

@@ -15,6 +15,14 @@ directory is read as:
 scenarios. Runs of one arm with several seeds are aggregated as mean +- sample SD over seeds;
 paired comparisons (each arm vs `visual`, same seed) use the episode-clustered sign-flip test.
 Writes `report.md`, `report.json` (every number) and `figures/*.png`.
+
+A run's environment is the `suite` of the corpus its config.yaml's `data` names (its
+`manifest.json`), else its control.json's `protocol.suite`, else the tabletop suite. Tabletop
+runs fill the multi-task tables (Tables 4 and 5); runs of LeWM's single-task environments
+(Two-Room, OGBench-Cube, Push-T, Reacher) fill the Table 1 (drift, object-position R^2) and
+Table 2 (control success) layouts, one row per environment, with per-environment paired tests
+(McNemar and clustered sign-flip), under `lewm` in report.json. A ref is matched to an
+environment by its control.json's `protocol.suite`.
 """
 
 from __future__ import annotations
@@ -55,6 +63,12 @@ ARM_LABEL = {
     "fut_delta": "Fut-delta",
 }
 FAMILY_ORDER = ("insertion", "grasping", "stacking", "placement", "tossing", "pushing")
+TABLETOP = "tabletop"
+LEWM_ORDER = ("tworoom", "cube", "pusht", "reacher")
+"""LeWM's single-task environments in the order of the paper's Tables 1 and 2."""
+ENV_LABEL = {"tworoom": "Two-Room", "cube": "OGBench-Cube", "pusht": "Push-T", "reacher": "Reacher"}
+AGENT_NOTE = "†"
+"""Footnote mark of an R^2 cell that decodes the agent's position (no object in the scene)."""
 
 
 def _load(path: Path):
@@ -70,17 +84,48 @@ def load_run(run: Path) -> dict:
     cfg = OmegaConf.to_container(OmegaConf.load(cfg_path))
     meta = _load(run / "meta.json") or {}
     ev = run / "eval"
+    evals = {
+        k: _load(ev / f"{k}.json") for k in ("forecast", "decode", "rank", "control", "imagine")
+    }
     return {
         "dir": str(run),
         "arm": cfg["arm"],
         "seed": cfg["seed"],
         "preset": cfg.get("preset"),
+        "suite": run_suite(cfg.get("data"), evals["control"]),
         "git_commit": meta.get("git_commit"),
-        **{
-            k: _load(ev / f"{k}.json") for k in ("forecast", "decode", "rank", "control", "imagine")
-        },
+        **evals,
         "imagine_png": str(ev / "imagine.png") if (ev / "imagine.png").is_file() else None,
     }
+
+
+def run_suite(data: str | None, control: dict | None) -> str:
+    """The environment of a run: its corpus manifest's `suite`, else its control.json's
+    `protocol.suite` (the corpus may be gone), else the tabletop suite."""
+    if data:
+        try:
+            manifest = json.loads((Path(data) / "manifest.json").read_text())
+            return manifest.get("suite", TABLETOP)
+        except (OSError, ValueError):
+            pass
+    return _control_suite(control) if control else TABLETOP
+
+
+def _control_suite(control: dict) -> str:
+    """The environment a control.json was evaluated in (tabletop when it names none)."""
+    return (control.get("protocol") or {}).get("suite") or TABLETOP
+
+
+def load_refs(refs: list[str]) -> dict[str, dict[str, dict]]:
+    """Reference control results, as {environment: {planner: control.json}}."""
+    out: dict[str, dict[str, dict]] = defaultdict(dict)
+    for d in refs:
+        p = Path(d) / "control.json" if Path(d).is_dir() else Path(d)
+        c = _load(p)
+        if c is None:
+            raise FileNotFoundError(f"{p}: no control.json for a reference row")
+        out[_control_suite(c)][c["protocol"]["planner"]] = c
+    return dict(out)
 
 
 def _fmt(values: list[float], digits: int = 3, scale: float = 1.0) -> str:
@@ -244,12 +289,16 @@ def _figures(arms, control_numbers, out: Path) -> dict[str, str]:
     return figs
 
 
-def _protocol(runs: list[dict], refs: dict[str, dict]) -> dict:
+def _protocol(runs: list[dict], refs: dict[str, dict], listed: list[dict] | None = None) -> dict:
+    """Protocols of the first run with each eval file (of `runs`) and of the refs; `listed`
+    (default `runs`) are the runs named in the record."""
+
     def first(key):
         return next((r[key]["protocol"] for r in runs if r.get(key)), None)
 
+    keys = ("dir", "arm", "seed", "preset", "suite", "git_commit")
     return {
-        "runs": [{k: r[k] for k in ("dir", "arm", "seed", "preset", "git_commit")} for r in runs],
+        "runs": [{k: r[k] for k in keys} for r in (runs if listed is None else listed)],
         "forecast": first("forecast"),
         "decode": first("decode"),
         "control": first("control"),
@@ -257,34 +306,280 @@ def _protocol(runs: list[dict], refs: dict[str, dict]) -> dict:
     }
 
 
-def build_report(runs: list[str], refs: list[str], out: str | Path, n_mc: int = 100_000) -> Path:
-    """Write report.md, report.json and figures/ for `runs` (and reference control dirs)."""
-    out = Path(out)
-    (out / "figures").mkdir(parents=True, exist_ok=True)
-    loaded = [load_run(Path(r)) for r in runs]
-    ref_ctl = {}
-    for d in refs:
-        p = Path(d) / "control.json" if Path(d).is_dir() else Path(d)
-        c = _load(p)
-        if c is None:
-            raise FileNotFoundError(f"{p}: no control.json for a reference row")
-        ref_ctl[c["protocol"]["planner"]] = c
-    arms = _by_arm(loaded)
+def _env_label(env: str) -> str:
+    return ENV_LABEL.get(env, env)
+
+
+def _by_env(runs: list[dict]) -> dict[str, dict[str, list[dict]]]:
+    """LeWM runs as {environment: {arm: runs}}, environments in the paper's order."""
+    g: dict[str, list[dict]] = defaultdict(list)
+    for r in runs:
+        g[r["suite"]].append(r)
+    order = sorted(g, key=lambda e: (LEWM_ORDER.index(e) if e in LEWM_ORDER else 99, e))
+    return {env: _by_arm(g[env]) for env in order}
+
+
+def _stats(values: list[float], seeds: list[int]) -> dict:
+    """Per-seed values with their mean and sample SD (None where undefined)."""
+    if not values:
+        return {"seeds": [], "values": [], "mean": None, "sd": None}
+    m, sd = mean_sd(values)
+    return {"seeds": seeds, "values": values, "mean": m, "sd": None if np.isnan(sd) else sd}
+
+
+def _best(cells: dict[str, list[float]], lower: bool, digits: int, scale: float = 1.0) -> list:
+    """The arms whose mean, as the table prints it (`_fmt`), is best; ties are all best."""
+    shown = {
+        a: float(f"{mean_sd([v * scale for v in vals])[0]:.{digits}f}")
+        for a, vals in cells.items()
+        if vals
+    }
+    if not shown:
+        return []
+    target = min(shown.values()) if lower else max(shown.values())
+    return [a for a, v in shown.items() if v == target]
+
+
+def _cell(values: list[float], best: bool, digits: int = 3, scale: float = 1.0, mark="") -> str:
+    """A table cell: mean ± SD, bold when best, then an optional footnote mark."""
+    text = _fmt(values, digits, scale)
+    if best and values:
+        text = f"**{text}**"
+    return f"{text} {mark}" if mark and values else text
+
+
+def _r2_group(decodes: list[dict]) -> str | None:
+    """The decode group of the Object-position R² column: `object_pos` where the scene has
+    objects, else `effector_pos` (Two-Room: the agent is the only body), else None."""
+    groups = {g for d in decodes for g in d["r2"]}
+    return next((g for g in ("object_pos", "effector_pos") if g in groups), None)
+
+
+def lewm_probe_numbers(envs: dict[str, dict[str, list[dict]]]) -> dict:
+    """Table 1's numbers: per environment and arm, relative drift and object-position R²
+    (per seed, mean, SD), the R² group used and the best arms of each column group."""
+    numbers = {}
+    for env, arms in envs.items():
+        group = _r2_group([r["decode"] for rs in arms.values() for r in rs if r["decode"]])
+        per_arm = {}
+        for arm, rs in arms.items():
+            f = [r for r in rs if r["forecast"]]
+            d = [r for r in rs if r["decode"] and group in r["decode"]["r2"]]
+            per_arm[arm] = {
+                "drift": _stats([r["forecast"]["drift_mean"] for r in f], [r["seed"] for r in f]),
+                "r2": _stats([r["decode"]["r2"][group] for r in d], [r["seed"] for r in d]),
+                "raw": [r["forecast"]["raw_mean"] for r in f],
+                "copy": [r["forecast"]["copy_mean"] for r in f],
+                "drift_per_h": [r["forecast"]["drift_per_h"] for r in f],
+            }
+        numbers[env] = {
+            "r2_group": group,
+            "arms": per_arm,
+            "best_drift": _best({a: v["drift"]["values"] for a, v in per_arm.items()}, True, 3),
+            "best_r2": _best({a: v["r2"]["values"] for a, v in per_arm.items()}, False, 3),
+        }
+    return numbers
+
+
+def _values(env_numbers: dict, arm: str, metric: str | None = None) -> list[float]:
+    """An arm's per-seed values of one metric in one environment ([] when it has none)."""
+    entry = env_numbers["arms"].get(arm)
+    if entry is None:
+        return []
+    return (entry[metric] if metric else entry)["values"]
+
+
+def lewm_probe_table(numbers: dict, arms: list[str]) -> str:
+    """Table 1 layout: rows environments; Relative drift ↓ per arm, then Object-position R² ↑
+    per arm; bold best mean per group; † marks an agent-position R² (no object in the scene)."""
+    labels = [ARM_LABEL.get(a, a) for a in arms]
+    head = (
+        "| Environment | "
+        + " | ".join(f"Relative drift ↓ {x}" for x in labels)
+        + " | "
+        + " | ".join(f"Object-position R² ↑ {x}" for x in labels)
+        + " |\n|---|"
+        + "---|" * (2 * len(arms))
+    )
+    lines, agent_envs = [], []
+    for env, n in numbers.items():
+        mark = AGENT_NOTE if n["r2_group"] == "effector_pos" else ""
+        if mark:
+            agent_envs.append(_env_label(env))
+        drift = [_cell(_values(n, a, "drift"), a in n["best_drift"]) for a in arms]
+        r2 = [_cell(_values(n, a, "r2"), a in n["best_r2"], mark=mark) for a in arms]
+        lines.append(f"| {_env_label(env)} | " + " | ".join(drift + r2) + " |")
+    table = head + "\n" + "\n".join(lines)
+    if agent_envs:
+        table += (
+            f"\n\n{AGENT_NOTE} {', '.join(agent_envs)}: no object in the scene; the cell is the "
+            "agent-position R² (decode group `effector_pos`)."
+        )
+    return table
+
+
+def _ref_order(names) -> list[str]:
+    """Reference planners: random, expert, then any others by name."""
+    known = ("random", "expert")
+    return sorted(names, key=lambda p: (known.index(p) if p in known else 99, p))
+
+
+def lewm_control_numbers(envs: dict[str, dict[str, list[dict]]], refs: dict) -> dict:
+    """Table 2's numbers: per environment, each arm's success over seeds, the reference
+    planners' success on that environment and the best arms."""
+    numbers = {}
+    for env, arms in envs.items():
+        per_arm = {}
+        for arm, rs in arms.items():
+            c = [r for r in rs if r["control"]]
+            per_arm[arm] = _stats(
+                [r["control"]["success"]["overall"] for r in c], [r["seed"] for r in c]
+            )
+        env_refs = refs.get(env, {})
+        numbers[env] = {
+            "arms": per_arm,
+            "refs": {p: env_refs[p]["success"]["overall"] for p in _ref_order(env_refs)},
+            "best": _best({a: v["values"] for a, v in per_arm.items()}, False, 1, 100.0),
+        }
+    return numbers
+
+
+def lewm_control_table(numbers: dict, arms: list[str]) -> str:
+    """Table 2 layout: rows environments; success % per arm (bold best mean per row), then
+    the reference planners' columns (Random, Expert) matched by environment."""
+    ref_names = _ref_order({p for n in numbers.values() for p in n["refs"]})
+    cols = [ARM_LABEL.get(a, a) for a in arms] + [p.capitalize() for p in ref_names]
+    head = "| Environment | " + " | ".join(cols) + " |\n|---|" + "---|" * len(cols)
+    lines = []
+    for env, n in numbers.items():
+        cells = [_cell(_values(n, a), a in n["best"], 1, 100.0) for a in arms]
+        cells += [_fmt([n["refs"][p]], 1, 100.0) if p in n["refs"] else "-" for p in ref_names]
+        lines.append(f"| {_env_label(env)} | " + " | ".join(cells) + " |")
+    return head + "\n" + "\n".join(lines)
+
+
+def _paired(a: dict, b: dict, seed: int, n_mc: int) -> dict:
+    """One paired comparison (a vs b, all scenarios) or why the two are not comparable."""
+    try:
+        return {"seed": seed, **compare_control(a, b, n_mc=n_mc)["all"]}
+    except ValueError as e:  # different scenario sets: say so instead of comparing
+        return {"seed": seed, "not_comparable": str(e)}
+
+
+def lewm_paired_tests(envs: dict[str, dict[str, list[dict]]], n_mc: int) -> tuple[str, dict]:
+    """Per environment, each arm vs `visual` on the same seed: the exact McNemar p and the
+    episode-clustered sign-flip p of the paired success difference."""
+    lines, numbers = [], {}
+    for env, arms in envs.items():
+        base = {r["seed"]: r["control"] for r in arms.get("visual", []) if r["control"]}
+        for arm, rs in arms.items():
+            if arm == "visual":
+                continue
+            for r in rs:
+                if r["control"] is None or r["seed"] not in base:
+                    continue
+                cmp = _paired(r["control"], base[r["seed"]], r["seed"], n_mc)
+                numbers.setdefault(env, {}).setdefault(arm, []).append(cmp)
+                lines.append(_paired_line(env, arm, cmp))
+    if not lines:
+        return "", numbers
+    head = (
+        "| Environment | Comparison | seed | difference | McNemar p (exact) | discordant "
+        "(arm : Visual) | clustered sign-flip p |\n|---|---|---|---|---|---|---|"
+    )
+    return head + "\n" + "\n".join(lines), numbers
+
+
+def _paired_line(env: str, arm: str, cmp: dict) -> str:
+    """A row of the per-environment paired-tests table."""
+    name = f"{ARM_LABEL.get(arm, arm)} − Visual"
+    if "not_comparable" in cmp:
+        why = cmp["not_comparable"]
+        return f"| {_env_label(env)} | {name} | {cmp['seed']} | not comparable: {why} | | | |"
+    mc, sf = cmp["mcnemar"], cmp["sign_flip"]
+    diff = 100 * (cmp["success_a"] - cmp["success_b"])
+    return (
+        f"| {_env_label(env)} | {name} | {cmp['seed']} | {diff:+.1f} pp | {mc['p_value']:.3g} | "
+        f"{mc['a_only']} : {mc['b_only']} | {sf['p_value']:.2g} (resolution "
+        f"{sf['p_resolution']:.1g}) |"
+    )
+
+
+def _lewm_protocol_text(protocol: dict) -> str:
+    """The probe and control protocol of one environment, in words."""
+    f, c = protocol.get("forecast") or {}, protocol.get("control") or {}
+    search = (c.get("planner_settings") or {}).get("search") or {}
+    sc = c.get("scenarios") or {}
+    return (
+        f"fresh {f.get('protocol', '?')} forecast probe ({f.get('head', '?')} head, "
+        f"{f.get('steps', '?')} steps); control: planner {c.get('planner', '?')}, "
+        f"{search.get('samples', '?')} samples × {search.get('iterations', '?')} iterations, "
+        f"N = {sc.get('n', '?')} scenarios, goal offset {sc.get('goal_offset', '?')} env steps, "
+        f"budget {sc.get('budget', '?')} env steps"
+    )
+
+
+def _lewm_protocol_lines(protocols: dict[str, dict]) -> list[str]:
+    """One protocol line per distinct protocol, naming the environments that share it."""
+    groups: dict[str, list[str]] = defaultdict(list)
+    for env, p in protocols.items():
+        groups[_lewm_protocol_text(p)].append(_env_label(env))
+    return [
+        f"Protocol of Tables 1 and 2 ({', '.join(envs)}): {text}." for text, envs in groups.items()
+    ]
+
+
+def lewm_section(runs: list[dict], refs: dict[str, dict[str, dict]], n_mc: int):
+    """Markdown lines and report.json numbers (`lewm`) of the single-task environments."""
+    envs = _by_env(runs)
+    arms = list(_by_arm(runs))
+    probe = lewm_probe_numbers(envs)
+    control = lewm_control_numbers(envs, refs)
+    tp, paired = lewm_paired_tests(envs, n_mc)
+    protocols = {
+        env: {
+            k: v
+            for k, v in _protocol([r for rs in a.values() for r in rs], refs.get(env, {})).items()
+            if k != "runs"
+        }
+        for env, a in envs.items()
+    }
+    md = [
+        "## Single-task environments: forecastability and object decodability (Table 1 layout)",
+        "",
+        lewm_probe_table(probe, arms),
+        "",
+        "## Single-task environments: control success, % (Table 2 layout)",
+        "",
+        lewm_control_table(control, arms),
+        "",
+        "Random and Expert are reference columns on the same scenarios of each environment.",
+        "",
+    ]
+    for line in _lewm_protocol_lines(protocols):
+        md += [line, ""]
+    if tp:
+        md += ["## Single-task environments: paired comparisons", "", tp, ""]
+    numbers = {
+        "environments": list(envs),
+        "probe": probe,
+        "control": control,
+        "paired": paired,
+        "protocol": protocols,
+    }
+    return md, numbers
+
+
+def tabletop_section(runs: list[dict], refs: dict[str, dict], n_mc: int, out: Path, show: bool):
+    """Markdown lines (when `show`), numbers and figures of the multi-task (tabletop) suite."""
+    arms = _by_arm(runs)
     t5, n5 = forecast_table(arms)
-    t4, n4 = control_table(arms, ref_ctl)
+    t4, n4 = control_table(arms, refs)
     tp, np_ = paired_tests(arms, n_mc)
     figs = _figures(arms, n4, out)
-    protocol = _protocol(loaded, ref_ctl)
-    commits = sorted({r["git_commit"] for r in loaded if r["git_commit"]})
-    presets = sorted({str(r["preset"]) for r in loaded})
+    protocol = _protocol(runs, refs)
     fp, cp = protocol["forecast"] or {}, protocol["control"] or {}
     md = [
-        "# jepax report",
-        "",
-        f"Runs: {len(loaded)} ({', '.join(f'{a} x{len(rs)}' for a, rs in arms.items())}); "
-        f"preset {', '.join(presets)}; git commit {', '.join(commits) or 'unknown'}. "
-        "Values are mean ± sample SD over training seeds where several exist.",
-        "",
         "## Forecastability and decodability (Table 5 layout)",
         "",
         t5,
@@ -305,17 +600,54 @@ def build_report(runs: list[str], refs: list[str], out: str | Path, n_mc: int = 
     ]
     if tp:
         md += ["## Paired comparisons", "", tp, ""]
-    for name, path in figs.items():
+    numbers = {"forecast_decode": n5, "control": n4, "paired": np_, "figures": figs}
+    return (md if show else []), numbers
+
+
+def _header(loaded: list[dict], with_envs: bool) -> list[str]:
+    """The report's title and its runs line."""
+    arms = _by_arm(loaded)
+    commits = sorted({r["git_commit"] for r in loaded if r["git_commit"]})
+    presets = sorted({str(r["preset"]) for r in loaded})
+    envs = ""
+    if with_envs:
+        count: dict[str, int] = defaultdict(int)
+        for r in loaded:
+            count[r["suite"]] += 1
+        order = sorted(count, key=lambda e: (LEWM_ORDER.index(e) if e in LEWM_ORDER else -1, e))
+        envs = "; environments " + ", ".join(f"{_env_label(e)} x{count[e]}" for e in order)
+    return [
+        "# jepax report",
+        "",
+        f"Runs: {len(loaded)} ({', '.join(f'{a} x{len(rs)}' for a, rs in arms.items())}){envs}; "
+        f"preset {', '.join(presets)}; git commit {', '.join(commits) or 'unknown'}. "
+        "Values are mean ± sample SD over training seeds where several exist.",
+        "",
+    ]
+
+
+def build_report(runs: list[str], refs: list[str], out: str | Path, n_mc: int = 100_000) -> Path:
+    """Write report.md, report.json and figures/ for `runs` (and reference control dirs).
+
+    Tabletop runs fill the multi-task tables; runs of LeWM's environments fill the single-task
+    tables (rendered, and stored under `lewm` in report.json, only when there are some)."""
+    out = Path(out)
+    (out / "figures").mkdir(parents=True, exist_ok=True)
+    loaded = [load_run(Path(r)) for r in runs]
+    ref_ctl = load_refs(refs)
+    tabletop = [r for r in loaded if r["suite"] == TABLETOP]
+    single = [r for r in loaded if r["suite"] != TABLETOP]
+    table_refs = ref_ctl.get(TABLETOP, {})
+    md_t, numbers = tabletop_section(
+        tabletop, table_refs, n_mc, out, show=bool(tabletop) or not single
+    )
+    md = _header(loaded, with_envs=bool(single)) + md_t
+    numbers["protocol"] = _protocol(tabletop, table_refs, listed=loaded)
+    if single:
+        md_l, numbers["lewm"] = lewm_section(single, ref_ctl, n_mc)
+        md += md_l
+    for name, path in numbers["figures"].items():
         md += [f"![{name}]({path})", ""]
     (out / "report.md").write_text("\n".join(md))
-    write_json_atomic(
-        out / "report.json",
-        {
-            "forecast_decode": n5,
-            "control": n4,
-            "paired": np_,
-            "figures": figs,
-            "protocol": protocol,
-        },
-    )
+    write_json_atomic(out / "report.json", numbers)
     return out / "report.md"

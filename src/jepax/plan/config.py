@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from jepax.data.batch import CHUNK
+from jepax.data.batch import ACTION_DIM, CHUNK
 
 PLANNERS = ("cem", "zcem", "random")
 SELECT = ("best", "mean")
@@ -47,7 +47,11 @@ class PlannerConfig:
     """T: macro-steps (model rows) per plan (paper: 5)."""
     action_block: int = CHUNK
     """Environment actions per macro-step (LeWM's ``action_block``; the corpus chunk, 5): one
-    planned row is a chunk of action_block x 5 action dims = 25 values."""
+    planned row is a chunk of action_block x action_dim values (25 on the tabletop suite)."""
+    action_dim: int = ACTION_DIM
+    """Width of one env action: 5 on the tabletop suite; 2 for Push-T, Two-Room and Reacher,
+    5 for Cube (`jepax control` sets it from the corpus). A planned row is action_block x
+    action_dim values."""
     receding_horizon: int = 5
     """Macro-steps the MPC loop executes open loop before replanning (paper: all 5, i.e. 25 env
     actions). When smaller than ``horizon`` the unexecuted tail warm-starts the next plan's mean

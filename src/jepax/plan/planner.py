@@ -62,10 +62,11 @@ class PlanResult:
     wall_s: float
     mean_row_steps: int = 1
 
-    def env_actions(self) -> torch.Tensor:
-        """(B, T * action_block, ACTION_DIM): the plan as the env actions to execute, in order."""
+    def env_actions(self, action_dim: int = ACTION_DIM) -> torch.Tensor:
+        """(B, T * action_block, action_dim): the plan as the env actions to execute, in order
+        (`action_dim`: the planner config's, 5 on the tabletop suite)."""
         B, T, A = self.actions.shape
-        return self.actions.reshape(B, T * (A // ACTION_DIM), ACTION_DIM)
+        return self.actions.reshape(B, T * (A // action_dim), action_dim)
 
     def tail(self, executed: int) -> torch.Tensor | None:
         """The search mean's unexecuted rows after ``executed`` macro-steps (a warm start for
@@ -95,8 +96,8 @@ class Planner(ABC):
 
     @property
     def chunk_dim(self) -> int:
-        """A: width of one macro-step's chunk (action_block x ACTION_DIM)."""
-        return self.cfg.action_block * ACTION_DIM
+        """A: width of one macro-step's chunk (action_block x action_dim)."""
+        return self.cfg.action_block * self.cfg.action_dim
 
     def reset(self, seed: int | None = None) -> None:
         """Reseed the generator (``cfg.seed`` by default), e.g. at the start of a scenario."""

@@ -1,0 +1,3 @@
+# @package _global_
+preset: smoke
+scenarios: {n: 2}

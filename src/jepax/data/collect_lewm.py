@@ -1,0 +1,270 @@
+"""`jepax collect suite=<pusht|tworoom|cube|reacher>`: a corpus from LeWM's single-task envs.
+
+    jepax collect suite=tworoom preset=tiny out=data/tworoom
+    jepax collect suite=cube preset=paper out=/data/cube workers=16
+
+We step the gymnasium envs ourselves (stable-worldmodel 0.1.1's `World.collect` drops the reset
+frame, misaligns the last action, and its Lance writer breaks EGL rendering) and write ordinary
+jepax shards, so the corpus is read by every training, probe and planning tool unchanged.
+
+An episode runs the collection policy (`LeWMEnv.policies`: LeWM's own where it runs here) for
+at most `episode_steps` env steps. Every `frameskip`-th state becomes a corpus row (one model
+step, LeWM's frameskip 5): its frame, its privileged tokens (through the same column mapping as
+`jepax import-lewm`, `jepax.envs.lewm.base.privileged_episode`) and the `frameskip` env actions
+that lead to the next row, time-major (row width frameskip x A; zeros on the last row), exactly
+the layout `jepax import-lewm` writes. With `stop_on_success` an episode ends at the first row
+whose state satisfies the env's `terminated` (Two-Room's and Cube's experts stop at their goal,
+as in LeWM's collection); without it the policy gets a new goal (`LeWMEnv.next_goal`) and goes
+on, which keeps episodes long enough for the probes' 20-step rollouts. Shard attributes carry
+`env`, `action_dim`, `frameskip`, `chunk_action_dim`, `policy` and `noise`.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from jepax.data.corpus import SHARD_SUFFIX, CorpusError, validate_shard, write_shard
+
+ENV_DEFAULTS = {
+    # env: (policy, action noise, episode_steps, stop_on_success)
+    "pusht": ("weak", 0.0, 200, False),
+    "tworoom": ("expert", 0.5, 200, False),
+    "cube": ("expert", 0.1, 200, False),
+    "reacher": ("random", 0.0, 200, False),
+}
+"""LeWM's collection policy per environment (Two-Room and Cube experts with action noise for
+coverage; Push-T's weak policy; Reacher random) and our episode length in env steps."""
+
+
+@dataclass
+class LeWMCollectConfig:
+    """`jepax collect suite=<env>`; sizes per preset in conf/collect_lewm/*.yaml."""
+
+    suite: str = "tworoom"
+    """pusht | tworoom | cube | reacher."""
+    preset: str = "tiny"
+    """smoke | tiny | paper: sizes only."""
+    out: str | None = None
+    """Corpus directory (default: a new directory under runs/)."""
+    episodes: int = 100
+    """Episodes to collect."""
+    episode_steps: int | None = None
+    """Max env steps per episode (default: ENV_DEFAULTS)."""
+    frameskip: int = 5
+    """Env steps per corpus row (LeWM's frameskip / action block)."""
+    image_size: int = 64
+    """Frame side: 64 on CPU, 224 in LeWM's configs (the paper preset)."""
+    policy: str | None = None
+    """Collection policy (default: LeWM's for the env, see ENV_DEFAULTS)."""
+    noise: float | None = None
+    """Gaussian action-noise std added to an expert's actions (default: ENV_DEFAULTS)."""
+    stop_on_success: bool | None = None
+    """End an episode at the first row where the env reports success (default: ENV_DEFAULTS)."""
+    episodes_per_shard: int = 50
+    workers: int = 2
+    """Collection processes."""
+    seed: int = 0
+    split: list[float] = field(default_factory=lambda: [0.8, 0.1, 0.1])
+    """Episode-level train / val / test fractions."""
+
+
+@dataclass
+class _Job:
+    env: str
+    part: int
+    episodes: list[int]
+    seeds: list[int]
+    path: str
+    steps: int
+    frameskip: int
+    image_size: int
+    policy: str
+    noise: float
+    stop_on_success: bool
+    attrs: dict
+
+
+def resolved(cfg: LeWMCollectConfig) -> LeWMCollectConfig:
+    """`cfg` with the per-environment defaults filled in, checked."""
+    from jepax.envs.lewm import SUITES
+
+    if cfg.suite not in SUITES:
+        raise CorpusError(f"unknown suite {cfg.suite!r}; expected tabletop or one of {SUITES}")
+    policy, noise, steps, stop = ENV_DEFAULTS[cfg.suite]
+    c = LeWMCollectConfig(**{**cfg.__dict__})
+    c.policy = c.policy or policy
+    c.noise = noise if c.noise is None else c.noise
+    c.episode_steps = c.episode_steps or steps
+    c.stop_on_success = stop if c.stop_on_success is None else c.stop_on_success
+    if c.episodes < 3:
+        raise CorpusError(f"episodes must be >= 3 (train/val/test splits), got {c.episodes}")
+    if c.frameskip < 1 or c.episode_steps < c.frameskip:
+        raise CorpusError(
+            f"need frameskip >= 1 and episode_steps >= frameskip, got {c.frameskip}, "
+            f"{c.episode_steps}"
+        )
+    return c
+
+
+def episode_seed(base: int, env: str, index: int) -> int:
+    from jepax.envs.lewm import SUITES
+
+    return int(np.random.SeedSequence([base, SUITES.index(env), index]).generate_state(1)[0])
+
+
+def record_episode(env, seed: int, job: _Job) -> dict:
+    """Run one episode in `env` (a LeWMEnv) and return its shard record."""
+    from jepax.data.lewm_import import episode_record
+    from jepax.envs.lewm.base import privileged_episode
+
+    env.reset(seed)
+    rng = np.random.default_rng(seed)
+    act = env.make_policy(job.policy, rng, job.noise)
+    f = job.frameskip
+    frames, states, actions = [env.frame()], [env.columns()], []
+    success = env_done = False
+    for _ in range(job.steps // f):
+        for _ in range(f):
+            a = np.clip(np.asarray(act(), np.float32).reshape(env.action_dim), -1.0, 1.0)
+            actions.append(a)
+            env_done |= env.step(a)
+        frames.append(env.frame())
+        states.append(env.columns())
+        success |= env_done
+        if env_done and job.stop_on_success:
+            break
+        if env_done:  # a new goal for the policy, from this state on
+            env.next_goal(int(rng.integers(2**31)))
+        env_done = False
+    m = len(frames)
+    chunks = np.zeros((m, f * env.action_dim), np.float32)
+    chunks[:-1] = np.asarray(actions, np.float32).reshape(m - 1, f * env.action_dim)
+    return episode_record(
+        privileged_episode(env.name, states),
+        np.stack(frames),
+        chunks,
+        seed=seed,
+        success=success,
+        goal={"policy": job.policy, "noise": job.noise},
+    )
+
+
+def _run_job(job: _Job) -> tuple[str, int, float]:
+    import os
+
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    import torch
+
+    torch.set_num_threads(1)
+    from jepax.envs.lewm import make_env
+
+    t0 = time.time()
+    env = make_env(job.env, image_size=job.image_size, seed=job.seeds[0])
+    try:
+        records = [record_episode(env, s, job) for s in job.seeds]
+    finally:
+        env.close()
+    write_shard(Path(job.path), records, job.attrs)
+    return job.path, sum(len(r["action"]) for r in records), time.time() - t0
+
+
+def collect_lewm(cfg: LeWMCollectConfig, log=print) -> Path:
+    """Collect, shard and merge a corpus of `cfg.suite`; returns the corpus directory."""
+    from jepax.data.collect import merge
+    from jepax.envs.lewm import adapter_class
+
+    c = resolved(cfg)
+    cls = adapter_class(c.suite)
+    if c.policy not in cls.policies:
+        raise CorpusError(f"{c.suite} policies are {cls.policies}, got policy={c.policy!r}")
+    out = Path(c.out)
+    shard_dir = out / "shards"
+    shard_dir.mkdir(parents=True, exist_ok=True)
+    for stale in shard_dir.glob("*.tmp"):
+        stale.unlink()
+    (out / "collect_config.json").write_text(json.dumps(c.__dict__, indent=1))
+    tier = "expert" if c.policy == "expert" else c.policy
+    config = f"lewm-{c.suite}"
+    attrs = {
+        "config": config,
+        "group": "lewm",
+        "tier": tier,
+        "k": 0.0,
+        "sigma_p": 0.0,
+        "sigma_a": float(c.noise),
+        "image_size": c.image_size,
+        "camera": "lewm",
+        "families": json.dumps([c.suite]),
+        "env": c.suite,
+        "action_dim": cls.action_dim,
+        "frameskip": c.frameskip,
+        "chunk_action_dim": c.frameskip * cls.action_dim,
+        "action_align": "from_row",
+        "policy": c.policy,
+        "noise": float(c.noise),
+        "source": "jepax collect",
+    }
+    jobs = []
+    for part, start in enumerate(range(0, c.episodes, c.episodes_per_shard)):
+        idx = list(range(start, min(start + c.episodes_per_shard, c.episodes)))
+        path = shard_dir / f"{config}__{tier}__{part:04d}{SHARD_SUFFIX}"
+        jobs.append(
+            _Job(
+                c.suite,
+                part,
+                idx,
+                [episode_seed(c.seed, c.suite, i) for i in idx],
+                str(path),
+                c.episode_steps,
+                c.frameskip,
+                c.image_size,
+                c.policy,
+                float(c.noise),
+                bool(c.stop_on_success),
+                attrs,
+            )
+        )
+    todo = []
+    for job in jobs:
+        p = Path(job.path)
+        if p.exists():
+            try:
+                validate_shard(p)
+                continue  # resume: a shard under its final name is whole
+            except CorpusError:
+                p.unlink()
+        todo.append(job)
+    log(
+        f"collect {c.suite}: {c.episodes} episodes ({c.policy} policy, noise {c.noise}, "
+        f"<= {c.episode_steps} steps, frameskip {c.frameskip}, {c.image_size} px) in "
+        f"{len(jobs)} shards, {len(jobs) - len(todo)} already done"
+    )
+    t0 = time.time()
+    rows = 0
+    if todo:
+        workers = max(1, min(c.workers, len(todo)))
+        if workers == 1:
+            results = map(_run_job, todo)
+        else:
+            pool = mp.get_context("spawn").Pool(workers)
+            results = pool.imap_unordered(_run_job, todo)
+        try:
+            for path, n, dt in results:
+                rows += n
+                log(f"  {Path(path).name}: {n} rows in {dt:.1f}s")
+        finally:
+            if workers > 1:
+                pool.close()
+                pool.join()
+    dt = time.time() - t0
+    n_new = sum(len(j.episodes) for j in todo)
+    if n_new:
+        log(f"collect {c.suite}: {n_new} episodes in {dt:.1f}s ({n_new / dt * 3600:.0f} ep/h)")
+    merge(out, split_fractions=tuple(c.split), seed=c.seed, log=log)
+    return out

@@ -1,0 +1,167 @@
+"""The adapter every LeWM single-task environment implements, and the bridge from its live state
+to jepax's privileged interface.
+
+An adapter wraps one stable-worldmodel 0.1.1 gymnasium env (`jepax.envs.lewm.swm`) behind a
+small, explicit surface: reset / step / frame for collection, `columns` (the env's state in the
+column names of LeWM's datasets), `sim_state` / `restore` / `set_goal` / `success` for planning
+from dataset rows. The privileged tokens of a live state are computed by *the same* column
+mapping that reads LeWM's released files (`jepax.data.lewm_import.MAPPINGS`), through
+`ArraySource`, so a collected corpus and an imported one cannot disagree.
+
+Shapes: S image side, A native action dim (2 or 5), R rows of an episode.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from jepax.data.lewm_import import LeWMImportError
+
+
+class LeWMEnv(ABC):
+    """One LeWM single-task environment.
+
+    Args:
+        image_size: side S of the frames `frame()` returns (64 on CPU, 224 in LeWM's configs).
+        seed: seed of the env's own RNG streams (layouts come from `reset(seed)`).
+    """
+
+    name: str
+    """pusht | tworoom | cube | reacher (the key of `jepax.data.lewm_import.MAPPINGS`)."""
+    gym_id: str
+    """The stable-worldmodel gymnasium id."""
+    action_dim: int
+    """A: width of one env action (Box(-1, 1, A))."""
+    policies: tuple[str, ...]
+    """Collection policies `make_policy` accepts; the first is LeWM's."""
+
+    def __init__(self, image_size: int = 64, seed: int = 0) -> None:
+        self.image_size = int(image_size)
+        self.seed = int(seed)
+
+    @abstractmethod
+    def reset(self, seed: int) -> None:
+        """Start a new episode with the layout that `seed` draws (collection)."""
+
+    @abstractmethod
+    def step(self, action: np.ndarray) -> bool:
+        """Apply one env action (A,) in [-1, 1]; return the env's own `terminated` flag."""
+
+    @abstractmethod
+    def frame(self) -> np.ndarray:
+        """(S, S, 3) uint8 RGB frame of the current state."""
+
+    @abstractmethod
+    def columns(self) -> dict[str, np.ndarray]:
+        """The current state as LeWM dataset columns (1-D arrays), named as in LeWM's files,
+        exactly what `MAPPINGS[self.name]` reads (e.g. Push-T `state` (7,))."""
+
+    @abstractmethod
+    def sim_state(self) -> np.ndarray:
+        """float64 vector that `restore` accepts (equal to the mapping's `sim_state` column)."""
+
+    @abstractmethod
+    def restore(self, sim_state: np.ndarray) -> None:
+        """Put the simulator in the state `sim_state` (a corpus row's `sim_state`)."""
+
+    @abstractmethod
+    def set_goal(self, sim_state: np.ndarray) -> None:
+        """Make the state `sim_state` the goal that `success` tests against."""
+
+    @abstractmethod
+    def success(self) -> bool:
+        """The environment's own success predicate: current state vs the goal `set_goal` set
+        (LeWM's evaluation reads the same test through the env's `terminated`)."""
+
+    @abstractmethod
+    def make_policy(
+        self, kind: str, rng: np.random.Generator, noise: float
+    ) -> Callable[[], np.ndarray]:
+        """A collection policy: a callable returning the next action (A,) for the current state.
+
+        Args:
+            kind: one of `policies`.
+            rng: the policy's random stream (per episode).
+            noise: standard deviation of Gaussian action noise added to an expert's actions
+                (coverage); ignored by random policies.
+        """
+
+    def next_goal(self, seed: int) -> None:
+        """Draw a new goal for the policy after it reached the current one, keeping the
+        current state (collection with `stop_on_success=false`); a no-op where the policy
+        does not pursue goals."""
+        return None
+
+    def close(self) -> None:
+        env = getattr(self, "env", None)
+        if env is not None:
+            env.close()
+
+
+class ArraySource:
+    """In-memory stand-in for `lewm_import.Source`: one episode's columns, for `MAPPINGS`.
+
+    Args:
+        columns: name -> (R, ...) array; names as in LeWM's files.
+        name: what error messages call the source.
+    """
+
+    def __init__(self, columns: dict[str, np.ndarray], name: str = "<live env>") -> None:
+        self.path = Path(name)
+        self.cols = {k: np.asarray(v) for k, v in columns.items()}
+        lens = {len(v) for v in self.cols.values()}
+        if len(lens) != 1:
+            raise LeWMImportError(f"{name}: columns of different lengths {sorted(lens)}")
+        self.rows = lens.pop()
+        self.lens = np.array([self.rows], np.int64)
+        self.offs = np.array([0], np.int64)
+
+    def find(self, name: str) -> str | None:
+        for key in (name, name.replace("/", "_")):
+            if key in self.cols:
+                return key
+        return None
+
+    @staticmethod
+    def _width(a: np.ndarray) -> int:
+        return 1 if a.ndim == 1 else int(np.prod(a.shape[1:]))
+
+    def has(self, name: str, width: int | None = None) -> bool:
+        key = self.find(name)
+        return key is not None and (width is None or self._width(self.cols[key]) == width)
+
+    def column(self, name: str, width: int | None, what: str) -> str:
+        key = self.find(name)
+        if key is None:
+            raise LeWMImportError(f"{self.path}: missing column {name!r} ({what})")
+        if width is not None and self._width(self.cols[key]) != width:
+            raise LeWMImportError(
+                f"{self.path}: column {key!r} has shape {self.cols[key].shape}, expected "
+                f"(R, {width}) ({what})"
+            )
+        return key
+
+    def keys(self) -> list[str]:
+        return sorted(self.cols)
+
+    def read(self, key: str, start: int, stop: int, step: int = 1) -> np.ndarray:
+        a = self.cols[key][start:stop:step]
+        return a.reshape(len(a), -1) if a.ndim == 1 else a
+
+
+def privileged_episode(env_name: str, rows: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    """Privileged tokens + restore columns of R recorded states (`LeWMEnv.columns()` each).
+
+    Returns the mapping's dict: obj_pos (R, K, 3), obj_rot (R, K, 9), ee_pos (R, 3),
+    ee_rot (R, 9), ee_open (R, 1), slot_mask (K,), obj_geom (K, G), obj_extent (K, 3),
+    qpos, qvel, sim_state (R, ...).
+    """
+    from jepax.data.lewm_import import MAPPINGS
+
+    cols = {k: np.stack([np.asarray(r[k], np.float64).reshape(-1) for r in rows]) for k in rows[0]}
+    src = ArraySource(cols, name=f"<{env_name} env>")
+    return MAPPINGS[env_name](src).episode(0, 1)

@@ -1,0 +1,95 @@
+"""Push-T (`swm/PushT-v1`): push a T-shaped block onto a goal pose with a disc agent.
+
+Privileged state (`jepax.data.lewm_import.PushTMapping`, pixels of the 512 px pymunk window):
+slot 0 is the T-block (union-of-two-boxes SDF, half-extents (60, 60, 15), rotation about z by
+the block angle, position = bounding-box centre); the effector token is the agent disc
+(position, identity rotation, opening 0). The agent's velocity is in the restore vector only,
+never in a token.
+
+Success (`PushT.eval_state`, stable_worldmodel/envs/pusht/env.py:347): agent + block position
+within 20 px (L2 over the first four state entries) and block angle within pi/9 of the goal.
+Collection: LeWM's `WeakPolicy` (random relative targets kept within 100 px of the block), or
+uniform random actions.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from jepax.envs.lewm.base import LeWMEnv
+from jepax.envs.lewm.swm import load_swm, require_module
+
+
+class PushTEnv(LeWMEnv):
+    name = "pusht"
+    gym_id = "swm/PushT-v1"
+    action_dim = 2
+    policies = ("weak", "random")
+
+    def __init__(self, image_size: int = 64, seed: int = 0) -> None:
+        super().__init__(image_size, seed)
+        for mod in ("pygame", "pymunk", "shapely"):
+            require_module(mod, "Push-T")
+        load_swm()
+        import gymnasium as gym
+
+        # The env renders at `resolution` itself (pygame draws at 512 px, then resizes).
+        self.env = gym.make(self.gym_id, resolution=self.image_size, render_mode="rgb_array")
+        self.u = self.env.unwrapped
+        self.env.reset(seed=seed)
+
+    def reset(self, seed: int) -> None:
+        self.env.reset(seed=int(seed))
+
+    def step(self, action: np.ndarray) -> bool:
+        _, _, terminated, _, _ = self.u.step(np.asarray(action, np.float32))
+        return bool(terminated)
+
+    def frame(self) -> np.ndarray:
+        return np.ascontiguousarray(self.u.render())
+
+    def _state(self) -> np.ndarray:
+        return np.asarray(self.u._get_obs(), np.float64)
+
+    def columns(self) -> dict[str, np.ndarray]:
+        return {"state": self._state()}  # agent xy, block xy, block angle, agent vxy
+
+    def sim_state(self) -> np.ndarray:
+        return self._state()
+
+    def restore(self, sim_state: np.ndarray) -> None:
+        self.u._set_state(np.asarray(sim_state, np.float64))
+
+    def set_goal(self, sim_state: np.ndarray) -> None:
+        self.u._set_goal_state(np.asarray(sim_state, np.float64))
+
+    def success(self) -> bool:
+        ok, _ = self.u.eval_state(np.asarray(self.u.goal_state, np.float64), self._state())
+        return bool(ok)
+
+    def make_policy(
+        self, kind: str, rng: np.random.Generator, noise: float
+    ) -> Callable[[], np.ndarray]:
+        if kind == "random":
+            return lambda: rng.uniform(-1, 1, 2).astype(np.float32)
+        if kind != "weak":
+            raise ValueError(f"Push-T policies are {self.policies}, got {kind!r}")
+        from stable_worldmodel.envs.pusht.expert_policy import WeakPolicy
+
+        policy = WeakPolicy(seed=int(rng.integers(2**31)))
+        policy.set_env(_OneEnvBatch(self.env))  # it indexes actions per env of a vector env
+        return lambda: np.asarray(policy.get_action({}), np.float32).reshape(2)
+
+
+class _OneEnvBatch:
+    """The vector-env surface `WeakPolicy.get_action` reads (`envs`, `action_space`, `spec`)."""
+
+    def __init__(self, env) -> None:
+        from gymnasium import spaces
+
+        self.envs = [env]
+        self.spec = env.spec
+        box = env.action_space
+        self.action_space = spaces.Box(box.low[None], box.high[None], dtype=box.dtype)

@@ -1,0 +1,164 @@
+"""DeepMind Control reacher (`swm/ReacherDMControl-v0`) as a LeWM adapter.
+
+The env is stable-worldmodel 0.1.1's `envs/dmcontrol/reacher.py::ReacherDMControlWrapper` over
+dm_control 1.0.x `suite/reacher.py` (a two-link planar arm; action Box(-1, 1, 2) float64 =
+shoulder and wrist torques, each repeated for 2 physics steps of 0.02 s,
+`dmcontrol.py:38, 113`; dm_control ends its episode after 1000 physics steps = 500 env steps).
+LeWM's reacher data is random-policy data; the wrapper's default task ('hard') never
+terminates, so this adapter builds the `qpos_match` task (the one LeWM's evaluation configs
+restore states and goals with), whose goal is a joint configuration (`set_target_qpos`).
+Collection episodes (`reset`) have no goal set, so they never terminate either.
+
+    env = ReacherEnv(image_size=64)
+    env.reset(seed=3)
+    policy = env.make_policy("random", np.random.default_rng(3), noise=0.0)
+    env.step(policy()); env.frame()   # (64, 64, 3) uint8
+
+Columns and privileged tokens (`columns()`, read by `jepax.data.lewm_import.ReacherMapping`, the
+mapping that reads LeWM's `reacher_random.h5`; all from the wrapper's `info`,
+`dmcontrol.py:52-59`, `reacher.py:130-138`):
+    qpos        (2,) shoulder, wrist angles (rad) -> forward kinematics: obj_pos / obj_rot of
+                     slots 0, 1 (arm and hand capsules), ee_pos / ee_rot (fingertip)
+    qvel        (2,) joint velocities              -> qvel, sim_state = qpos | qvel
+    finger_pos  (2,) fingertip geom x, y (m)       -> checked against that kinematics (1 mm)
+The target (invisible in the frames: the wrapper's `render_target` variation defaults to 0) is
+not a privileged token.
+
+Success (the env's own predicate, `custom_tasks/reacher.py:27-33`
+`ReacherQPosMatchTask.get_termination`): every joint angle within 0.05 rad of the target qpos
+(strictly; raw angles, so a shoulder angle 2 pi away does not match). `terminated` is that test
+after a physics step (`reacher.py:188-194`).
+
+Rendering speed: MuJoCo's shadows and 4x multisampling are switched off in the MJCF
+(`visual.quality`): step + 64 px frame goes from ~45-50 to ~240-310 steps/s on a CPU (physics
+alone ~10,000).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from jepax.envs.lewm.base import LeWMEnv
+from jepax.envs.lewm.swm import load_swm, require_module
+
+COLUMNS = {"qpos": 2, "qvel": 2, "finger_pos": 2}
+"""LeWM column name -> width that `columns()` returns."""
+
+
+def disable_shadows_and_multisampling(env) -> None:
+    """Compile `env`'s MJCF with `visual.quality` shadowsize=0 and offsamples=0 from the next
+    reset on.
+
+    The wrapper compiles its MJCF in `__init__` and recompiles it in `reset` only when marked
+    dirty (`dmcontrol.py:74-76`), after `modify_mjcf_model`; so the setting is applied there and
+    the model is marked dirty once.
+    """
+    modify = env.modify_mjcf_model
+
+    def modify_without_shadows(mjcf_model):
+        mjcf_model = modify(mjcf_model)
+        mjcf_model.visual.quality.shadowsize = 0
+        mjcf_model.visual.quality.offsamples = 0
+        return mjcf_model
+
+    env.modify_mjcf_model = modify_without_shadows
+    env.mark_dirty()
+
+
+class ReacherEnv(LeWMEnv):
+    """DMC reacher with the qpos_match task (see the module docstring).
+
+    Args:
+        image_size: side S of the rendered frames (rendered at S x S directly).
+        seed: seed of the first episode (`reset(seed)` is called at construction).
+    """
+
+    name = "reacher"
+    gym_id = "swm/ReacherDMControl-v0"
+    action_dim = 2
+    policies = ("random",)
+
+    def __init__(self, image_size: int = 64, seed: int = 0) -> None:
+        super().__init__(image_size=image_size, seed=seed)
+        require_module("dm_control", self.name)
+        load_swm()
+        import gymnasium as gym
+
+        self.env = gym.make(
+            self.gym_id, task="qpos_match", render_mode="rgb_array", disable_env_checker=True
+        )
+        self._u = self.env.unwrapped
+        disable_shadows_and_multisampling(self._u)
+        self.reset(self.seed)
+
+    @property
+    def _physics(self):
+        return self._u.env.physics
+
+    # ------------------------------------------------------------------ collection
+    def reset(self, seed: int) -> None:
+        """New episode: random joint angles (and invisible target) drawn from `seed`; no goal."""
+        self.env.reset(seed=int(seed))
+        self._u.env.task.target_qpos = None  # the task's "no goal" state: never terminates
+
+    def step(self, action: np.ndarray) -> bool:
+        """One env step (2 physics steps) of action (2,) in [-1, 1]."""
+        if self._dm_episode_over():
+            # dm_control resets itself (new random state) on the step after its episode ended
+            # (success or its 20 s time limit, `rl/control.py` Environment.step): continue the
+            # current state in a fresh dm_control episode instead
+            self.restore(self.sim_state())
+        action = np.asarray(action, np.float64).reshape(self.action_dim)
+        _, _, terminated, _, _ = self.env.step(action)
+        return bool(terminated)
+
+    def _dm_episode_over(self) -> bool:
+        return bool(getattr(self._u.env, "_reset_next_step", False))
+
+    def frame(self) -> np.ndarray:
+        """(S, S, 3) uint8 RGB from camera 0 (the wrapper's; `render()` defaults to 224 px)."""
+        return np.asarray(self._u.render(width=self.image_size, height=self.image_size), np.uint8)
+
+    # ------------------------------------------------------------------ state
+    def columns(self) -> dict[str, np.ndarray]:
+        """LeWM's columns of the current state (module docstring), 1-D float64 arrays."""
+        info = self._u.info
+        return {k: np.asarray(info[k], np.float64).reshape(-1) for k in COLUMNS}
+
+    def sim_state(self) -> np.ndarray:
+        """(4,) float64: qpos | qvel."""
+        data = self._physics.data
+        return np.concatenate([data.qpos, data.qvel]).astype(np.float64)
+
+    def restore(self, sim_state: np.ndarray) -> None:
+        """Set qpos | qvel (4,) through the wrapper's reset `state` option (a fresh dm_control
+        episode, so its time limit restarts); the goal (target qpos) is kept."""
+        model = self._physics.model
+        s = np.asarray(sim_state, np.float64).reshape(-1)
+        if s.shape != (model.nq + model.nv,):
+            raise ValueError(
+                f"reacher sim_state must have shape ({model.nq + model.nv},) = qpos | qvel, "
+                f"got {s.shape}"
+            )
+        self.env.reset(options={"state": s})
+
+    def set_goal(self, sim_state: np.ndarray) -> None:
+        """Target configuration = the qpos (first 2 entries) of `sim_state` (4,)."""
+        s = np.asarray(sim_state, np.float64).reshape(-1)
+        self._u.set_target_qpos(s[: self._physics.model.nq])
+
+    def success(self) -> bool:
+        """The qpos_match task's termination test for the current state."""
+        return self._u.env.task.get_termination(self._physics) is not None
+
+    # ------------------------------------------------------------------ policies
+    def make_policy(
+        self, kind: str, rng: np.random.Generator, noise: float
+    ) -> Callable[[], np.ndarray]:
+        """`random`: uniform in [-1, 1]^2, float64 (LeWM's reacher data is random; its expert
+        needs a checkpoint from a hub). `noise` is ignored."""
+        if kind != "random":
+            raise ValueError(f"reacher policies are {self.policies}, got {kind!r}")
+        return lambda: rng.uniform(-1.0, 1.0, self.action_dim)

@@ -1,0 +1,137 @@
+"""Import stable-worldmodel 0.1.1's environments, on machines where its package cannot import.
+
+`import stable_worldmodel` runs its package `__init__`, which imports the policy, solver and
+world-model modules, and through them `torchvision`. PyPI's torchvision wheels are linked
+against CUDA builds of PyTorch and fail to import beside a CPU build ("operator torchvision::nms
+does not exist"), yet none of the four environments jepax uses needs torchvision. So:
+
+1. try the ordinary import (a full GPU install with torchvision: nothing special happens);
+2. otherwise register a bare `stable_worldmodel` package (its `__path__`, without running its
+   `__init__`), import only `utils` and `spaces` (what the env modules use), and provide
+   `stable_worldmodel.policy.BasePolicy` as the 0.1.1 class minus its image-transform helper
+   (`_prepare_info`, the one method that needs torchvision and that the expert policies never
+   call). Then `stable_worldmodel.envs` registers the gymnasium ids as usual.
+
+Install (CPU): `pip install --no-deps stable-worldmodel==0.1.1` plus jepax's `[lewm]` extra
+(loguru, opencv-python-headless, pygame, pymunk, shapely, ogbench); `scripts/setup.sh` does it.
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.metadata
+import importlib.util
+import sys
+import types
+from typing import Any
+
+SWM_VERSION = "0.1.1"
+INSTALL_HINT = (
+    "the LeWM environments need stable-worldmodel 0.1.1 and its env dependencies: "
+    "`pip install --no-deps stable-worldmodel==0.1.1 && pip install -e '.[lewm]'` "
+    "(scripts/setup.sh does both)"
+)
+
+
+class SWMUnavailable(ImportError):
+    """stable-worldmodel 0.1.1 (or a dependency one environment needs) is not installed."""
+
+
+def _version() -> str | None:
+    try:
+        return importlib.metadata.version("stable-worldmodel")
+    except importlib.metadata.PackageNotFoundError:
+        return None
+
+
+class _BasePolicy:
+    """stable_worldmodel.policy.BasePolicy (0.1.1) without its torchvision-based helper."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        self.env = None
+        self.type = "base"
+        for arg, value in kwargs.items():
+            setattr(self, arg, value)
+
+    def get_action(self, obs: Any, **kwargs: Any):
+        raise NotImplementedError
+
+    def set_env(self, env: Any) -> None:
+        self.env = env
+
+
+def _bare_import(spec) -> types.ModuleType:
+    pkg = types.ModuleType("stable_worldmodel")
+    pkg.__path__ = list(spec.submodule_search_locations)
+    pkg.__spec__ = spec
+    pkg.__file__ = spec.origin
+    sys.modules["stable_worldmodel"] = pkg
+    try:
+        for name in ("utils", "spaces"):
+            setattr(pkg, name, importlib.import_module(f"stable_worldmodel.{name}"))
+        policy = types.ModuleType("stable_worldmodel.policy")
+        policy.BasePolicy = _BasePolicy
+        sys.modules["stable_worldmodel.policy"] = policy
+        pkg.policy = policy
+        pkg.envs = importlib.import_module("stable_worldmodel.envs")
+    except Exception:
+        for key in [
+            k for k in sys.modules if k == "stable_worldmodel" or k.startswith("stable_worldmodel.")
+        ]:
+            del sys.modules[key]
+        raise
+    return pkg
+
+
+_SWM: types.ModuleType | None = None
+
+
+def load_swm() -> types.ModuleType:
+    """The `stable_worldmodel` package with its environments registered in gymnasium.
+
+    Raises:
+        SWMUnavailable: not installed, another version, or a missing dependency (named).
+    """
+    global _SWM
+    if _SWM is not None:
+        return _SWM
+    version = _version()
+    if version is None:
+        raise SWMUnavailable(f"stable-worldmodel is not installed; {INSTALL_HINT}")
+    if version != SWM_VERSION:
+        raise SWMUnavailable(
+            f"stable-worldmodel {version} is installed; jepax's LeWM adapters are written "
+            f"against {SWM_VERSION} (later versions changed the env APIs); {INSTALL_HINT}"
+        )
+    spec = importlib.util.find_spec("stable_worldmodel")
+    try:
+        if importlib.util.find_spec("torchvision") is not None:
+            try:
+                import stable_worldmodel as swm  # the ordinary import (a torchvision install)
+
+                _SWM = swm
+                return swm
+            except Exception:  # a torchvision that cannot import beside this torch
+                for key in [k for k in sys.modules if k.startswith("stable_worldmodel")]:
+                    del sys.modules[key]
+        _SWM = _bare_import(spec)
+    except ModuleNotFoundError as e:
+        raise SWMUnavailable(
+            f"stable-worldmodel needs the missing module {e.name!r}; {INSTALL_HINT}"
+        ) from e
+    return _SWM
+
+
+def swm_available() -> tuple[bool, str]:
+    """(True, "") when `load_swm` works, else (False, the reason): for skips and errors."""
+    try:
+        load_swm()
+    except SWMUnavailable as e:
+        return False, str(e)
+    return True, ""
+
+
+def require_module(name: str, env: str) -> None:
+    """Raise SWMUnavailable naming `name` when environment `env`'s dependency is missing."""
+    if importlib.util.find_spec(name) is None:
+        raise SWMUnavailable(f"the {env} environment needs the module {name!r}; {INSTALL_HINT}")

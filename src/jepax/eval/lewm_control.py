@@ -1,0 +1,274 @@
+"""Control on LeWM's single-task environments with LeWM's evaluation protocol.
+
+    jepax control run=runs/tworoom/jepax data=data/tworoom out=runs/tworoom/jepax/eval
+    jepax control data=data/tworoom planner=random out=runs/tworoom/random
+
+(`jepax control` picks this protocol when the corpus's manifest names a LeWM environment.)
+
+Protocol (LeWM's `config/eval/*.yaml` and stable-worldmodel 0.1.1's
+`World.evaluate(dataset=...)`): each scenario is a test-split episode and a start step; the
+simulator is restored to that step's state, the goal image is the frame `goal_offset` env steps
+later (25), and the env's own success test is set to that later state (`LeWMEnv.set_goal`: the
+counterpart of LeWM's `_set_goal_state` / `set_target_pos` / `set_target_qpos` callables). The
+controller has `budget` env steps (50): CEM (300 samples x 30 iterations, top 30) plans
+`horizon` = 5 blocks of `action_block` = 5 env actions, the first `receding_horizon` = 5 blocks
+are executed, then it replans. A scenario succeeds if the env's predicate holds after any step
+(LeWM ORs `terminated` over the run). N = 150 scenarios per method, drawn by a seeded rule from
+the corpus alone, so every method sees the same ones and `jepax stats` pairs them (McNemar).
+
+The corpus rows are `frameskip` (5) env steps apart, so the goal offset and the budget must be
+multiples of it; planning uses the corpus's action layout (action_block = frameskip, action_dim
+= the env's).
+
+Reference rows: `planner=random`, and `planner=expert`, which replays the data's own recorded
+actions from the start row for the budget (what the collection policy did from there).
+"""
+
+from __future__ import annotations
+
+import statistics
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import h5py
+import numpy as np
+import torch
+
+from jepax.data.corpus import read_manifest, write_json_atomic
+from jepax.plan.config import PlannerConfig
+
+
+@dataclass
+class LeWMScenarioConfig:
+    n: int = 150
+    """Scenarios per method (LeWM's paper protocol: 150 paired episodes)."""
+    seed: int = 0
+    """Seed of the draw; the same seed gives every method the same scenarios."""
+    split: str = "test"
+    """Corpus split the source episodes come from."""
+    goal_offset: int = 25
+    """Env steps from the start state to the goal state (LeWM: 25)."""
+    budget: int = 50
+    """Env steps the controller may take (LeWM: 50)."""
+
+
+@dataclass
+class LeWMControlConfig:
+    """`jepax control` on a Push-T / Two-Room / Cube / Reacher corpus (LeWM's protocol)."""
+
+    preset: str = "tiny"
+    """smoke | tiny | paper: search budget and scenario count only."""
+    suite: str | None = None
+    """The environment (default: the corpus's)."""
+    run: str | None = None
+    """Run directory (its deploy/) or LeWM checkpoint folder; not needed for random/expert."""
+    data: str | None = None
+    """Corpus the scenarios are drawn from (and restored from)."""
+    out: str | None = None
+    """Output directory for control.json (and videos/)."""
+    device: str = "auto"
+    """auto | cpu | cuda."""
+    history: int = 3
+    """Observed frames given to the planner (capped at the model's history H)."""
+    videos: int = 0
+    """GIFs (executed frames beside the goal) of the first this-many scenarios."""
+    planner: PlannerConfig = field(default_factory=PlannerConfig)
+    scenarios: LeWMScenarioConfig = field(default_factory=LeWMScenarioConfig)
+
+
+@dataclass(frozen=True)
+class LeWMScenario:
+    """One scenario: rows of the source episode (rows are `frameskip` env steps apart).
+
+    `family` is the environment name (so per-family tables and `jepax stats` read it as the
+    tabletop harness's results)."""
+
+    id: int
+    episode: int
+    config: str
+    family: str
+    start_row: int
+    goal_row: int
+    budget_rows: int
+
+    def to_json(self) -> dict:
+        return asdict(self)
+
+
+def sample_lewm_scenarios(manifest: dict, sc: LeWMScenarioConfig, suite: str) -> list[LeWMScenario]:
+    """N scenarios: an eligible episode drawn uniformly, then a start row uniformly among the
+    rows with a goal `goal_offset` env steps later inside the episode (seeded)."""
+    f = int(manifest["action"]["frameskip"])
+    if sc.goal_offset % f or sc.budget % f:
+        raise SystemExit(
+            f"goal_offset ({sc.goal_offset}) and budget ({sc.budget}) must be multiples of the "
+            f"corpus's frameskip {f}"
+        )
+    off, budget = sc.goal_offset // f, sc.budget // f
+    if sc.split not in manifest["splits"]:
+        raise SystemExit(f"unknown split {sc.split!r}; the corpus has {sorted(manifest['splits'])}")
+    eligible = [i for i in manifest["splits"][sc.split] if manifest["episodes"][i]["length"] > off]
+    if not eligible:
+        raise SystemExit(
+            f"no {sc.split}-split episode has more than {off} rows (goal offset {sc.goal_offset} "
+            "env steps); collect longer episodes"
+        )
+    rng = np.random.default_rng(sc.seed)
+    out = []
+    for k in range(sc.n):
+        ep = int(eligible[rng.integers(len(eligible))])
+        e = manifest["episodes"][ep]
+        start = int(rng.integers(e["length"] - off))
+        out.append(LeWMScenario(k, ep, e["config"], suite, start, start + off, budget))
+    return out
+
+
+class _Rows:
+    """What one scenario reads from the corpus."""
+
+    def __init__(self, corpus: Path, manifest: dict, sc: LeWMScenario, history: int):
+        e = manifest["episodes"][sc.episode]
+        first = max(0, sc.start_row - history + 1)
+        with h5py.File(corpus / manifest["shards"][e["shard"]]["file"], "r") as h:
+            o = e["offset"]
+            self.state = h["sim_state"][o + sc.start_row]
+            self.goal_state = h["sim_state"][o + sc.goal_row]
+            self.frames = list(h["pixels"][o + first : o + sc.start_row + 1])
+            self.actions = list(h["action"][o + first : o + sc.start_row])
+            self.goal_frame = h["pixels"][o + sc.goal_row]
+            stop = min(o + sc.start_row + sc.budget_rows, o + e["length"] - 1)
+            self.recorded = h["action"][o + sc.start_row : stop]
+
+
+def run_lewm_scenario(sc, rows: _Rows, env, planner, history: int, receding: int, record=False):
+    """One scenario in `env` (a LeWMEnv); returns its outcome record."""
+    env.restore(rows.state)
+    env.set_goal(rows.goal_state)
+    a_dim = env.action_dim
+    frames, actions = list(rows.frames), list(rows.actions)
+    executed = [frames[-1]] if record else []
+    success = env.success()  # a goal equal to the start counts, as in LeWM (rare)
+    plan_times: list[float] = []
+    done = 0
+
+    def execute(chunk: np.ndarray) -> None:
+        nonlocal success, done
+        for a in chunk.reshape(-1, a_dim):
+            env.step(a)
+            success |= env.success()
+        done += 1
+        frame = env.frame()
+        frames.append(frame)
+        actions.append(chunk.astype(np.float32))
+        if record:
+            executed.append(frame)
+
+    if planner == "expert":
+        for chunk in rows.recorded:
+            execute(chunk)
+    else:
+        planner.reset(seed=sc.id)
+        goal = torch.from_numpy(rows.goal_frame)[None]
+        while done < sc.budget_rows:
+            obs = torch.from_numpy(np.stack(frames[-history:]))[None]
+            n_hist = obs.shape[1] - 1
+            hist = torch.from_numpy(np.stack(actions[-n_hist:]))[None] if n_hist else None
+            t0 = time.perf_counter()
+            result = planner.plan(obs, goal, hist)
+            plan_times.append(time.perf_counter() - t0)
+            for chunk in result.actions[0, :receding].cpu().numpy():
+                if done >= sc.budget_rows:
+                    break
+                execute(chunk)
+    out = {**sc.to_json(), "success": bool(success), "rows": done, "plans": len(plan_times)}
+    out["plan_s"] = plan_times
+    if record:
+        out["frames"] = executed
+    return out
+
+
+def evaluate_lewm_control(c: LeWMControlConfig, log=print) -> dict:
+    from omegaconf import OmegaConf
+
+    from jepax.envs.lewm import make_env
+    from jepax.eval.control import make_planner, write_video
+    from jepax.eval.encode import pick_device
+
+    corpus = Path(c.data)
+    m = read_manifest(corpus)
+    suite = m.get("suite", "tabletop")
+    if c.suite not in (None, suite):
+        raise SystemExit(f"{corpus} was collected in {suite!r}, not suite={c.suite!r}")
+    layout = m["action"]
+    if c.planner.action_block != layout["frameskip"]:
+        log(
+            f"control: planner.action_block {c.planner.action_block} -> the corpus's frameskip "
+            f"{layout['frameskip']}"
+        )
+    c.planner.action_block, c.planner.action_dim = layout["frameskip"], layout["dim"]
+    scenarios = sample_lewm_scenarios(m, c.scenarios, suite)
+    device = pick_device(c.device)
+    planner, history, receding, settings = make_planner(
+        c.planner, c.run, device, c.history, m["image_size"]
+    )
+    model_dim = getattr(getattr(planner, "cost", None), "model", None)
+    if model_dim is not None and model_dim.cfg.action_dim != layout["chunk_dim"]:
+        raise SystemExit(
+            f"the model's action encoder takes {model_dim.cfg.action_dim}-wide chunks, the "
+            f"corpus's are {layout['chunk_dim']} ({layout['frameskip']} x {layout['dim']})"
+        )
+    env = make_env(suite, image_size=m["image_size"], seed=c.scenarios.seed)
+    records, video_dir, t0 = [], Path(c.out) / "videos", time.time()
+    try:
+        for i, sc in enumerate(scenarios):
+            rows = _Rows(corpus, m, sc, history)
+            rec = run_lewm_scenario(sc, rows, env, planner, history, receding, i < c.videos)
+            if "frames" in rec:
+                video_dir.mkdir(parents=True, exist_ok=True)
+                write_video(
+                    video_dir / f"scenario{sc.id:03d}.gif", rec.pop("frames"), rows.goal_frame
+                )
+            records.append(rec)
+            if (i + 1) % max(1, len(scenarios) // 10) == 0 or i + 1 == len(scenarios):
+                log(
+                    f"control {c.planner.name} ({suite}): {i + 1}/{len(scenarios)}, success so "
+                    f"far {np.mean([r['success'] for r in records]):.2f} ({time.time() - t0:.0f}s)"
+                )
+    finally:
+        env.close()
+    rate = float(np.mean([r["success"] for r in records]))
+    plan_s = [t for r in records for t in r["plan_s"]]
+    protocol = {
+        "planner": c.planner.name,
+        "suite": suite,
+        "scenarios": OmegaConf.to_container(OmegaConf.structured(c.scenarios)),
+        "data": str(corpus.resolve()),
+        "device": device,
+        "history": history,
+        "planner_settings": settings,
+    }
+    if c.run:
+        protocol["run"] = str(Path(c.run).resolve())
+    return {
+        "success": {"overall": rate, suite: rate},
+        "success_pooled": rate,
+        "n_scenarios": len(records),
+        "median_plan_s": statistics.median(plan_s) if plan_s else None,
+        "scenarios": [{k: v for k, v in r.items() if k != "plan_s"} for r in records],
+        "protocol": protocol,
+        "wall_s": time.time() - t0,
+    }
+
+
+def run_lewm_control(c: LeWMControlConfig, log=print) -> Path:
+    out = Path(c.out)
+    out.mkdir(parents=True, exist_ok=True)
+    result = evaluate_lewm_control(c, log)
+    path = out / "control.json"
+    write_json_atomic(path, result)
+    log(
+        f"control ({c.planner.name}, {result['protocol']['suite']}): success "
+        f"{result['success_pooled']:.3f} over {result['n_scenarios']} scenarios"
+    )
+    return path

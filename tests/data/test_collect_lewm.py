@@ -1,0 +1,139 @@
+"""`jepax collect suite=<env>`: smoke corpora of the four LeWM environments."""
+
+import json
+
+import h5py
+import numpy as np
+import pytest
+
+from jepax.envs.lewm.swm import swm_available
+
+ok, why = swm_available()
+pytestmark = pytest.mark.skipif(not ok, reason=why)
+ENVS = ("pusht", "tworoom", "cube", "reacher")
+WIDTH = {"pusht": 10, "tworoom": 10, "cube": 25, "reacher": 10}
+
+
+@pytest.fixture(scope="module")
+def corpora(tmp_path_factory):
+    from jepax.cli import main
+
+    root = tmp_path_factory.mktemp("lewm-corpora")
+    for env in ENVS:
+        main(["collect", f"suite={env}", "preset=smoke", f"out={root / env}"])
+    return root
+
+
+def _episode(corpus, m, i):
+    e = m["episodes"][i]
+    with h5py.File(corpus / m["shards"][e["shard"]]["file"], "r") as h:
+        r = slice(e["offset"], e["offset"] + e["length"])
+        return {k: h[k][r] for k in ("pixels", "action", "sim_state", "ee_pos", "obj_pos")}, e
+
+
+@pytest.mark.parametrize("env", ENVS)
+def test_corpus_round_trips(corpora, env):
+    from jepax.data.corpus import read_manifest, validate_shard
+    from jepax.data.windows import WindowDataset
+
+    m = read_manifest(corpora / env)
+    assert m["suite"] == env and m["configs"] == [f"lewm-{env}"]
+    assert m["action"] == {
+        "dim": WIDTH[env] // 5,
+        "frameskip": 5,
+        "chunk_dim": WIDTH[env],
+    }
+    assert m["counts"]["episodes"] == 6 and m["image_size"] == 32
+    for s in m["shards"]:
+        info = validate_shard(corpora / env / s["file"])
+        assert info["env"] == env and info["chunk_action_dim"] == WIDTH[env]
+    ep, e = _episode(corpora / env, m, 0)
+    assert ep["pixels"].shape == (e["length"], 32, 32, 3) and ep["pixels"].dtype == np.uint8
+    assert ep["action"].shape == (e["length"], WIDTH[env])
+    assert not ep["action"][-1].any()  # the last row has no successor
+    assert np.abs(ep["action"][:-1]).max() <= 1.0
+    w = WindowDataset(corpora / env, "train", history=3)[0]
+    assert w["action"].shape[-1] == WIDTH[env]
+
+
+@pytest.mark.parametrize("env", ENVS)
+def test_actions_lead_from_each_row_to_the_next(corpora, env):
+    """Replaying row r's chunk from the episode's seed reproduces row r + 1's state; the chunk
+    of the wrong row does not (so the test can fail)."""
+    from jepax.data.corpus import read_manifest
+    from jepax.envs.lewm import make_env
+
+    m = read_manifest(corpora / env)
+    ep, e = _episode(corpora / env, m, 1)
+    sim = make_env(env, image_size=32, seed=0)
+    try:
+
+        def replay(chunks):
+            sim.reset(e["seed"])
+            states = [sim.sim_state()]
+            for chunk in chunks:
+                for a in chunk.reshape(5, -1):
+                    sim.step(a)
+                states.append(sim.sim_state())
+            return np.stack(states)
+
+        n = min(4, e["length"] - 1)
+        got = replay(ep["action"][:n])
+        np.testing.assert_allclose(got, ep["sim_state"][: n + 1], rtol=1e-5, atol=1e-5)
+        shifted = replay(ep["action"][1 : n + 1])
+        assert np.abs(shifted[1:] - ep["sim_state"][1 : n + 1]).max() > 1e-3
+    finally:
+        sim.close()
+
+
+def test_resume_keeps_whole_shards_and_redoes_a_corrupt_one(tmp_path):
+    from jepax.cli import main
+
+    out = tmp_path / "tw"
+    main(["collect", "suite=tworoom", "preset=smoke", f"out={out}"])
+    shards = sorted((out / "shards").glob("*.h5"))
+    first = shards[0].read_bytes()
+    shards[1].write_bytes(shards[1].read_bytes()[:1000])  # a half-written file
+    main(["collect", "suite=tworoom", "preset=smoke", f"out={out}"])
+    assert shards[0].read_bytes() == first  # untouched
+    m = json.loads((out / "manifest.json").read_text())
+    assert m["counts"]["episodes"] == 6
+
+
+def test_bad_suite_and_policy(tmp_path):
+    from jepax.cli import main
+
+    with pytest.raises(SystemExit, match="unknown suite 'atari'"):
+        main(["collect", "suite=atari", f"out={tmp_path}"])
+    with pytest.raises(SystemExit, match="policies"):
+        main(["collect", "suite=pusht", "preset=smoke", "policy=expert", f"out={tmp_path}"])
+
+
+def test_tworoom_decoding_target_is_the_agent(corpora, tmp_path):
+    """Scenes without objects decode the effector (agent) position only."""
+    from jepax.cli import main
+    from jepax.eval.latents import load_latents
+
+    run = tmp_path / "run"
+    main(
+        [
+            "train",
+            "arm=visual",
+            f"data={corpora / 'tworoom'}",
+            "preset=smoke",
+            f"out={run}",
+            "train.progress=false",
+        ]
+    )
+    main(
+        [
+            "probe",
+            "latents",
+            f"run={run}",
+            f"data={corpora / 'tworoom'}",
+            f"out={tmp_path / 'z.npz'}",
+        ]
+    )
+    lat = load_latents(tmp_path / "z.npz")
+    assert lat.target_groups == {"effector_pos": [0, 1, 2]}
+    assert lat.action.shape[1] == 10

@@ -1,0 +1,113 @@
+"""`jepax control` on LeWM-environment corpora: LeWM's protocol, smoke-sized, every env."""
+
+import json
+
+import pytest
+
+from jepax.envs.lewm.swm import swm_available
+
+ok, why = swm_available()
+pytestmark = pytest.mark.skipif(not ok, reason=why)
+ENVS = ("pusht", "tworoom", "cube", "reacher")
+
+
+@pytest.fixture(scope="module")
+def setups(tmp_path_factory):
+    """Per env: a smoke corpus and a smoke-trained visual model."""
+    from jepax.cli import main
+
+    root = tmp_path_factory.mktemp("lewm-control")
+    for env in ENVS:
+        main(
+            [
+                "collect",
+                f"suite={env}",
+                "preset=smoke",
+                f"out={root / env / 'corpus'}",
+                "episodes=9",
+                "episode_steps=60",
+            ]
+        )
+        main(
+            [
+                "train",
+                "arm=visual",
+                f"data={root / env / 'corpus'}",
+                "preset=smoke",
+                f"out={root / env / 'run'}",
+                "train.progress=false",
+            ]
+        )
+    return root
+
+
+def _control(root, env, *args):
+    from jepax.cli import main
+
+    out = root / env / f"ctl-{'-'.join(a.split('=')[-1] for a in args)}"
+    main(
+        [
+            "control",
+            f"data={root / env / 'corpus'}",
+            "preset=smoke",
+            "scenarios.n=4",
+            f"out={out}",
+            *args,
+        ]
+    )
+    return json.loads((out / "control.json").read_text())
+
+
+@pytest.mark.parametrize("env", ENVS)
+def test_cem_control_runs_with_lewm_protocol(setups, env):
+    r = _control(setups, env, f"run={setups / env / 'run'}", "planner=cem")
+    p = r["protocol"]
+    assert p["suite"] == env and p["planner"] == "cem"
+    assert p["scenarios"]["goal_offset"] == 25 and p["scenarios"]["budget"] == 50
+    assert p["planner_settings"]["action_block"] == 5
+    assert p["planner_settings"]["action_dim"] == (5 if env == "cube" else 2)
+    assert r["n_scenarios"] == 4 and set(r["success"]) == {"overall", env}
+    for s in r["scenarios"]:
+        assert s["rows"] == 10 and s["plans"] == 2  # 50 env steps = 2 plans of 5 x 5
+        assert s["goal_row"] - s["start_row"] == 5
+
+
+@pytest.mark.parametrize("env", ENVS)
+def test_expert_replay_reaches_the_dataset_goal(setups, env):
+    """Replaying the data's own actions from the restored start reaches the goal state, so the
+    restore + goal + predicate chain is right (Push-T's restore advances physics by 10 ms)."""
+    r = _control(setups, env, "planner=expert")
+    assert r["success_pooled"] >= (0.75 if env == "pusht" else 1.0)
+
+
+def test_same_scenarios_for_every_method_and_mcnemar(setups, tmp_path):
+    from jepax.cli import main
+    from jepax.eval.stats import mcnemar_exact
+
+    a = _control(setups, "tworoom", "planner=expert")
+    b = _control(setups, "tworoom", "planner=random")
+    key = lambda s: (s["id"], s["episode"], s["start_row"])  # noqa: E731
+    assert [key(s) for s in a["scenarios"]] == [key(s) for s in b["scenarios"]]
+    da = setups / "tworoom" / "ctl-expert"
+    db = setups / "tworoom" / "ctl-random"
+    main(["stats", f"a={da}", f"b={db}", f"out={tmp_path}"])
+    st = json.loads((tmp_path / "stats.json").read_text())
+    import numpy as np
+
+    want = mcnemar_exact(
+        np.array([s["success"] for s in a["scenarios"]]),
+        np.array([s["success"] for s in b["scenarios"]]),
+    )
+    assert st["comparisons"]["all"]["mcnemar"]["p_value"] == pytest.approx(want.p_value)
+    assert st["comparisons"]["tworoom"]["success_a"] == a["success_pooled"]
+
+
+def test_goal_offset_must_be_a_multiple_of_the_frameskip(setups):
+    with pytest.raises(SystemExit, match="multiples of the corpus's frameskip"):
+        _control(setups, "tworoom", "planner=random", "scenarios.goal_offset=23")
+
+
+def test_model_and_corpus_action_layouts_must_agree(setups):
+    """A model trained on 10-wide Two-Room chunks cannot plan on Cube's 25-wide ones."""
+    with pytest.raises(SystemExit, match="25"):
+        _control(setups, "cube", f"run={setups / 'tworoom' / 'run'}", "planner=cem")
