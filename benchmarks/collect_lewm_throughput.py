@@ -7,7 +7,7 @@ Usage:
 Runs real collection (the env's LeWM policy, rendering every 5th step, privileged tokens, HDF5
 shards with gzip frames) in one process per measurement, and prints episodes/h, env steps/s,
 bytes per episode and, per env, the 224 px / 64 px ratio measured in the same run (the cost of
-resolution). Writes the numbers as JSON (--out).
+resolution); one discarded warm-up episode per env first. Writes the numbers as JSON (--out).
 """
 
 from __future__ import annotations
@@ -81,6 +81,7 @@ def main() -> None:
         a.envs, a.sizes, a.episodes, a.steps = a.envs[:1], a.sizes[:1], 2, 20
     rows = []
     for env in a.envs:
+        measure(env, a.sizes[0], 1, 10)  # warm-up: imports, model compilation, first render
         base = None
         for size in a.sizes:
             r = measure(env, size, a.episodes, a.steps)
