@@ -29,6 +29,9 @@ from jepax.data.corpus import read_manifest
 
 
 class _Stages:
+    """The demo's stages under one directory: each a real `jepax` command, skipped when its
+    output exists (and is newer than what it depends on), timed."""
+
     def __init__(self, out: Path):
         self.t0 = time.time()
         self.out = out
@@ -49,37 +52,26 @@ class _Stages:
         jepax(argv)
         self.timings[name] = time.time() - t
 
+    @staticmethod
+    def start(out: str | Path, fresh: bool) -> _Stages:
+        """A fresh or reused demo directory, at most 2 torch threads (the CPU default)."""
+        import torch
 
-LEWM_ARMS = ["visual", "jepax", "shuffle"]
-"""Arms of `jepax demo suite=<env>` unless `arms=` is given."""
+        out = Path(out)
+        if fresh and out.exists():
+            shutil.rmtree(out)
+        out.mkdir(parents=True, exist_ok=True)
+        if torch.get_num_threads() > 2:
+            torch.set_num_threads(2)
+        return _Stages(out)
 
-
-def run_lewm_demo(suite: str, preset: str, out: str, arms: list[str], fresh: bool, seed: int):
-    """`jepax demo suite=<pusht|tworoom|cube|reacher>`: collect -> train each arm -> latents,
-    forecast (single-task residual protocol), decode -> control with LeWM's protocol (CEM) and
-    the random / expert references -> report (Tables 1-2 layout)."""
-    import torch
-
-    out = Path(out)
-    if fresh and out.exists():
-        shutil.rmtree(out)
-    out.mkdir(parents=True, exist_ok=True)
-    if torch.get_num_threads() > 2:
-        torch.set_num_threads(2)
-    s = _Stages(out)
-    corpus = out / "corpus"
-    p = f"preset={preset}"
-    s.run(
-        "collect",
-        corpus / "manifest.json",
-        ["collect", f"suite={suite}", p, f"out={corpus}", f"seed={seed}"],
-    )
-    runs = []
-    for arm in arms:
-        run = out / "runs" / arm
+    def train_and_probe(self, arm: str, corpus: Path, preset: str, seed: int) -> Path:
+        """`jepax train`, `probe latents`, `probe forecast` and `probe decode` for one arm."""
+        run = self.out / "runs" / arm
         ev = run / "eval"
-        runs.append(str(run))
-        s.run(
+        p = f"preset={preset}"
+        # Always called: training resumes from ckpt/last.ckpt and returns at once when done.
+        self.run(
             f"train {arm}",
             None,
             [
@@ -92,70 +84,93 @@ def run_lewm_demo(suite: str, preset: str, out: str, arms: list[str], fresh: boo
                 "train.progress=false",
             ],
         )
-        weights = run / "deploy" / "weights.pt"
-        s.run(
+        self.run(
             f"latents {arm}",
             ev / "latents.npz",
             ["probe", "latents", f"run={run}", f"data={corpus}", f"out={ev / 'latents.npz'}"],
-            after=weights,
+            after=run / "deploy" / "weights.pt",
         )
-        for kind in ("forecast", "decode"):
-            s.run(
+        for kind in ("forecast", "decode"):  # the protocol follows the corpus (probe.protocol=auto)
+            self.run(
                 f"{kind} {arm}",
                 ev / f"{kind}.json",
-                [
-                    "probe",
-                    kind,
-                    f"latents={ev / 'latents.npz'}",
-                    p,
-                    f"out={ev}",
-                    "probe.protocol=singletask",
-                    "progress=false",
-                ],
+                ["probe", kind, f"latents={ev / 'latents.npz'}", p, f"out={ev}", "progress=false"],
                 after=ev / "latents.npz",
             )
-        s.run(
+        return run
+
+    def control(self, arm: str, run: Path, corpus: Path, preset: str, planner: list[str]):
+        self.run(
             f"control {arm}",
-            ev / "control.json",
-            ["control", f"run={run}", f"data={corpus}", "planner=cem", p, f"out={ev}", "videos=2"],
-            after=weights,
+            run / "eval" / "control.json",
+            [
+                "control",
+                f"run={run}",
+                f"data={corpus}",
+                *planner,
+                f"preset={preset}",
+                f"out={run / 'eval'}",
+                "videos=2",
+            ],
+            after=run / "deploy" / "weights.pt",
         )
-    refs = []
-    for ref in ("random", "expert"):
-        d = out / "refs" / ref
-        refs.append(str(d))
-        s.run(
-            f"control {ref}",
-            d / "control.json",
-            ["control", f"data={corpus}", f"planner={ref}", p, f"out={d}"],
+
+    def references(self, corpus: Path, preset: str) -> list[str]:
+        """Random and expert control rows on the same scenarios."""
+        refs = []
+        for ref in ("random", "expert"):
+            d = self.out / "refs" / ref
+            refs.append(str(d))
+            self.run(
+                f"control {ref}",
+                d / "control.json",
+                ["control", f"data={corpus}", f"planner={ref}", f"preset={preset}", f"out={d}"],
+            )
+        return refs
+
+    def report(self, runs: list[str], refs: list[str], corpus: Path) -> Path:
+        report = self.out / "report"
+        self.run(
+            "report",
+            None,
+            ["report", f"runs=[{','.join(runs)}]", f"refs=[{','.join(refs)}]", f"out={report}"],
         )
-    report = out / "report"
+        total = time.time() - self.t0
+        print(
+            f"[demo {total:6.0f}s] done. Stage times (s): "
+            + ", ".join(f"{k} {v:.0f}" for k, v in self.timings.items())
+        )
+        print(f"report: {report / 'report.md'}\ncorpus: {corpus}\nruns: {self.out / 'runs'}")
+        print((report / "report.md").read_text())
+        return report / "report.md"
+
+
+LEWM_ARMS = ["visual", "jepax", "shuffle"]
+"""Arms of `jepax demo suite=<env>` unless `arms=` is given."""
+
+
+def run_lewm_demo(suite: str, preset: str, out: str, arms: list[str], fresh: bool, seed: int):
+    """`jepax demo suite=<pusht|tworoom|cube|reacher>`: collect -> train each arm -> latents,
+    forecast (single-task residual protocol), decode -> control with LeWM's protocol (CEM) and
+    the random / expert references -> report (Tables 1-2 layout)."""
+    s = _Stages.start(out, fresh)
+    corpus = s.out / "corpus"
     s.run(
-        "report",
-        None,
-        ["report", f"runs=[{','.join(runs)}]", f"refs=[{','.join(refs)}]", f"out={report}"],
+        "collect",
+        corpus / "manifest.json",
+        ["collect", f"suite={suite}", f"preset={preset}", f"out={corpus}", f"seed={seed}"],
     )
-    total = time.time() - s.t0
-    print(
-        f"[demo {total:6.0f}s] done. Stage times (s): "
-        + ", ".join(f"{k} {v:.0f}" for k, v in s.timings.items())
-    )
-    print(f"report: {report / 'report.md'}\ncorpus: {corpus}\nruns: {out / 'runs'}")
-    print((report / "report.md").read_text())
-    return report / "report.md"
+    runs = []
+    for arm in arms:
+        run = s.train_and_probe(arm, corpus, preset, seed)
+        s.control(arm, run, corpus, preset, ["planner=cem"])
+        runs.append(str(run))
+    return s.report(runs, s.references(corpus, preset), corpus)
 
 
 def run_demo(preset: str, out: str, arms: list[str], fresh: bool, seed: int) -> Path:
-    import torch
-
-    out = Path(out)
-    if fresh and out.exists():
-        shutil.rmtree(out)
-    out.mkdir(parents=True, exist_ok=True)
-    if torch.get_num_threads() > 2:
-        torch.set_num_threads(2)
-    s = _Stages(out)
-    corpus, prior = out / "corpus", out / "action_prior"
+    s = _Stages.start(out, fresh)
+    corpus, prior = s.out / "corpus", s.out / "action_prior"
     p = f"preset={preset}"
     s.run("collect", corpus / "manifest.json", ["collect", p, f"out={corpus}", f"seed={seed}"])
     s.run(
@@ -173,37 +188,8 @@ def run_demo(preset: str, out: str, arms: list[str], fresh: bool, seed: int) -> 
     )
     runs = []
     for arm in arms:
-        run = out / "runs" / arm
+        run = s.train_and_probe(arm, corpus, preset, seed)
         ev = run / "eval"
-        runs.append(str(run))
-        # Always called: training resumes from ckpt/last.ckpt and returns at once when done.
-        s.run(
-            f"train {arm}",
-            None,
-            [
-                "train",
-                f"arm={arm}",
-                f"data={corpus}",
-                p,
-                f"out={run}",
-                f"seed={seed}",
-                "train.progress=false",
-            ],
-        )
-        weights = run / "deploy" / "weights.pt"
-        s.run(
-            f"latents {arm}",
-            ev / "latents.npz",
-            ["probe", "latents", f"run={run}", f"data={corpus}", f"out={ev / 'latents.npz'}"],
-            after=weights,
-        )
-        for kind in ("forecast", "decode"):
-            s.run(
-                f"{kind} {arm}",
-                ev / f"{kind}.json",
-                ["probe", kind, f"latents={ev / 'latents.npz'}", p, f"out={ev}", "progress=false"],
-                after=ev / "latents.npz",
-            )
         if arm in ("visual", "jepax"):  # Figure 9: imagined rollouts of a stacking episode
             s.run(
                 f"imagine {arm}",
@@ -219,43 +205,10 @@ def run_demo(preset: str, out: str, arms: list[str], fresh: bool, seed: int) -> 
                     "imagine.episodes=2",
                     "progress=false",
                 ],
-                after=weights,
+                after=run / "deploy" / "weights.pt",
             )
-        s.run(
-            f"control {arm}",
-            ev / "control.json",
-            [
-                "control",
-                f"run={run}",
-                f"data={corpus}",
-                "planner=zcem",
-                f"planner.prior={prior / 'action_prior'}",
-                p,
-                f"out={ev}",
-                "videos=2",
-            ],
-            after=weights,
+        s.control(
+            arm, run, corpus, preset, ["planner=zcem", f"planner.prior={prior / 'action_prior'}"]
         )
-    refs = []
-    for ref in ("random", "expert"):
-        d = out / "refs" / ref
-        refs.append(str(d))
-        s.run(
-            f"control {ref}",
-            d / "control.json",
-            ["control", f"data={corpus}", f"planner={ref}", p, f"out={d}"],
-        )
-    report = out / "report"
-    s.run(
-        "report",
-        None,
-        ["report", f"runs=[{','.join(runs)}]", f"refs=[{','.join(refs)}]", f"out={report}"],
-    )
-    total = time.time() - s.t0
-    print(
-        f"[demo {total:6.0f}s] done. Stage times (s): "
-        + ", ".join(f"{k} {v:.0f}" for k, v in s.timings.items())
-    )
-    print(f"report: {report / 'report.md'}\ncorpus: {corpus}\nruns: {out / 'runs'}")
-    print((report / "report.md").read_text())
-    return report / "report.md"
+        runs.append(str(run))
+    return s.report(runs, s.references(corpus, preset), corpus)

@@ -137,3 +137,28 @@ def test_tworoom_decoding_target_is_the_agent(corpora, tmp_path):
     lat = load_latents(tmp_path / "z.npz")
     assert lat.target_groups == {"effector_pos": [0, 1, 2]}
     assert lat.action.shape[1] == 10
+
+
+def test_forecast_protocol_is_singletask_on_lewm_latents(corpora, tmp_path):
+    from jepax.cli import main
+    from jepax.eval.probe import auto_protocol
+
+    run = tmp_path / "run"
+    data = corpora / "reacher"
+    main(
+        [
+            "train",
+            "arm=visual",
+            f"data={data}",
+            "preset=smoke",
+            f"out={run}",
+            "train.progress=false",
+        ]
+    )
+    z = tmp_path / "z.npz"
+    main(["probe", "latents", f"run={run}", f"data={data}", f"out={z}"])
+    assert auto_protocol(z) == "singletask"
+    assert auto_protocol(tmp_path / "missing.npz") == "multitask"
+    main(["probe", "forecast", f"latents={z}", "preset=smoke", f"out={tmp_path / 'f'}"])
+    f = json.loads((tmp_path / "f" / "forecast.json").read_text())
+    assert f["protocol"]["protocol"] == "singletask" and f["protocol"]["head"] == "residual"

@@ -42,9 +42,11 @@ class ProbeFitConfig:
     """The probe network and its optimisation (forecast and rank probes; decode reads the fit
     fields: steps, batch, cosine, lr, weight_decay, width, depth, seeds)."""
 
-    protocol: str = "multitask"
-    """multitask | singletask: which of the paper's forecast protocols fills the ``None``
-    fields below. The decode probe has its own protocol and ignores this field."""
+    protocol: str = "auto"
+    """multitask | singletask | auto: which of the paper's forecast protocols fills the ``None``
+    fields below. ``auto`` is singletask for latents of a LeWM single-task corpus (read from the
+    latents file's sidecar ``<file>.json``) and multitask otherwise. The decode probe has its
+    own protocol and ignores this field."""
     head: str | None = None
     """residual | direct. Residual predicts z_{t+1} = z_t + MLP(x); direct predicts MLP(x).
     Default: direct for multitask, residual for singletask."""
@@ -195,6 +197,8 @@ def resolve_fit(cfg: ProbeFitConfig, task: str = "forecast") -> ResolvedFit:
         protocol = "decode"
     elif task == "forecast":
         protocol = str(cfg.protocol)
+        if protocol == "auto":  # no latents file to look at here (see `probe.auto_protocol`)
+            protocol = "multitask"
         if protocol not in ("multitask", "singletask"):
             raise ValueError(f"probe.protocol must be multitask or singletask, got {protocol!r}")
     else:

@@ -48,6 +48,46 @@ class _ScenarioData:
         self.task = TaskScenario([], {k: np.asarray(v) for k, v in goal.items()})
 
 
+def mpc_loop(
+    planner,
+    seed: int,
+    goal_frame: np.ndarray,
+    frames: list[np.ndarray],
+    actions: list[np.ndarray],
+    history: int,
+    receding: int,
+    budget_rows: int,
+    execute,
+) -> list[float]:
+    """Receding-horizon MPC, shared by the tabletop and the LeWM-environment harnesses.
+
+    Plans from the last `history` frames (and the chunks between them) towards `goal_frame`,
+    executes the plan's first `receding` chunks through `execute(chunk) -> frame`, and replans
+    until `budget_rows` chunks ran. `frames` (S, S, 3) and `actions` (A,) are extended in place.
+
+    Returns:
+        the wall time of each plan (s).
+    """
+    planner.reset(seed=seed)
+    goal = torch.from_numpy(goal_frame)[None]
+    plan_times: list[float] = []
+    done = 0
+    while done < budget_rows:
+        obs = torch.from_numpy(np.stack(frames[-history:]))[None]
+        n_hist = obs.shape[1] - 1
+        hist = torch.from_numpy(np.stack(actions[-n_hist:]))[None] if n_hist else None
+        t0 = time.perf_counter()
+        result = planner.plan(obs, goal, hist)
+        plan_times.append(time.perf_counter() - t0)
+        for chunk in result.actions[0, :receding].cpu().numpy():
+            if done >= budget_rows:
+                break
+            frames.append(execute(chunk))
+            actions.append(chunk.astype(np.float32))
+            done += 1
+    return plan_times
+
+
 def run_scenario(
     sc: Scenario,
     data: _ScenarioData,
@@ -61,37 +101,29 @@ def run_scenario(
     cfg = get_config(sc.config)
     env.set_state(data.state)
     frames, actions = list(data.frames), list(data.actions)
-    executed = [frames[-1]] if record else []
-    plan_times = []
-    rows_done = 0
+
+    def execute(chunk: np.ndarray) -> np.ndarray:
+        env.step_chunk(chunk.reshape(CHUNK, ACTION_DIM))
+        return env.render()
+
+    plan_times: list[float] = []
     if planner == "expert":
         # The expert's own segment, replayed exactly; it ends where the goal frame was taken
         # (holding on for the rest of the budget would test creep, not the expert).
-        for chunk in data.expert_actions:
-            env.step_chunk(chunk.reshape(CHUNK, ACTION_DIM))
-            rows_done += 1
-            if record:
-                executed.append(env.render())
+        frames += [execute(chunk) for chunk in data.expert_actions]
     else:
-        planner.reset(seed=sc.id)
-        goal = torch.from_numpy(data.goal_frame)[None]
-        while rows_done < sc.budget_rows:
-            obs = torch.from_numpy(np.stack(frames[-history:]))[None]
-            n_hist = obs.shape[1] - 1
-            hist = torch.from_numpy(np.stack(actions[-n_hist:]))[None] if n_hist else None
-            t0 = time.perf_counter()
-            result = planner.plan(obs, goal, hist)
-            plan_times.append(time.perf_counter() - t0)
-            for chunk in result.actions[0, :receding].cpu().numpy():
-                if rows_done >= sc.budget_rows:
-                    break
-                env.step_chunk(chunk.reshape(CHUNK, ACTION_DIM))
-                rows_done += 1
-                frame = env.render()
-                frames.append(frame)
-                actions.append(chunk.astype(np.float32))
-                if record:
-                    executed.append(frame)
+        plan_times = mpc_loop(
+            planner,
+            sc.id,
+            data.goal_frame,
+            frames,
+            actions,
+            history,
+            receding,
+            sc.budget_rows,
+            execute,
+        )
+    rows_done = len(frames) - len(data.frames)
     success = bool(cfg.success(env.log.arrays(), data.task, sc.family))
     out = {
         **sc.to_json(),
@@ -101,7 +133,7 @@ def run_scenario(
         "plan_s": plan_times,
     }
     if record:
-        out["frames"] = executed
+        out["frames"] = frames[len(data.frames) - 1 :]
     return out
 
 

@@ -20,8 +20,8 @@ class ScenarioConfig:
 
 
 @dataclass
-class ControlConfig:
-    """`jepax control run=<run dir> data=<corpus> planner=<cem|zcem|random|expert> out=<dir>`."""
+class ControlRunConfig:
+    """What every `jepax control` run needs, whichever suite's protocol it follows."""
 
     preset: str = "tiny"
     """smoke | tiny | paper: search budget and scenario count only."""
@@ -38,6 +38,13 @@ class ControlConfig:
     videos: int = 0
     """Write GIFs (executed frames beside the goal) of the first this-many scenarios."""
     planner: PlannerConfig = field(default_factory=PlannerConfig)
+
+
+@dataclass
+class ControlConfig(ControlRunConfig):
+    """`jepax control run=<run dir> data=<corpus> planner=<cem|zcem|random|expert> out=<dir>`
+    on the tabletop suite (LeWM's envs: `jepax.eval.lewm_control.LeWMControlConfig`)."""
+
     scenarios: ScenarioConfig = field(default_factory=ScenarioConfig)
 
 

@@ -28,15 +28,16 @@ from __future__ import annotations
 
 import statistics
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import h5py
 import numpy as np
-import torch
 
 from jepax.data.corpus import read_manifest, write_json_atomic
-from jepax.plan.config import PlannerConfig
+from jepax.eval.control import mpc_loop
+from jepax.eval.control_config import ControlRunConfig
+from jepax.eval.scenarios import Scenario
 
 
 @dataclass
@@ -54,51 +55,19 @@ class LeWMScenarioConfig:
 
 
 @dataclass
-class LeWMControlConfig:
+class LeWMControlConfig(ControlRunConfig):
     """`jepax control` on a Push-T / Two-Room / Cube / Reacher corpus (LeWM's protocol)."""
 
-    preset: str = "tiny"
-    """smoke | tiny | paper: search budget and scenario count only."""
     suite: str | None = None
     """The environment (default: the corpus's)."""
-    run: str | None = None
-    """Run directory (its deploy/) or LeWM checkpoint folder; not needed for random/expert."""
-    data: str | None = None
-    """Corpus the scenarios are drawn from (and restored from)."""
-    out: str | None = None
-    """Output directory for control.json (and videos/)."""
-    device: str = "auto"
-    """auto | cpu | cuda."""
-    history: int = 3
-    """Observed frames given to the planner (capped at the model's history H)."""
-    videos: int = 0
-    """GIFs (executed frames beside the goal) of the first this-many scenarios."""
-    planner: PlannerConfig = field(default_factory=PlannerConfig)
     scenarios: LeWMScenarioConfig = field(default_factory=LeWMScenarioConfig)
 
 
-@dataclass(frozen=True)
-class LeWMScenario:
-    """One scenario: rows of the source episode (rows are `frameskip` env steps apart).
-
-    `family` is the environment name (so per-family tables and `jepax stats` read it as the
-    tabletop harness's results)."""
-
-    id: int
-    episode: int
-    config: str
-    family: str
-    start_row: int
-    goal_row: int
-    budget_rows: int
-
-    def to_json(self) -> dict:
-        return asdict(self)
-
-
-def sample_lewm_scenarios(manifest: dict, sc: LeWMScenarioConfig, suite: str) -> list[LeWMScenario]:
+def sample_lewm_scenarios(manifest: dict, sc: LeWMScenarioConfig, suite: str) -> list[Scenario]:
     """N scenarios: an eligible episode drawn uniformly, then a start row uniformly among the
-    rows with a goal `goal_offset` env steps later inside the episode (seeded)."""
+    rows with a goal `goal_offset` env steps later inside the episode (seeded). A scenario's
+    `family` is the environment's name, so per-family tables and `jepax stats` read these
+    results as the tabletop harness's."""
     f = int(manifest["action"]["frameskip"])
     if sc.goal_offset % f or sc.budget % f:
         raise SystemExit(
@@ -120,14 +89,14 @@ def sample_lewm_scenarios(manifest: dict, sc: LeWMScenarioConfig, suite: str) ->
         ep = int(eligible[rng.integers(len(eligible))])
         e = manifest["episodes"][ep]
         start = int(rng.integers(e["length"] - off))
-        out.append(LeWMScenario(k, ep, e["config"], suite, start, start + off, budget))
+        out.append(Scenario(k, ep, e["config"], suite, start, start + off, budget))
     return out
 
 
-class _Rows:
+class _ScenarioRows:
     """What one scenario reads from the corpus."""
 
-    def __init__(self, corpus: Path, manifest: dict, sc: LeWMScenario, history: int):
+    def __init__(self, corpus: Path, manifest: dict, sc: Scenario, history: int):
         e = manifest["episodes"][sc.episode]
         first = max(0, sc.start_row - history + 1)
         with h5py.File(corpus / manifest["shards"][e["shard"]]["file"], "r") as h:
@@ -141,50 +110,53 @@ class _Rows:
             self.recorded = h["action"][o + sc.start_row : stop]
 
 
-def run_lewm_scenario(sc, rows: _Rows, env, planner, history: int, receding: int, record=False):
-    """One scenario in `env` (a LeWMEnv); returns its outcome record."""
+def run_lewm_scenario(
+    sc: Scenario,
+    rows: _ScenarioRows,
+    env,
+    planner,
+    history: int,
+    receding: int,
+    record: bool = False,
+) -> dict:
+    """One scenario in `env` (a LeWMEnv) with `planner` (a Planner, or "expert" to replay the
+    recorded actions); returns its outcome record (with the executed frames when `record`)."""
     env.restore(rows.state)
     env.set_goal(rows.goal_state)
-    a_dim = env.action_dim
     frames, actions = list(rows.frames), list(rows.actions)
-    executed = [frames[-1]] if record else []
     success = env.success()  # a goal equal to the start counts, as in LeWM (rare)
-    plan_times: list[float] = []
-    done = 0
 
-    def execute(chunk: np.ndarray) -> None:
-        nonlocal success, done
-        for a in chunk.reshape(-1, a_dim):
+    def execute(chunk: np.ndarray) -> np.ndarray:
+        nonlocal success
+        for a in chunk.reshape(-1, env.action_dim):
             env.step(a)
-            success |= env.success()
-        done += 1
-        frame = env.frame()
-        frames.append(frame)
-        actions.append(chunk.astype(np.float32))
-        if record:
-            executed.append(frame)
+            success |= env.success()  # LeWM ORs the env's predicate over every step
+        return env.frame()
 
+    plan_times: list[float] = []
     if planner == "expert":
-        for chunk in rows.recorded:
-            execute(chunk)
+        frames += [execute(chunk) for chunk in rows.recorded]
     else:
-        planner.reset(seed=sc.id)
-        goal = torch.from_numpy(rows.goal_frame)[None]
-        while done < sc.budget_rows:
-            obs = torch.from_numpy(np.stack(frames[-history:]))[None]
-            n_hist = obs.shape[1] - 1
-            hist = torch.from_numpy(np.stack(actions[-n_hist:]))[None] if n_hist else None
-            t0 = time.perf_counter()
-            result = planner.plan(obs, goal, hist)
-            plan_times.append(time.perf_counter() - t0)
-            for chunk in result.actions[0, :receding].cpu().numpy():
-                if done >= sc.budget_rows:
-                    break
-                execute(chunk)
-    out = {**sc.to_json(), "success": bool(success), "rows": done, "plans": len(plan_times)}
-    out["plan_s"] = plan_times
+        plan_times = mpc_loop(
+            planner,
+            sc.id,
+            rows.goal_frame,
+            frames,
+            actions,
+            history,
+            receding,
+            sc.budget_rows,
+            execute,
+        )
+    out = {
+        **sc.to_json(),
+        "success": bool(success),
+        "rows": len(frames) - len(rows.frames),
+        "plans": len(plan_times),
+        "plan_s": plan_times,
+    }
     if record:
-        out["frames"] = executed
+        out["frames"] = frames[len(rows.frames) - 1 :]
     return out
 
 
@@ -212,17 +184,17 @@ def evaluate_lewm_control(c: LeWMControlConfig, log=print) -> dict:
     planner, history, receding, settings = make_planner(
         c.planner, c.run, device, c.history, m["image_size"]
     )
-    model_dim = getattr(getattr(planner, "cost", None), "model", None)
-    if model_dim is not None and model_dim.cfg.action_dim != layout["chunk_dim"]:
+    model = getattr(getattr(planner, "cost", None), "model", None)
+    if model is not None and model.cfg.action_dim != layout["chunk_dim"]:
         raise SystemExit(
-            f"the model's action encoder takes {model_dim.cfg.action_dim}-wide chunks, the "
+            f"the model's action encoder takes {model.cfg.action_dim}-wide chunks, the "
             f"corpus's are {layout['chunk_dim']} ({layout['frameskip']} x {layout['dim']})"
         )
     env = make_env(suite, image_size=m["image_size"], seed=c.scenarios.seed)
     records, video_dir, t0 = [], Path(c.out) / "videos", time.time()
     try:
         for i, sc in enumerate(scenarios):
-            rows = _Rows(corpus, m, sc, history)
+            rows = _ScenarioRows(corpus, m, sc, history)
             rec = run_lewm_scenario(sc, rows, env, planner, history, receding, i < c.videos)
             if "frames" in rec:
                 video_dir.mkdir(parents=True, exist_ok=True)

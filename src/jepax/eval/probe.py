@@ -47,11 +47,32 @@ def load_inputs(c: ProbeConfig) -> tuple[Latents, np.ndarray, dict]:
     return lat, split, protocol
 
 
+def auto_protocol(latents: str | Path) -> str:
+    """singletask for latents encoded from a LeWM single-task corpus, else multitask.
+
+    The corpus is the ``data`` entry of the latents file's sidecar JSON (written by
+    ``jepax probe latents``); without a sidecar or a readable manifest: multitask.
+    """
+    sidecar = Path(latents).with_suffix(".json")
+    try:
+        data = json.loads(sidecar.read_text())["data"]
+        suite = json.loads((Path(data) / "manifest.json").read_text()).get("suite", "tabletop")
+    except (OSError, KeyError, ValueError):
+        return "multitask"
+    return "multitask" if suite == "tabletop" else "singletask"
+
+
+def _resolve_protocol(c: ProbeConfig) -> None:
+    if c.probe.protocol == "auto":
+        c.probe.protocol = auto_protocol(c.latents)
+
+
 def probe_forecast(c: ProbeConfig) -> dict:
     """Fresh-predictor forecast probe -> ``forecast.json`` (:mod:`jepax.eval.forecast`)."""
     from jepax.eval.forecast import forecast_probe
 
     lat, split, protocol = load_inputs(c)
+    _resolve_protocol(c)
     fit = resolve_fit(c.probe, "forecast")
     t0 = time.perf_counter()
     r = forecast_probe(lat.z, lat.action, lat.episode, split, fit, progress=c.progress)
@@ -81,6 +102,7 @@ def probe_rank(c: ProbeConfig) -> dict:
     from jepax.eval.rank import rank_probe
 
     lat, split, protocol = load_inputs(c)
+    _resolve_protocol(c)
     fit = resolve_fit(c.probe, "forecast")
     t0 = time.perf_counter()
     r = rank_probe(

@@ -102,6 +102,39 @@ class LeWMEnv(ABC):
             env.close()
 
 
+def render_without_shadows(env) -> None:
+    """Compile `env`'s MJCF with `visual.quality` shadowsize=0 and offsamples=0 from now on.
+
+    Both ogbench's `CustomMuJoCoEnv` (Cube) and stable-worldmodel's `DMControlWrapper` (Reacher)
+    pass their MJCF through `env.modify_mjcf_model` before every compilation, so the setting is
+    applied there. ~8x faster software rendering; frames lose shadows and anti-aliasing.
+    """
+    modify = env.modify_mjcf_model
+
+    def modify_without_shadows(mjcf_model):
+        mjcf_model = modify(mjcf_model)
+        mjcf_model.visual.quality.shadowsize = 0
+        mjcf_model.visual.quality.offsamples = 0
+        return mjcf_model
+
+    env.modify_mjcf_model = modify_without_shadows
+
+
+class OneEnvBatch:
+    """One env seen as the vector env stable-worldmodel's policies index into (`envs`,
+    `num_envs`, `spec`, and an `action_space` of shape (1, A)): its WeakPolicy (Push-T) and
+    ExpertPolicy (Cube) write `actions[i]` per sub-env."""
+
+    def __init__(self, env) -> None:
+        from gymnasium import spaces
+
+        self.envs = [env]
+        self.num_envs = 1
+        self.spec = env.spec
+        box = env.action_space
+        self.action_space = spaces.Box(box.low[None], box.high[None], dtype=np.float32)
+
+
 class ArraySource:
     """In-memory stand-in for `lewm_import.Source`: one episode's columns, for `MAPPINGS`.
 

@@ -47,7 +47,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from jepax.envs.lewm.base import LeWMEnv
+from jepax.envs.lewm.base import LeWMEnv, OneEnvBatch, render_without_shadows
 from jepax.envs.lewm.swm import load_swm, require_module
 
 COLUMNS = {
@@ -62,38 +62,6 @@ COLUMNS = {
 """LeWM column name -> width (None: the simulator's nq / nv) that `columns()` returns."""
 CUBE_JOINT = "object_joint_0"
 """The cube's free joint: qpos[adr:adr + 3] position, qpos[adr + 3:adr + 7] wxyz quaternion."""
-
-
-def disable_shadows_and_multisampling(env) -> None:
-    """Compile `env`'s MJCF with `visual.quality` shadowsize=0 and offsamples=0 from now on.
-
-    CubeEnv recompiles its MJCF on every reset (its `modify_mjcf_model` marks the model dirty
-    each time: the arm-colour check at `cube_env.py:985` is inverted), so the setting is applied
-    inside `modify_mjcf_model`, which `CustomMuJoCoEnv.reset` calls before each compilation
-    (ogbench `envs/env.py:196-200`).
-    """
-    modify = env.modify_mjcf_model
-
-    def modify_without_shadows(mjcf_model):
-        mjcf_model = modify(mjcf_model)
-        mjcf_model.visual.quality.shadowsize = 0
-        mjcf_model.visual.quality.offsamples = 0
-        return mjcf_model
-
-    env.modify_mjcf_model = modify_without_shadows
-
-
-class _OneEnvPool:
-    """The vectorized-env surface `ExpertPolicy` reads (`expert_policy.py:62-79, 215-223`):
-    `envs[0].unwrapped` (a gymnasium env whose spec id is swm/OGBCube-v0), `num_envs` and an
-    `action_space` of shape (1, A)."""
-
-    def __init__(self, env) -> None:
-        import gymnasium as gym
-
-        self.envs = [env]
-        self.num_envs = 1
-        self.action_space = gym.spaces.Box(-1.0, 1.0, (1, env.action_space.shape[0]), np.float32)
 
 
 class CubeEnv(LeWMEnv):
@@ -127,7 +95,9 @@ class CubeEnv(LeWMEnv):
             disable_env_checker=True,
         )
         self._u = self.env.unwrapped
-        disable_shadows_and_multisampling(self._u)
+        # CubeEnv recompiles its MJCF on every reset (its arm-colour check at cube_env.py:985
+        # is inverted), each time through modify_mjcf_model
+        render_without_shadows(self._u)
         self._episode = 0  # counts resets: an expert restarts its oracle on a new episode
         self.reset(self.seed)
 
@@ -246,7 +216,7 @@ class CubeEnv(LeWMEnv):
         expert = ExpertPolicy(
             policy_type="markov_oracle", action_noise=0.0, seed=int(rng.integers(2**31))
         )
-        expert.set_env(_OneEnvPool(self.env))
+        expert.set_env(OneEnvBatch(self.env))
         episode = [None]  # the episode the oracle was last reset in
 
         def act() -> np.ndarray:

@@ -18,7 +18,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from jepax.envs.lewm.base import LeWMEnv
+from jepax.envs.lewm.base import LeWMEnv, OneEnvBatch
 from jepax.envs.lewm.swm import load_swm, require_module
 
 
@@ -79,17 +79,5 @@ class PushTEnv(LeWMEnv):
         from stable_worldmodel.envs.pusht.expert_policy import WeakPolicy
 
         policy = WeakPolicy(seed=int(rng.integers(2**31)))
-        policy.set_env(_OneEnvBatch(self.env))  # it indexes actions per env of a vector env
+        policy.set_env(OneEnvBatch(self.env))  # it indexes actions per env of a vector env
         return lambda: np.asarray(policy.get_action({}), np.float32).reshape(2)
-
-
-class _OneEnvBatch:
-    """The vector-env surface `WeakPolicy.get_action` reads (`envs`, `action_space`, `spec`)."""
-
-    def __init__(self, env) -> None:
-        from gymnasium import spaces
-
-        self.envs = [env]
-        self.spec = env.spec
-        box = env.action_space
-        self.action_space = spaces.Box(box.low[None], box.high[None], dtype=box.dtype)

@@ -40,31 +40,11 @@ from collections.abc import Callable
 
 import numpy as np
 
-from jepax.envs.lewm.base import LeWMEnv
+from jepax.envs.lewm.base import LeWMEnv, render_without_shadows
 from jepax.envs.lewm.swm import load_swm, require_module
 
 COLUMNS = {"qpos": 2, "qvel": 2, "finger_pos": 2}
 """LeWM column name -> width that `columns()` returns."""
-
-
-def disable_shadows_and_multisampling(env) -> None:
-    """Compile `env`'s MJCF with `visual.quality` shadowsize=0 and offsamples=0 from the next
-    reset on.
-
-    The wrapper compiles its MJCF in `__init__` and recompiles it in `reset` only when marked
-    dirty (`dmcontrol.py:74-76`), after `modify_mjcf_model`; so the setting is applied there and
-    the model is marked dirty once.
-    """
-    modify = env.modify_mjcf_model
-
-    def modify_without_shadows(mjcf_model):
-        mjcf_model = modify(mjcf_model)
-        mjcf_model.visual.quality.shadowsize = 0
-        mjcf_model.visual.quality.offsamples = 0
-        return mjcf_model
-
-    env.modify_mjcf_model = modify_without_shadows
-    env.mark_dirty()
 
 
 class ReacherEnv(LeWMEnv):
@@ -90,7 +70,10 @@ class ReacherEnv(LeWMEnv):
             self.gym_id, task="qpos_match", render_mode="rgb_array", disable_env_checker=True
         )
         self._u = self.env.unwrapped
-        disable_shadows_and_multisampling(self._u)
+        # the wrapper compiled its MJCF in __init__ and recompiles in reset only when marked
+        # dirty (dmcontrol.py:74-76)
+        render_without_shadows(self._u)
+        self._u.mark_dirty()
         self.reset(self.seed)
 
     @property
