@@ -162,3 +162,18 @@ def test_forecast_protocol_is_singletask_on_lewm_latents(corpora, tmp_path):
     main(["probe", "forecast", f"latents={z}", "preset=smoke", f"out={tmp_path / 'f'}"])
     f = json.loads((tmp_path / "f" / "forecast.json").read_text())
     assert f["protocol"]["protocol"] == "singletask" and f["protocol"]["head"] == "residual"
+
+
+def test_merge_refuses_shards_of_two_environments(corpora, tmp_path):
+    import shutil
+
+    from jepax.data.collect import merge
+    from jepax.data.corpus import CorpusError
+
+    (tmp_path / "shards").mkdir()
+    for env in ("pusht", "cube"):
+        src = sorted((corpora / env / "shards").glob("*.h5"))[0]
+        shutil.copy(src, tmp_path / "shards" / src.name)
+    with pytest.raises(CorpusError, match="different environments"):
+        merge(tmp_path)
+    assert not (tmp_path / "manifest.json").exists()

@@ -20,6 +20,7 @@ def test_collect_writes_manifest_and_shards(smoke_corpus):
     assert m["configs"] == sorted(["push-block", "pick-place-block", "stack-block-on-book"])
     assert m["counts"]["episodes"] == 3 * (3 + 1)
     assert set(m["tiers"]) == {"clean", "band"}
+    assert m["suite"] == "tabletop" and m["action"] == {"dim": 5, "frameskip": 5, "chunk_dim": 25}
     ids = [i for s in ("train", "val", "test") for i in m["splits"][s]]
     assert sorted(ids) == list(range(len(m["episodes"]))), "splits partition the episodes"
     assert len(m["norm"]["obj_mean"]) == OBJ_TOKEN_DIM

@@ -182,6 +182,9 @@ def test_each_layout_converts_to_a_readable_corpus(tmp_path, env, layout):
         5 * ADIM[env],
     )
     assert info["action_align"] == "from_row"
+    # the manifest names the env and its action layout: `jepax control` and `jepax train` read it
+    assert m["suite"] == env
+    assert m["action"] == {"dim": ADIM[env], "frameskip": 5, "chunk_dim": 5 * ADIM[env]}
     ds = WindowDataset(out, "train", history=3)
     item = ds[0]
     assert item["pixels"].shape == (4, 8, 8, 3) and item["pixels"].dtype.is_floating_point is False
