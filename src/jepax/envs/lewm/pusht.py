@@ -36,7 +36,12 @@ class PushTEnv(LeWMEnv):
         import gymnasium as gym
 
         # The env renders at `resolution` itself (pygame draws at 512 px, then resizes).
-        self.env = gym.make(self.gym_id, resolution=self.image_size, render_mode="rgb_array")
+        self.env = gym.make(
+            self.gym_id,
+            resolution=self.image_size,
+            render_mode="rgb_array",
+            disable_env_checker=True,
+        )
         self.u = self.env.unwrapped
         self.env.reset(seed=seed)
 

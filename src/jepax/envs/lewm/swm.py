@@ -73,7 +73,11 @@ def _bare_import(spec) -> types.ModuleType:
         policy.BasePolicy = _BasePolicy
         sys.modules["stable_worldmodel.policy"] = policy
         pkg.policy = policy
-        pkg.envs = importlib.import_module("stable_worldmodel.envs")
+        import warnings
+
+        with warnings.catch_warnings():  # the Atari envs we never use
+            warnings.filterwarnings("ignore", message="ale-py not found")
+            pkg.envs = importlib.import_module("stable_worldmodel.envs")
     except Exception:
         for key in [
             k for k in sys.modules if k == "stable_worldmodel" or k.startswith("stable_worldmodel.")

@@ -35,7 +35,7 @@ class TwoRoomEnv(LeWMEnv):
         load_swm()
         import gymnasium as gym
 
-        self.env = gym.make(self.gym_id, render_mode="rgb_array")
+        self.env = gym.make(self.gym_id, render_mode="rgb_array", disable_env_checker=True)
         self.u = self.env.unwrapped
         self.env.reset(seed=seed)
 
