@@ -13,7 +13,7 @@ torch.set_num_threads(1)
 
 @pytest.fixture(scope="session")
 def smoke_corpus(tmp_path_factory):
-    """A corpus made by `jepax collect preset=smoke` (3 configurations, 32 px, ~15 s)."""
+    """A corpus made by `jepax collect preset=smoke` (4 configurations, 32 px, ~20 s)."""
     from jepax.cli import main
 
     out = tmp_path_factory.mktemp("smoke_corpus")

@@ -17,15 +17,22 @@ from jepax.state.schema import NUM_SLOTS, OBJ_TOKEN_DIM
 
 def test_collect_writes_manifest_and_shards(smoke_corpus):
     m = read_manifest(smoke_corpus)
-    assert m["configs"] == sorted(["push-block", "pick-place-block", "stack-block-on-book"])
-    assert m["counts"]["episodes"] == 3 * (3 + 1)
+    assert m["configs"] == sorted(
+        ["push-block", "pick-place-block", "stack-block-on-book", "topple-can"]
+    )
+    assert m["counts"]["episodes"] == 4 * (3 + 1)
     assert set(m["tiers"]) == {"clean", "band"}
     assert m["suite"] == "tabletop" and m["action"] == {"dim": 5, "frameskip": 5, "chunk_dim": 25}
     ids = [i for s in ("train", "val", "test") for i in m["splits"][s]]
     assert sorted(ids) == list(range(len(m["episodes"]))), "splits partition the episodes"
     assert len(m["norm"]["obj_mean"]) == OBJ_TOKEN_DIM
     cal = json.loads((smoke_corpus / "calibration.json").read_text())
-    assert set(cal) == {"pushing/band", "grasp_move_place/band", "stacking/band"}
+    assert set(cal) == {
+        "pushing/band",
+        "grasp_move_place/band",
+        "stacking/band",
+        "righting_toppling/band",
+    }
     for s in m["shards"]:
         info = validate_shard(smoke_corpus / s["file"])
         assert info["image_size"] == 32
@@ -40,7 +47,7 @@ def test_rerun_resumes_without_recollecting(smoke_corpus, tmp_path, capsys):
     before = {p.name: p.stat().st_mtime_ns for p in (out / "shards").glob("*.h5")}
     main(["collect", "preset=smoke", f"out={out}"])
     text = capsys.readouterr().out
-    assert "1 of 6 jobs to run" in text
+    assert "1 of 8 jobs to run" in text
     after = {p.name: p.stat().st_mtime_ns for p in (out / "shards").glob("*.h5")}
     assert first.name in after and not (out / "shards" / "junk.h5.tmp").exists()
     assert all(after[n] == t for n, t in before.items()), "finished shards are not rewritten"

@@ -24,11 +24,20 @@ def test_expert_succeeds(name):
     env.close()
 
 
-def test_registry_has_the_seventeen_configurations_of_five_groups():
+def test_registry_has_the_twenty_two_configurations_of_six_groups():
     groups = {}
     for cfg in REGISTRY.values():
         groups.setdefault(cfg.group, []).append(cfg.name)
-    assert sorted(groups) == ["grasp_move_place", "insertion", "pushing", "stacking", "tossing"]
+    assert len(REGISTRY) == 22
+    assert sorted(groups) == [
+        "grasp_move_place",
+        "insertion",
+        "pushing",
+        "righting_toppling",
+        "stacking",
+        "tossing",
+    ]
+    assert len(groups["righting_toppling"]) == 5  # tests/envs/test_righting.py
     assert len(groups["grasp_move_place"]) == 4 and len(groups["pushing"]) == 3
     assert len(groups["stacking"]) == 3
     assert sorted(groups["tossing"]) == [

@@ -16,7 +16,8 @@ class ScenarioConfig:
     split: str = "test"
     """Corpus split the source episodes come from."""
     families: list[str] = field(default_factory=list)
-    """Restrict to these families (empty: every family the corpus has)."""
+    """Restrict to these families (empty: every evaluated family the corpus has, i.e. not the
+    righting/toppling labels, which are training data only; name them here to evaluate them)."""
 
 
 @dataclass

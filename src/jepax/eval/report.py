@@ -36,6 +36,7 @@ import numpy as np
 from omegaconf import OmegaConf
 
 from jepax.data.corpus import write_json_atomic
+from jepax.envs.tabletop.tasks.base import EVALUATED_FAMILIES
 from jepax.eval.stats import compare_control, mean_sd
 
 ARM_ORDER = (
@@ -63,6 +64,9 @@ ARM_LABEL = {
     "fut_delta": "Fut-delta",
 }
 FAMILY_ORDER = ("insertion", "grasping", "stacking", "placement", "tossing", "pushing")
+"""The evaluated families (`EVALUATED_FAMILIES`) in the column order of the paper's Table 4; a
+non-evaluated family (only in a control run that asked for it) is listed after them."""
+assert sorted(FAMILY_ORDER) == sorted(EVALUATED_FAMILIES)
 TABLETOP = "tabletop"
 LEWM_ORDER = ("tworoom", "cube", "pusht", "reacher")
 """LeWM's single-task environments in the order of the paper's Tables 1 and 2."""

@@ -5,7 +5,9 @@ segment's first row, the goal image is the frame of the row where the segment en
 is the family's predicate on the trajectory the controller executes from there. Segments come
 from episodes in which the expert completed that subtask, so every goal is reachable.
 
-Each family's quota is filled round-robin across the configurations that contain the family
+Only the six evaluated families (`EVALUATED_FAMILIES`) are drawn unless `families` names others
+explicitly: the righting/toppling group is in the corpus as training data, not as a control
+family. Each family's quota is filled round-robin across the configurations that contain the family
 (stratified by configuration-subtask pair), drawing segments within each pair in a seeded
 random order. The draw depends only on the corpus and the seed, so every method is evaluated on
 the same scenarios; each records its source episode for the clustered statistics.
@@ -21,6 +23,7 @@ import h5py
 import numpy as np
 
 from jepax.data.corpus import read_manifest
+from jepax.envs.tabletop.tasks.base import EVALUATED_FAMILIES
 
 BUDGET_FACTOR = 2.0
 """A scenario's budget is this many times the expert's segment length (LeWM: 50 steps for a
@@ -70,7 +73,11 @@ def sample_scenarios(
     split: str = "test",
     families: list[str] | None = None,
 ) -> list[Scenario]:
-    """Draw up to `per_family` scenarios per family from `split` episodes of a corpus."""
+    """Draw up to `per_family` scenarios per family from `split` episodes of a corpus.
+
+    `families` (default: every evaluated family the corpus has) may also name non-evaluated
+    labels such as "righting" explicitly.
+    """
     corpus = Path(corpus)
     m = read_manifest(corpus)
     pairs: dict[tuple[str, str], list[tuple[int, int, int]]] = {}
@@ -100,7 +107,8 @@ def sample_scenarios(
     for key in sorted(pairs):  # a seeded order inside each configuration-subtask pair
         order = rng.permutation(len(pairs[key]))
         pairs[key] = [pairs[key][j] for j in order]
-    wanted = families or sorted({f for _, f in pairs})
+    # By default only the evaluated families: righting/toppling segments are training data.
+    wanted = families or sorted({f for _, f in pairs if f in EVALUATED_FAMILIES})
     out: list[Scenario] = []
     for fam in wanted:
         keys = sorted(k for k in pairs if k[1] == fam)

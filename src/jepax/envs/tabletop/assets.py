@@ -73,6 +73,13 @@ class Asset:
         parts: primitives whose union is the asset's geometry.
         mass: kg (explicit, because Meta-World's `inertiagrouprange` gives custom bodies none).
         friction: MuJoCo (sliding, torsional, rolling) friction.
+        condim: MuJoCo contact dimensionality of the asset's geoms: 4 (sliding + torsional
+            friction) or 6 (also rolling friction; without it a lying cylinder never stops
+            rolling, whatever its rolling coefficient).
+        priority: MuJoCo geom priority. With 1 the asset's own condim, friction and solver
+            parameters govern all its contacts, including those with the gripper pads, instead
+            of the element-wise maximum (the pads' torsional friction of 0.1 m would otherwise
+            make every grasp rigid about the pad normal).
         rgba: default colour.
         symmetry: one of SYMMETRIES.
         pos_tol: positional tolerance (m) of placement/pushing predicates for this asset.
@@ -84,6 +91,8 @@ class Asset:
     parts: tuple[Primitive, ...]
     mass: float
     friction: tuple[float, float, float] = (1.0, 0.005, 0.0001)
+    condim: int = 4
+    priority: int = 0
     rgba: tuple[float, float, float, float] = (0.8, 0.2, 0.2, 1.0)
     symmetry: str = "none"
     pos_tol: float = 0.03
@@ -92,6 +101,8 @@ class Asset:
     half_extents: tuple[float, float, float] = field(init=False)
 
     def __post_init__(self) -> None:
+        if self.condim not in (1, 3, 4, 6):
+            raise ValueError(f"condim must be 1, 3, 4 or 6, got {self.condim}")
         if self.symmetry not in SYMMETRIES:
             raise ValueError(f"symmetry must be one of {SYMMETRIES}, got {self.symmetry!r}")
         lo = np.min([p.aabb()[0] for p in self.parts], axis=0)
@@ -154,6 +165,15 @@ def _frame_with_hole(hole: tuple[float, float], outer: tuple[float, float], dept
     )
 
 
+CYLINDER_CONTACT = {"friction": (1.0, 0.005, 0.002), "condim": 6, "priority": 1}
+"""Contact model of the cylinders (battery, can, thermos). Rolling friction (condim 6, 2 mm)
+brings a lying cylinder to rest within a few centimetres instead of rolling on for ever (with
+condim 4 MuJoCo ignores the rolling coefficient). Priority 1 makes these parameters govern the
+pad contacts too: torsional friction 5 mm (a patch-sized value) instead of the pads' 0.1 m, so a
+light grasp lets the cylinder turn about the pad normal - what the righting expert relies on -
+while a full grasp (~390 N per pad) still holds it rigidly; sliding friction with the pads is
+1 (rubber on metal) instead of the pads' 2."""
+
 ASSETS: dict[str, Asset] = {
     a.name: a
     for a in (
@@ -164,6 +184,7 @@ ASSETS: dict[str, Asset] = {
             mass=0.14,
             rgba=(0.15, 0.15, 0.15, 1.0),
             symmetry="zinf",
+            **CYLINDER_CONTACT,
             pos_tol=0.03,
         ),
         _box(
@@ -181,6 +202,7 @@ ASSETS: dict[str, Asset] = {
             mass=0.3,
             rgba=(0.75, 0.75, 0.8, 1.0),
             symmetry="zinf",
+            **CYLINDER_CONTACT,
             pos_tol=0.035,
         ),
         Asset(
@@ -224,6 +246,7 @@ ASSETS: dict[str, Asset] = {
             mass=0.35,
             rgba=(0.2, 0.55, 0.45, 1.0),
             symmetry="zinf",
+            **CYLINDER_CONTACT,
             pos_tol=0.04,
         ),
         Asset(

@@ -1,4 +1,4 @@
-"""Success predicates of the evaluated families (paper Table 7).
+"""Success predicates of the evaluated families (paper Table 7) and of righting / toppling.
 
 Every predicate reads the executed physical trajectory (a `StepLog.arrays()` dict, one entry per
 50 ms environment step, index 0 = the state before the first action), never a latent distance.
@@ -172,3 +172,143 @@ def inserted(
         and tilt <= max_tilt_deg
         and gripper_open
     )
+
+
+# ------------------------------------------------------------------ righting / toppling
+UPRIGHT_MAX_TILT_DEG = 10.0
+"""Righting: the object's axis may lean at most this far from vertical (degrees) ..."""
+LYING_MAX_ELEVATION_DEG = 15.0
+"""Toppling: the object's axis may rise at most this far above the horizontal (degrees) ..."""
+REST_WINDOW_S = 1.0
+"""... at every step of the final REST_WINDOW_S seconds, while the object is at rest:"""
+REST_DRIFT = 0.01
+"""its centre stays within this distance (m) of its final position over the window ..."""
+REST_TURN_DEG = 5.0
+"""... and its axis turns by at most this much (degrees) over the window."""
+ON_TABLE_TOL = 0.01
+"""The object's lowest point is at most this far above the table (m): it rests on the table, not
+on the fingers or on another object."""
+
+
+def _axes_up(rot: np.ndarray, symmetry: str) -> np.ndarray:
+    """Cosines between world z and the body z axis under each symmetry element, (..., G).
+
+    The body z axis is the axis an upright asset stands on (`assets` canonical frame). For the
+    z-symmetric groups (none, z2, z4, zinf) every element fixes body z, so only its direction
+    counts; for "cube" any of the six face normals may point up; a sphere has no axis.
+    """
+    rot = np.asarray(rot, float)
+    if symmetry == "cube":
+        # The six face normals +-x, +-y, +-z of the body, expressed in the world.
+        z = np.concatenate([rot[..., 2, :], -rot[..., 2, :]], axis=-1)
+        return z
+    return rot[..., 2, 2][..., None]
+
+
+def axis_tilt_deg(rot: np.ndarray, symmetry: str) -> np.ndarray:
+    """Angle (degrees) between world z and the asset's upright axis, modulo its symmetry.
+
+    Args:
+        rot: (..., 3, 3) world-from-body rotations.
+        symmetry: one of `assets.SYMMETRIES` ("sphere": always 0).
+    """
+    if symmetry == "sphere":
+        return np.zeros(np.shape(rot)[:-2])
+    c = np.clip(_axes_up(rot, symmetry).max(axis=-1), -1.0, 1.0)
+    return np.degrees(np.arccos(c))
+
+
+def axis_elevation_deg(rot: np.ndarray, symmetry: str) -> np.ndarray:
+    """Angle (degrees) between the asset's axis and the horizontal plane, modulo symmetry.
+
+    0 for an axis lying flat, 90 for one pointing straight up or down (a lying cylinder may lie
+    either way round). For "cube" the flattest face normal counts; a sphere is always 0.
+    """
+    if symmetry == "sphere":
+        return np.zeros(np.shape(rot)[:-2])
+    s = np.clip(np.abs(_axes_up(rot, symmetry)).min(axis=-1), 0.0, 1.0)
+    return np.degrees(np.arcsin(s))
+
+
+def lowest_point_z(
+    pos: np.ndarray, rot: np.ndarray, half_extents, symmetry: str = "none"
+) -> np.ndarray:
+    """Height of the object's lowest point (m), (...,), from its bounding box.
+
+    The hull is a box of `half_extents`, except for the rotationally symmetric shapes: a
+    cylinder of radius half_extents[0] for "zinf" and a ball for "sphere".
+    """
+    half = np.asarray(half_extents, float)
+    rz = np.asarray(rot)[..., 2, :]  # world-z components of the body axes
+    z = np.asarray(pos)[..., 2]
+    if symmetry == "sphere":
+        return z - half[0]
+    if symmetry == "zinf":
+        c = np.abs(rz[..., 2])
+        return z - half[2] * c - half[0] * np.sqrt(np.clip(1.0 - c * c, 0.0, 1.0))
+    return z - np.sum(np.abs(rz) * half, axis=-1)
+
+
+def _rest_window(traj: dict, slot: int, window_s: float):
+    """(positions, rotations) of `slot` over the final window, or None if the trajectory is
+    shorter than the window."""
+    n = _steps(window_s)
+    if len(traj["obj_pos"]) <= n:
+        return None
+    return traj["obj_pos"][-n - 1 :, slot], traj["obj_rot"][-n - 1 :, slot]
+
+
+def _resting(pos: np.ndarray, rot: np.ndarray, half_extents, symmetry: str, table_z: float):
+    drift = float(np.max(np.linalg.norm(pos - pos[-1], axis=-1)))
+    turn = float(np.degrees(np.arccos(np.clip(np.min(rot[:, :, 2] @ rot[-1, :, 2]), -1, 1))))
+    low = float(lowest_point_z(pos[-1], rot[-1], half_extents, symmetry)) - table_z
+    return drift <= REST_DRIFT and turn <= REST_TURN_DEG and low <= ON_TABLE_TOL
+
+
+def upright(
+    traj: dict,
+    symmetry: str,
+    half_extents,
+    max_tilt_deg: float = UPRIGHT_MAX_TILT_DEG,
+    window_s: float = REST_WINDOW_S,
+    table_z: float = 0.0,
+    slot: int = 0,
+) -> bool:
+    """Righting: the object stands by itself on the table at the end of the trajectory.
+
+    Over the final `window_s` seconds: its axis stays within `max_tilt_deg` of vertical (modulo
+    its symmetry) at every step, it is at rest (centre within REST_DRIFT of its final position,
+    axis turning at most REST_TURN_DEG), its lowest point is on the table, and the gripper is
+    commanded open throughout (it is not being held up).
+    """
+    w = _rest_window(traj, slot, window_s)
+    if w is None:
+        return False
+    pos, rot = w
+    n = len(pos) - 1
+    released = bool(np.all(np.asarray(traj["gripper_cmd"][-n:]) < 0))
+    tilted = bool(np.all(axis_tilt_deg(rot, symmetry) <= max_tilt_deg))
+    return released and tilted and _resting(pos, rot, half_extents, symmetry, table_z)
+
+
+def lying(
+    traj: dict,
+    symmetry: str,
+    half_extents,
+    max_elevation_deg: float = LYING_MAX_ELEVATION_DEG,
+    window_s: float = REST_WINDOW_S,
+    table_z: float = 0.0,
+    slot: int = 0,
+) -> bool:
+    """Toppling: the object lies on its side on the table at the end of the trajectory.
+
+    Over the final `window_s` seconds its axis stays within `max_elevation_deg` of the
+    horizontal (modulo its symmetry) at every step, it is at rest and its lowest point is on the
+    table (not propped on the fingers).
+    """
+    w = _rest_window(traj, slot, window_s)
+    if w is None:
+        return False
+    pos, rot = w
+    flat = bool(np.all(axis_elevation_deg(rot, symmetry) <= max_elevation_deg))
+    return flat and _resting(pos, rot, half_extents, symmetry, table_z)

@@ -101,8 +101,8 @@ def object_body_xml(slot: int, asset: Asset) -> str:
         geoms.append(
             f'<geom name="obj{slot}_g{i}" type="{part.kind}" size="{_fmt(part.size)}" '
             f'pos="{_fmt(part.pos)}" rgba="{_fmt(rgba)}" friction="{_fmt(asset.friction)}" '
-            'condim="4" solimp="0.99 0.99 0.01" solref="0.01 1" contype="1" conaffinity="1" '
-            'group="1"/>'
+            f'condim="{asset.condim}" priority="{asset.priority}" solimp="0.99 0.99 0.01" '
+            'solref="0.01 1" contype="1" conaffinity="1" group="1"/>'
         )
     # Park the body below the table, out of sight; reset() places it.
     return (

@@ -1,9 +1,19 @@
 """Interaction groups of the suite; importing this package registers every configuration.
 
-Groups implemented: grasp-move-place, stacking (`grasp_place`), planar pushing (`pushing`),
-tossing (`tossing`) and peg/plug insertion (`insertion`). Righting/toppling is added as a
-further module here.
+Groups: grasp-move-place, stacking (`grasp_place`), planar pushing (`pushing`), tossing
+(`tossing`), peg/plug insertion (`insertion`) and righting/toppling (`righting`).
 """
 
-from jepax.envs.tabletop.tasks import grasp_place, insertion, pushing, tossing  # noqa: F401
-from jepax.envs.tabletop.tasks.base import FAMILIES, REGISTRY, get_config  # noqa: F401
+from jepax.envs.tabletop.tasks import (  # noqa: F401
+    grasp_place,
+    insertion,
+    pushing,
+    righting,
+    tossing,
+)
+from jepax.envs.tabletop.tasks.base import (  # noqa: F401
+    EVALUATED_FAMILIES,
+    FAMILIES,
+    REGISTRY,
+    get_config,
+)

@@ -2,8 +2,9 @@
 
 A configuration (one row of paper Table 6, e.g. ``push-book``) fixes its assets (slot 0 is the
 manipulated object), samples randomized initial layouts and goals, provides a scripted waypoint
-expert that replans from the current state, labels every step with its subtask (the evaluated
-families: grasping, stacking, insertion, placement, pushing, tossing) and decides success of each
+expert that replans from the current state, labels every step with its subtask (the six evaluated
+families grasping, stacking, insertion, placement, pushing, tossing, and righting / toppling,
+which are training data only) and decides success of each
 subtask from the executed physical trajectory.
 
 Adding an interaction group means adding a module under `tasks/` that defines `TaskConfig`
@@ -31,8 +32,12 @@ from jepax.envs.tabletop.env import (
 )
 from jepax.envs.tabletop.rotations import wrap_angle
 
-FAMILIES = ("grasping", "stacking", "insertion", "placement", "pushing", "tossing")
-"""The six evaluated families (subtask labels annotated within episodes)."""
+EVALUATED_FAMILIES = ("grasping", "stacking", "insertion", "placement", "pushing", "tossing")
+"""The six evaluated families: the subtasks control is evaluated on (scenario sampling, report)."""
+FAMILIES = (*EVALUATED_FAMILIES, "righting", "toppling")
+"""Every subtask label annotated within episodes; the corpus stores indices into this tuple, so
+labels are only ever appended. "righting" and "toppling" (the righting/toppling group) are in the
+corpus as training data but are not evaluated families."""
 
 TABLE_LO = np.array([-0.2, 0.5])
 TABLE_HI = np.array([0.2, 0.76])
