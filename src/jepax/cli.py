@@ -289,12 +289,6 @@ def cmd_stats(cfg: DictConfig) -> None:
     if c.rollouts:
         from jepax.eval.paired import paired_rollouts
 
-        if a["protocol"].get("suite", "tabletop") != "tabletop":
-            raise SystemExit(
-                "jepax stats rollouts= draws tabletop-suite rollouts; for "
-                f"{a['protocol']['suite']} use control videos= instead"
-            )
-
         res["paired_rollouts"] = paired_rollouts(a, b, out, tuple(c.labels), c.rollouts)
     write_json_atomic(out / "stats.json", res)
     for name, r in res["comparisons"].items():

@@ -111,3 +111,28 @@ def test_model_and_corpus_action_layouts_must_agree(setups):
     """A model trained on 10-wide Two-Room chunks cannot plan on Cube's 25-wide ones."""
     with pytest.raises(SystemExit, match="25"):
         _control(setups, "cube", f"run={setups / 'tworoom' / 'run'}", "planner=cem")
+
+
+def test_paired_rollouts_rerun_and_reproduce(setups, tmp_path):
+    """`jepax stats rollouts=1` re-runs a scenario a won and b lost, in the LeWM env."""
+    from jepax.cli import main
+
+    a = _control(setups, "cube", "planner=expert")
+    b = _control(setups, "cube", "planner=random")
+    pairs = zip(a["scenarios"], b["scenarios"], strict=True)
+    if not any(x["success"] and not y["success"] for x, y in pairs):
+        pytest.skip("no scenario where the expert won and random lost")
+    main(
+        [
+            "stats",
+            f"a={setups / 'cube' / 'ctl-expert'}",
+            f"b={setups / 'cube' / 'ctl-random'}",
+            f"out={tmp_path}",
+            "rollouts=1",
+            "labels=[expert,random]",
+        ]
+    )
+    st = json.loads((tmp_path / "stats.json").read_text())
+    runs = st["paired_rollouts"]["scenarios"]
+    assert runs and all(r["reproduced"] for r in runs)
+    assert (tmp_path / "paired_cube.png").exists()

@@ -3,7 +3,8 @@
 For scenarios on which run a succeeded and run b failed, both controllers are re-run from the
 same restored state (planners are seeded per scenario, so a re-run reproduces the recorded
 outcome on the same machine; a mismatch is reported), and one PNG per family shows a's frames
-above b's with the shared goal image at the end of both rows.
+above b's with the shared goal image at the end of both rows. Works for the tabletop suite and
+for LeWM's single-task envs (whose "family" is the env).
 """
 
 from __future__ import annotations
@@ -26,6 +27,18 @@ def _rerun(result: dict, sc: Scenario, image_size: int, corpus: Path, manifest: 
     planner, history, receding, _ = make_planner(
         p["planner_settings"], p.get("run"), "cpu", p["history"], image_size
     )
+    suite = p.get("suite", "tabletop")
+    if suite != "tabletop":  # LeWM's single-task envs (jepax.eval.lewm_control)
+        from jepax.envs.lewm import make_env
+        from jepax.eval.lewm_control import _ScenarioRows, run_lewm_scenario
+
+        env = make_env(suite, image_size=image_size, seed=p["scenarios"]["seed"])
+        rows = _ScenarioRows(corpus, manifest, sc, history)
+        try:
+            rec = run_lewm_scenario(sc, rows, env, planner, history, receding, record=True)
+        finally:
+            env.close()
+        return rec, rows.goal_frame
     env = TabletopEnv(get_config(sc.config).asset_names, image_size)
     data = _ScenarioData(corpus, manifest, sc, history)
     rec = run_scenario(sc, data, env, planner, history, receding, record=True)
