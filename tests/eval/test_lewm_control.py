@@ -70,6 +70,8 @@ def test_cem_control_runs_with_lewm_protocol(setups, env):
     for s in r["scenarios"]:
         assert s["rows"] == 10 and s["plans"] == 2  # 50 env steps = 2 plans of 5 x 5
         assert s["goal_row"] - s["start_row"] == 5
+        assert s["success"] or not s["solved_at_start"]  # a start within tolerance counts
+    assert r["solved_at_start"] == sum(s["solved_at_start"] for s in r["scenarios"]) / 4
 
 
 @pytest.mark.parametrize("env", ENVS)

@@ -124,7 +124,9 @@ def run_lewm_scenario(
     env.restore(rows.state)
     env.set_goal(rows.goal_state)
     frames, actions = list(rows.frames), list(rows.actions)
-    success = env.success()  # a goal equal to the start counts, as in LeWM (rare)
+    # A start already within the goal's tolerance counts, as in LeWM; recorded, since on slow
+    # data (Cube: the cube rests while the arm approaches) many 25-step goals are met at start.
+    success = solved_at_start = env.success()
 
     def execute(chunk: np.ndarray) -> np.ndarray:
         nonlocal success
@@ -151,6 +153,7 @@ def run_lewm_scenario(
     out = {
         **sc.to_json(),
         "success": bool(success),
+        "solved_at_start": bool(solved_at_start),
         "rows": len(frames) - len(rows.frames),
         "plans": len(plan_times),
         "plan_s": plan_times,
@@ -210,6 +213,12 @@ def evaluate_lewm_control(c: LeWMControlConfig, log=print) -> dict:
     finally:
         env.close()
     rate = float(np.mean([r["success"] for r in records]))
+    at_start = float(np.mean([r["solved_at_start"] for r in records]))
+    if at_start > 0:
+        log(
+            f"control ({suite}): {at_start:.0%} of the scenarios start within the goal's "
+            "tolerance (they count as successes, as in LeWM's protocol)"
+        )
     plan_s = [t for r in records for t in r["plan_s"]]
     protocol = {
         "planner": c.planner.name,
@@ -225,6 +234,7 @@ def evaluate_lewm_control(c: LeWMControlConfig, log=print) -> dict:
     return {
         "success": {"overall": rate, suite: rate},
         "success_pooled": rate,
+        "solved_at_start": at_start,
         "n_scenarios": len(records),
         "median_plan_s": statistics.median(plan_s) if plan_s else None,
         "scenarios": [{k: v for k, v in r.items() if k != "plan_s"} for r in records],
