@@ -52,11 +52,16 @@ def _scenarios(outcomes: list[int], suite: str, first_id: int = 0) -> list[dict]
     ]
 
 
+AT_START = {"tworoom": 0.0, "cube": 0.25}
+"""Share of scenarios solved at their start state (`jepax control` records it)."""
+
+
 def _control(outcomes: list[int], suite: str, planner: str = "cem", first_id: int = 0) -> dict:
     rate = float(np.mean(outcomes))
     return {
         "success": {"overall": rate, suite: rate},
         "success_pooled": rate,
+        "solved_at_start": AT_START[suite],
         "n_scenarios": len(outcomes),
         "scenarios": _scenarios(outcomes, suite, first_id),
         "protocol": {
@@ -172,13 +177,16 @@ def test_table2_success_refs_and_bold(lewm):
         "Visual",
         "Random",
         "Expert",
+        "Solved at start",
     ]
     for env, label in (("tworoom", "Two-Room"), ("cube", "OGBench-Cube")):
         row = _row(t2, label)
         rates = {a: [np.mean(o) for o in OUTCOMES[env][a]] for a in ("jepax", "visual")}
         assert row[0] == f"**{_fmt(rates['jepax'], 1, 100)}**"  # jepax is best on both
         assert row[1] == _fmt(rates["visual"], 1, 100)
-        assert row[2:] == ["33.3", "100.0"]  # reference columns of that environment
+        assert row[2:4] == ["33.3", "100.0"]  # reference columns of that environment
+        assert row[4] == f"{100 * AT_START[env]:.1f}"
+        assert numbers["lewm"]["control"][env]["solved_at_start"] == AT_START[env]
         assert numbers["lewm"]["control"][env]["refs"] == {"random": 1 / 3, "expert": 1.0}
         assert numbers["lewm"]["control"][env]["best"] == ["jepax"]
     proto = next(x for x in md.splitlines() if x.startswith("Protocol of Tables 1 and 2"))

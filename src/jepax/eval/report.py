@@ -440,10 +440,16 @@ def lewm_control_numbers(envs: dict[str, dict[str, list[dict]]], refs: dict) -> 
                 [r["control"]["success"]["overall"] for r in c], [r["seed"] for r in c]
             )
         env_refs = refs.get(env, {})
+        # The share of scenarios whose start state already meets the goal (same scenarios for
+        # every method, so any control file of the environment tells it).
+        controls = [r["control"] for rs in arms.values() for r in rs if r["control"]]
+        controls += list(env_refs.values())
+        at_start = next((c["solved_at_start"] for c in controls if "solved_at_start" in c), None)
         numbers[env] = {
             "arms": per_arm,
             "refs": {p: env_refs[p]["success"]["overall"] for p in _ref_order(env_refs)},
             "best": _best({a: v["values"] for a, v in per_arm.items()}, False, 1, 100.0),
+            "solved_at_start": at_start,
         }
     return numbers
 
@@ -453,11 +459,14 @@ def lewm_control_table(numbers: dict, arms: list[str]) -> str:
     the reference planners' columns (Random, Expert) matched by environment."""
     ref_names = _ref_order({p for n in numbers.values() for p in n["refs"]})
     cols = [ARM_LABEL.get(a, a) for a in arms] + [p.capitalize() for p in ref_names]
+    cols.append("Solved at start")
     head = "| Environment | " + " | ".join(cols) + " |\n|---|" + "---|" * len(cols)
     lines = []
     for env, n in numbers.items():
         cells = [_cell(_values(n, a), a in n["best"], 1, 100.0) for a in arms]
         cells += [_fmt([n["refs"][p]], 1, 100.0) if p in n["refs"] else "-" for p in ref_names]
+        at_start = n.get("solved_at_start")
+        cells.append("-" if at_start is None else _fmt([at_start], 1, 100.0))
         lines.append(f"| {_env_label(env)} | " + " | ".join(cells) + " |")
     return head + "\n" + "\n".join(lines)
 
@@ -557,7 +566,9 @@ def lewm_section(runs: list[dict], refs: dict[str, dict[str, dict]], n_mc: int):
         "",
         lewm_control_table(control, arms),
         "",
-        "Random and Expert are reference columns on the same scenarios of each environment.",
+        "Random and Expert are reference columns on the same scenarios of each environment; "
+        "Solved at start is the % of those scenarios whose start state already meets the goal "
+        "(they count as successes for every method, as in LeWM's protocol).",
         "",
     ]
     for line in _lewm_protocol_lines(protocols):
