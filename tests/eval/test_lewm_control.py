@@ -138,3 +138,13 @@ def test_paired_rollouts_rerun_and_reproduce(setups, tmp_path):
     runs = st["paired_rollouts"]["scenarios"]
     assert runs and all(r["reproduced"] for r in runs)
     assert (tmp_path / "paired_cube.png").exists()
+
+
+def test_unsolved_only_draws_starts_that_do_not_meet_the_goal(setups):
+    a = _control(setups, "cube", "planner=random", "scenarios.unsolved_only=true")
+    assert a["solved_at_start"] == 0.0
+    assert not any(s["solved_at_start"] for s in a["scenarios"])
+    assert a["protocol"]["scenarios"]["unsolved_only"] is True
+    b = _control(setups, "cube", "planner=expert", "scenarios.unsolved_only=true")
+    key = lambda s: (s["episode"], s["start_row"])  # noqa: E731
+    assert [key(s) for s in a["scenarios"]] == [key(s) for s in b["scenarios"]]

@@ -52,6 +52,11 @@ class LeWMScenarioConfig:
     """Env steps from the start state to the goal state (LeWM: 25)."""
     budget: int = 50
     """Env steps the controller may take (LeWM: 50)."""
+    unsolved_only: bool = False
+    """Draw only scenarios whose start state does not already meet the goal (checked in the
+    env: restore, set the goal, test its predicate). Off by default (LeWM's protocol counts
+    such starts as successes); a stricter variant where goals 25 steps ahead are often met at
+    the start (Cube)."""
 
 
 @dataclass
@@ -63,11 +68,18 @@ class LeWMControlConfig(ControlRunConfig):
     scenarios: LeWMScenarioConfig = field(default_factory=LeWMScenarioConfig)
 
 
-def sample_lewm_scenarios(manifest: dict, sc: LeWMScenarioConfig, suite: str) -> list[Scenario]:
+MAX_DRAWS_PER_SCENARIO = 50
+"""With `unsolved_only`, candidates drawn per wanted scenario before giving up."""
+
+
+def sample_lewm_scenarios(
+    manifest: dict, sc: LeWMScenarioConfig, suite: str, accept=None
+) -> list[Scenario]:
     """N scenarios: an eligible episode drawn uniformly, then a start row uniformly among the
     rows with a goal `goal_offset` env steps later inside the episode (seeded). A scenario's
     `family` is the environment's name, so per-family tables and `jepax stats` read these
-    results as the tabletop harness's."""
+    results as the tabletop harness's. `accept(scenario) -> bool`, when given, rejects
+    candidates (the draw goes on from the same stream, so it stays a function of the seed)."""
     f = int(manifest["action"]["frameskip"])
     if sc.goal_offset % f or sc.budget % f:
         raise SystemExit(
@@ -84,12 +96,21 @@ def sample_lewm_scenarios(manifest: dict, sc: LeWMScenarioConfig, suite: str) ->
             "env steps); collect longer episodes"
         )
     rng = np.random.default_rng(sc.seed)
-    out = []
-    for k in range(sc.n):
+    out: list[Scenario] = []
+    for _ in range(sc.n * (MAX_DRAWS_PER_SCENARIO if accept else 1)):
+        if len(out) == sc.n:
+            break
         ep = int(eligible[rng.integers(len(eligible))])
         e = manifest["episodes"][ep]
         start = int(rng.integers(e["length"] - off))
-        out.append(Scenario(k, ep, e["config"], suite, start, start + off, budget))
+        cand = Scenario(len(out), ep, e["config"], suite, start, start + off, budget)
+        if accept is None or accept(cand):
+            out.append(cand)
+    if len(out) < sc.n:
+        raise SystemExit(
+            f"only {len(out)} of {sc.n} scenarios found whose start does not already meet the "
+            f"goal in {MAX_DRAWS_PER_SCENARIO * sc.n} draws; lower scenarios.n"
+        )
     return out
 
 
@@ -182,20 +203,30 @@ def evaluate_lewm_control(c: LeWMControlConfig, log=print) -> dict:
             f"{layout['frameskip']}"
         )
     c.planner.action_block, c.planner.action_dim = layout["frameskip"], layout["dim"]
-    scenarios = sample_lewm_scenarios(m, c.scenarios, suite)
-    device = pick_device(c.device)
-    planner, history, receding, settings = make_planner(
-        c.planner, c.run, device, c.history, m["image_size"]
-    )
-    model = getattr(getattr(planner, "cost", None), "model", None)
-    if model is not None and model.cfg.action_dim != layout["chunk_dim"]:
-        raise SystemExit(
-            f"the model's action encoder takes {model.cfg.action_dim}-wide chunks, the "
-            f"corpus's are {layout['chunk_dim']} ({layout['frameskip']} x {layout['dim']})"
-        )
     env = make_env(suite, image_size=m["image_size"], seed=c.scenarios.seed)
-    records, video_dir, t0 = [], Path(c.out) / "videos", time.time()
-    try:
+
+    try:  # the env is closed however this ends (its EGL context must not outlive it)
+
+        def unsolved(sc: Scenario) -> bool:
+            rows = _ScenarioRows(corpus, m, sc, 1)
+            env.restore(rows.state)
+            env.set_goal(rows.goal_state)
+            return not env.success()
+
+        scenarios = sample_lewm_scenarios(
+            m, c.scenarios, suite, accept=unsolved if c.scenarios.unsolved_only else None
+        )
+        device = pick_device(c.device)
+        planner, history, receding, settings = make_planner(
+            c.planner, c.run, device, c.history, m["image_size"]
+        )
+        model = getattr(getattr(planner, "cost", None), "model", None)
+        if model is not None and model.cfg.action_dim != layout["chunk_dim"]:
+            raise SystemExit(
+                f"the model's action encoder takes {model.cfg.action_dim}-wide chunks, the "
+                f"corpus's are {layout['chunk_dim']} ({layout['frameskip']} x {layout['dim']})"
+            )
+        records, video_dir, t0 = [], Path(c.out) / "videos", time.time()
         for i, sc in enumerate(scenarios):
             rows = _ScenarioRows(corpus, m, sc, history)
             rec = run_lewm_scenario(sc, rows, env, planner, history, receding, i < c.videos)
