@@ -177,6 +177,7 @@ def _run_job(job: _Job) -> tuple[str, int, float]:
 def collect_lewm(cfg: LeWMCollectConfig, log=print) -> Path:
     """Collect, shard and merge a corpus of `cfg.suite`; returns the corpus directory."""
     from jepax.data.collect import merge
+    from jepax.data.lewm_import import shard_attrs
     from jepax.envs.lewm import adapter_class
 
     c = resolved(cfg)
@@ -191,25 +192,17 @@ def collect_lewm(cfg: LeWMCollectConfig, log=print) -> Path:
     (out / "collect_config.json").write_text(json.dumps(c.__dict__, indent=1))
     tier = "expert" if c.policy == "expert" else c.policy
     config = f"lewm-{c.suite}"
-    attrs = {
-        "config": config,
-        "group": "lewm",
-        "tier": tier,
-        "k": 0.0,
-        "sigma_p": 0.0,
-        "sigma_a": float(c.noise),
-        "image_size": c.image_size,
-        "camera": "lewm",
-        "families": json.dumps([c.suite]),
-        "env": c.suite,
-        "action_dim": cls.action_dim,
-        "frameskip": c.frameskip,
-        "chunk_action_dim": c.frameskip * cls.action_dim,
-        "action_align": "from_row",
-        "policy": c.policy,
-        "noise": float(c.noise),
-        "source": "jepax collect",
-    }
+    attrs = shard_attrs(
+        c.suite,
+        tier,
+        c.image_size,
+        c.frameskip,
+        "from_row",
+        sigma_a=c.noise,
+        policy=c.policy,
+        noise=float(c.noise),
+        source="jepax collect",
+    )
     jobs = []
     for part, start in enumerate(range(0, c.episodes, c.episodes_per_shard)):
         idx = list(range(start, min(start + c.episodes_per_shard, c.episodes)))

@@ -709,6 +709,38 @@ def resize_frames(frames: np.ndarray, size: int) -> np.ndarray:
 
 
 # ------------------------------------------------------------------ conversion
+def shard_attrs(
+    env: str,
+    tier: str,
+    image_size: int,
+    frameskip: int,
+    align: str,
+    sigma_a: float = 0.0,
+    **extra,
+) -> dict:
+    """Shard attributes of a LeWM-environment corpus (imported or collected): the labels
+    (configuration `lewm-<env>`, group `lewm`, family `<env>`) and the action layout that
+    `collect.merge` copies into the manifest; `extra` adds source-specific attributes."""
+    adim = ACTION_DIMS[env]
+    return {
+        "config": f"lewm-{env}",
+        "group": "lewm",
+        "tier": tier,
+        "k": 0.0,
+        "sigma_p": 0.0,
+        "sigma_a": float(sigma_a),
+        "image_size": int(image_size),
+        "camera": "lewm",
+        "families": json.dumps([env]),
+        "env": env,
+        "action_dim": adim,
+        "frameskip": int(frameskip),
+        "chunk_action_dim": int(frameskip) * adim,
+        "action_align": align,
+        **extra,
+    }
+
+
 def episode_record(
     state: dict[str, np.ndarray],
     frames: np.ndarray,
@@ -796,26 +828,17 @@ def import_lewm(cfg: ImportLeWMConfig, log=print) -> Path:
         succ_key = next((k for k in ("success", "terminated") if src.has(k)), None)
         tier = cfg.tier or DEFAULT_TIERS[env]
         config = f"lewm-{env}"
-        attrs = {
-            "config": config,
-            "group": "lewm",
-            "tier": tier,
-            "k": 0.0,
-            "sigma_p": 0.0,
-            "sigma_a": 0.0,
-            "image_size": size,
-            "camera": "lewm",
-            "asset_names": json.dumps(mapping.asset_names()),
-            "families": json.dumps([env]),
-            "env": env,
-            "action_dim": adim,
-            "frameskip": f,
-            "chunk_action_dim": f * adim,
-            "action_align": align,
-            "source": str(src.path.resolve()),
-            "source_columns": json.dumps({"pixels": pix_key, "action": act_key, **mapping.keys}),
-            "source_image_size": int(pix.shape[1]),
-        }
+        attrs = shard_attrs(
+            env,
+            tier,
+            size,
+            f,
+            align,
+            asset_names=json.dumps(mapping.asset_names()),
+            source=str(src.path.resolve()),
+            source_columns=json.dumps({"pixels": pix_key, "action": act_key, **mapping.keys}),
+            source_image_size=int(pix.shape[1]),
+        )
         frame_bytes = size * size * 3
         per_shard_rows = max(1, FRAME_BUDGET_BYTES // frame_bytes)
         shard_dir.mkdir(parents=True, exist_ok=True)

@@ -88,6 +88,55 @@ def mpc_loop(
     return plan_times
 
 
+def drive(
+    planner, sc: Scenario, goal_frame, frames, actions, recorded, history, receding, execute
+) -> list[float]:
+    """One scenario's controller: replay the `recorded` chunks (planner "expert") or run
+    `mpc_loop`. Extends `frames` / `actions` in place; returns the plan times."""
+    if planner == "expert":
+        frames += [execute(chunk) for chunk in recorded]
+        return []
+    return mpc_loop(
+        planner, sc.id, goal_frame, frames, actions, history, receding, sc.budget_rows, execute
+    )
+
+
+def outcome(
+    sc: Scenario, success: bool, frames: list, n_given: int, plan_times, record: bool, **extra
+) -> dict:
+    """A scenario's record: the scenario, success, executed rows and plans (`n_given` of
+    `frames` were the observed history); the executed frames too when `record`."""
+    out = {
+        **sc.to_json(),
+        "success": bool(success),
+        **extra,
+        "rows": len(frames) - n_given,
+        "plans": len(plan_times),
+        "plan_s": plan_times,
+    }
+    if record:
+        out["frames"] = frames[n_given - 1 :]
+    return out
+
+
+def keep_record(
+    rec: dict, records: list, goal_frame, video: Path, n: int, label: str, t0: float, log=print
+) -> None:
+    """Append `rec` to `records`, writing its GIF to `video` when it carries frames, and log
+    progress every tenth of the `n` scenarios."""
+    if "frames" in rec:
+        video.parent.mkdir(parents=True, exist_ok=True)
+        write_video(video, rec.pop("frames"), goal_frame)
+    records.append(rec)
+    i = len(records)
+    if i % max(1, n // 10) == 0 or i == n:
+        done = np.mean([r["success"] for r in records])
+        log(
+            f"control {label}: {i}/{n} scenarios, success so far {done:.2f} "
+            f"({time.time() - t0:.0f}s)"
+        )
+
+
 def run_scenario(
     sc: Scenario,
     data: _ScenarioData,
@@ -106,35 +155,21 @@ def run_scenario(
         env.step_chunk(chunk.reshape(CHUNK, ACTION_DIM))
         return env.render()
 
-    plan_times: list[float] = []
-    if planner == "expert":
-        # The expert's own segment, replayed exactly; it ends where the goal frame was taken
-        # (holding on for the rest of the budget would test creep, not the expert).
-        frames += [execute(chunk) for chunk in data.expert_actions]
-    else:
-        plan_times = mpc_loop(
-            planner,
-            sc.id,
-            data.goal_frame,
-            frames,
-            actions,
-            history,
-            receding,
-            sc.budget_rows,
-            execute,
-        )
-    rows_done = len(frames) - len(data.frames)
-    success = bool(cfg.success(env.log.arrays(), data.task, sc.family))
-    out = {
-        **sc.to_json(),
-        "success": success,
-        "rows": rows_done,
-        "plans": len(plan_times),
-        "plan_s": plan_times,
-    }
-    if record:
-        out["frames"] = frames[len(data.frames) - 1 :]
-    return out
+    # Planner "expert" replays the expert's own segment exactly; it ends where the goal frame
+    # was taken (holding on for the rest of the budget would test creep, not the expert).
+    plan_times = drive(
+        planner,
+        sc,
+        data.goal_frame,
+        frames,
+        actions,
+        data.expert_actions,
+        history,
+        receding,
+        execute,
+    )
+    success = cfg.success(env.log.arrays(), data.task, sc.family)
+    return outcome(sc, success, frames, len(data.frames), plan_times, record)
 
 
 def write_video(path: Path, frames: list[np.ndarray], goal: np.ndarray, fps: int = 4) -> Path:
@@ -228,20 +263,8 @@ def evaluate_control(c, log=print) -> dict:
         rec = run_scenario(
             sc, data, envs[sc.config], planner, history, receding, record=i < c.videos
         )
-        if "frames" in rec:
-            video_dir.mkdir(parents=True, exist_ok=True)
-            write_video(
-                video_dir / f"scenario{sc.id:03d}-{sc.family}.gif",
-                rec.pop("frames"),
-                data.goal_frame,
-            )
-        records.append(rec)
-        if (i + 1) % max(1, len(scenarios) // 10) == 0 or i + 1 == len(scenarios):
-            done = np.mean([r["success"] for r in records])
-            log(
-                f"control {name}: {i + 1}/{len(scenarios)} scenarios, success so far "
-                f"{done:.2f} ({time.time() - t_start:.0f}s)"
-            )
+        video = video_dir / f"scenario{sc.id:03d}-{sc.family}.gif"
+        keep_record(rec, records, data.goal_frame, video, len(scenarios), name, t_start, log)
     for env in envs.values():
         env.close()
     families = sorted({r["family"] for r in records})

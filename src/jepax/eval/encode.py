@@ -32,12 +32,6 @@ TARGET_GROUPS = {
 EE_POS = slice(9, 12)  # position columns inside the effector token [R | t | opening]
 
 
-def _slot0(data: Path, m: dict, ids):
-    """(episode id, open shard, index of the episode in its shard) for `ids`."""
-    for i, h, _ in iter_episodes(data, m, ids):
-        yield i, h, m["episodes"][i]["index"]
-
-
 def load_deployed(run: str | Path, device: str = "cpu") -> VisualWorldModel:
     """The deployed visual world model of a run directory or LeWM checkpoint folder."""
     from jepax.models.lewm_interop import load_lewm
@@ -97,21 +91,24 @@ def encode_corpus(
     if max_episodes is not None:
         ids = ids[:max_episodes]
     fit = set(m["splits"]["train"])
-    # Scenes without any object (Two-Room's agent-only scene) decode the effector alone.
-    has_object = any(bool(h["slot_mask"][h_ep][0]) for _, h, h_ep in _slot0(data, m, ids))
-    groups = TARGET_GROUPS if has_object else {"effector_pos": [0, 1, 2]}
-    cols: dict[str, list] = {k: [] for k in ("z", "action", "episode", "target", "split")}
+    keys = ("z", "action", "episode", "object", "effector", "split")
+    cols: dict[str, list] = {k: [] for k in keys}
+    has_object = False
     for i, h, r in iter_episodes(data, m, ids):
         n = r.stop - r.start
+        has_object |= bool(h["slot_mask"][m["episodes"][i]["index"]][0])
         cols["z"].append(encode_frames(model, h["pixels"][r], batch, device))
         cols["action"].append(h["action"][r].astype(np.float32))
         cols["episode"].append(np.full(n, i, np.int64))
         obj_pos = (h["obj_pos"][r][:, 0] - obj_mean) / obj_std
-        ee_pos = (h["ee_pos"][r] - ee_mean) / ee_std
-        target = [obj_pos, h["obj_rot"][r][:, 0], ee_pos] if has_object else [ee_pos]
-        cols["target"].append(np.concatenate(target, -1).astype(np.float32))
+        cols["object"].append(np.concatenate([obj_pos, h["obj_rot"][r][:, 0]], -1))
+        cols["effector"].append((h["ee_pos"][r] - ee_mean) / ee_std)
         cols["split"].append(np.full(n, 0 if i in fit else 1, np.int8))
     arrays = {k: np.concatenate(v, 0) for k, v in cols.items()}
+    # Scenes without any object (Two-Room's agent-only scene) decode the effector alone.
+    groups = TARGET_GROUPS if has_object else {"effector_pos": [0, 1, 2]}
+    parts = [arrays["object"], arrays["effector"]] if has_object else [arrays["effector"]]
+    arrays["target"] = np.concatenate(parts, -1).astype(np.float32)
     save_latents(
         out,
         z=arrays["z"],

@@ -35,7 +35,7 @@ import h5py
 import numpy as np
 
 from jepax.data.corpus import read_manifest, write_json_atomic
-from jepax.eval.control import mpc_loop
+from jepax.eval.control import drive, keep_record, outcome
 from jepax.eval.control_config import ControlRunConfig
 from jepax.eval.scenarios import Scenario
 
@@ -114,6 +114,14 @@ def sample_lewm_scenarios(
     return out
 
 
+def _start_and_goal_states(corpus: Path, manifest: dict, sc: Scenario):
+    """The `sim_state` rows of a scenario's start and goal."""
+    e = manifest["episodes"][sc.episode]
+    with h5py.File(corpus / manifest["shards"][e["shard"]]["file"], "r") as h:
+        o = e["offset"]
+        return h["sim_state"][o + sc.start_row], h["sim_state"][o + sc.goal_row]
+
+
 class _ScenarioRows:
     """What one scenario reads from the corpus."""
 
@@ -156,39 +164,19 @@ def run_lewm_scenario(
             success |= env.success()  # LeWM ORs the env's predicate over every step
         return env.frame()
 
-    plan_times: list[float] = []
-    if planner == "expert":
-        frames += [execute(chunk) for chunk in rows.recorded]
-    else:
-        plan_times = mpc_loop(
-            planner,
-            sc.id,
-            rows.goal_frame,
-            frames,
-            actions,
-            history,
-            receding,
-            sc.budget_rows,
-            execute,
-        )
-    out = {
-        **sc.to_json(),
-        "success": bool(success),
-        "solved_at_start": bool(solved_at_start),
-        "rows": len(frames) - len(rows.frames),
-        "plans": len(plan_times),
-        "plan_s": plan_times,
-    }
-    if record:
-        out["frames"] = frames[len(rows.frames) - 1 :]
-    return out
+    plan_times = drive(
+        planner, sc, rows.goal_frame, frames, actions, rows.recorded, history, receding, execute
+    )
+    return outcome(
+        sc, success, frames, len(rows.frames), plan_times, record, solved_at_start=solved_at_start
+    )
 
 
 def evaluate_lewm_control(c: LeWMControlConfig, log=print) -> dict:
     from omegaconf import OmegaConf
 
     from jepax.envs.lewm import make_env
-    from jepax.eval.control import make_planner, write_video
+    from jepax.eval.control import make_planner
     from jepax.eval.encode import pick_device
 
     corpus = Path(c.data)
@@ -208,9 +196,9 @@ def evaluate_lewm_control(c: LeWMControlConfig, log=print) -> dict:
     try:  # the env is closed however this ends (its EGL context must not outlive it)
 
         def unsolved(sc: Scenario) -> bool:
-            rows = _ScenarioRows(corpus, m, sc, 1)
-            env.restore(rows.state)
-            env.set_goal(rows.goal_state)
+            start, goal = _start_and_goal_states(corpus, m, sc)  # no frames: a cheap check
+            env.restore(start)
+            env.set_goal(goal)
             return not env.success()
 
         scenarios = sample_lewm_scenarios(
@@ -230,17 +218,9 @@ def evaluate_lewm_control(c: LeWMControlConfig, log=print) -> dict:
         for i, sc in enumerate(scenarios):
             rows = _ScenarioRows(corpus, m, sc, history)
             rec = run_lewm_scenario(sc, rows, env, planner, history, receding, i < c.videos)
-            if "frames" in rec:
-                video_dir.mkdir(parents=True, exist_ok=True)
-                write_video(
-                    video_dir / f"scenario{sc.id:03d}.gif", rec.pop("frames"), rows.goal_frame
-                )
-            records.append(rec)
-            if (i + 1) % max(1, len(scenarios) // 10) == 0 or i + 1 == len(scenarios):
-                log(
-                    f"control {c.planner.name} ({suite}): {i + 1}/{len(scenarios)}, success so "
-                    f"far {np.mean([r['success'] for r in records]):.2f} ({time.time() - t0:.0f}s)"
-                )
+            video = video_dir / f"scenario{sc.id:03d}.gif"
+            label = f"{c.planner.name} ({suite})"
+            keep_record(rec, records, rows.goal_frame, video, len(scenarios), label, t0, log)
     finally:
         env.close()
     rate = float(np.mean([r["success"] for r in records]))

@@ -197,31 +197,35 @@ def control_table(arms: dict[str, list[dict]], refs: dict[str, dict]) -> tuple[s
     return head + "\n" + "\n".join(lines), numbers
 
 
-def paired_tests(arms: dict[str, list[dict]], n_mc: int) -> tuple[str, dict]:
-    """Each arm vs visual on the same seed: clustered sign-flip p of the paired difference."""
+def _vs_visual(arms: dict[str, list[dict]]):
+    """(arm, run, visual's control on the run's seed) for every non-visual run with control
+    results and a visual run of the same seed: the pairs every paired table compares."""
     base = {r["seed"]: r["control"] for r in arms.get("visual", []) if r["control"]}
-    lines, numbers = [], {}
     for arm, rs in arms.items():
         if arm == "visual":
             continue
         for r in rs:
-            if r["control"] is None or r["seed"] not in base:
-                continue
-            try:
-                cmp = compare_control(r["control"], base[r["seed"]], n_mc=n_mc)["all"]
-            except ValueError as e:  # different scenario sets: say so instead of comparing
-                lines.append(
-                    f"| {ARM_LABEL.get(arm, arm)} | {r['seed']} | not comparable: {e} | | |"
-                )
-                continue
-            sf = cmp["sign_flip"]
-            diff = 100 * (cmp["success_a"] - cmp["success_b"])
-            numbers.setdefault(arm, []).append({"seed": r["seed"], **cmp})
-            lines.append(
-                f"| {ARM_LABEL.get(arm, arm)} − Visual | {r['seed']} | {diff:+.1f} pp | "
-                f"{sf['p_value']:.2g} (resolution {sf['p_resolution']:.1g}) | "
-                f"{cmp['mcnemar']['p_value']:.2g} |"
-            )
+            if r["control"] is not None and r["seed"] in base:
+                yield arm, r, base[r["seed"]]
+
+
+def paired_tests(arms: dict[str, list[dict]], n_mc: int) -> tuple[str, dict]:
+    """Each arm vs visual on the same seed: clustered sign-flip p of the paired difference."""
+    lines, numbers = [], {}
+    for arm, r, base in _vs_visual(arms):
+        try:
+            cmp = compare_control(r["control"], base, n_mc=n_mc)["all"]
+        except ValueError as e:  # different scenario sets: say so instead of comparing
+            lines.append(f"| {ARM_LABEL.get(arm, arm)} | {r['seed']} | not comparable: {e} | | |")
+            continue
+        sf = cmp["sign_flip"]
+        diff = 100 * (cmp["success_a"] - cmp["success_b"])
+        numbers.setdefault(arm, []).append({"seed": r["seed"], **cmp})
+        lines.append(
+            f"| {ARM_LABEL.get(arm, arm)} − Visual | {r['seed']} | {diff:+.1f} pp | "
+            f"{sf['p_value']:.2g} (resolution {sf['p_resolution']:.1g}) | "
+            f"{cmp['mcnemar']['p_value']:.2g} |"
+        )
     if not lines:
         return "", numbers
     head = (
@@ -484,16 +488,10 @@ def lewm_paired_tests(envs: dict[str, dict[str, list[dict]]], n_mc: int) -> tupl
     episode-clustered sign-flip p of the paired success difference."""
     lines, numbers = [], {}
     for env, arms in envs.items():
-        base = {r["seed"]: r["control"] for r in arms.get("visual", []) if r["control"]}
-        for arm, rs in arms.items():
-            if arm == "visual":
-                continue
-            for r in rs:
-                if r["control"] is None or r["seed"] not in base:
-                    continue
-                cmp = _paired(r["control"], base[r["seed"]], r["seed"], n_mc)
-                numbers.setdefault(env, {}).setdefault(arm, []).append(cmp)
-                lines.append(_paired_line(env, arm, cmp))
+        for arm, r, base in _vs_visual(arms):
+            cmp = _paired(r["control"], base, r["seed"], n_mc)
+            numbers.setdefault(env, {}).setdefault(arm, []).append(cmp)
+            lines.append(_paired_line(env, arm, cmp))
     if not lines:
         return "", numbers
     head = (

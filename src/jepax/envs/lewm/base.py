@@ -102,6 +102,39 @@ class LeWMEnv(ABC):
             env.close()
 
 
+class SwmGymEnv(LeWMEnv):
+    """An adapter whose env is one stable-worldmodel gymnasium env stepped directly (Push-T,
+    Two-Room): `self.env` (the gymnasium env, for its policies) and `self.u` (unwrapped)."""
+
+    def _make(self, **kwargs) -> None:
+        """Build `gym_id` (rgb_array rendering, no env checker) and reset it to `self.seed`."""
+        import gymnasium as gym
+
+        self.env = gym.make(
+            self.gym_id, render_mode="rgb_array", disable_env_checker=True, **kwargs
+        )
+        self.u = self.env.unwrapped
+        self.env.reset(seed=self.seed)
+
+    def reset(self, seed: int) -> None:
+        self.env.reset(seed=int(seed))
+
+    def step(self, action: np.ndarray) -> bool:
+        _, _, terminated, _, _ = self.u.step(np.asarray(action, np.float32))
+        return bool(terminated)
+
+
+def split_qpos_qvel(sim_state: np.ndarray, nq: int, nv: int, env: str):
+    """(nq + nv,) restore vector -> (qpos (nq,), qvel (nv,)), or a ValueError naming `env`."""
+    s = np.asarray(sim_state, np.float64).reshape(-1)
+    if s.shape != (nq + nv,):
+        raise ValueError(
+            f"{env} sim_state must have shape ({nq + nv},) = qpos ({nq}) | qvel ({nv}), "
+            f"got {s.shape}"
+        )
+    return s[:nq], s[nq:]
+
+
 def render_without_shadows(env) -> None:
     """Compile `env`'s MJCF with `visual.quality` shadowsize=0 and offsamples=0 from now on.
 

@@ -47,7 +47,12 @@ from collections.abc import Callable
 
 import numpy as np
 
-from jepax.envs.lewm.base import LeWMEnv, OneEnvBatch, render_without_shadows
+from jepax.envs.lewm.base import (
+    LeWMEnv,
+    OneEnvBatch,
+    render_without_shadows,
+    split_qpos_qvel,
+)
 from jepax.envs.lewm.swm import load_swm, require_module
 
 COLUMNS = {
@@ -155,14 +160,7 @@ class CubeEnv(LeWMEnv):
         return np.concatenate([data.qpos, data.qvel]).astype(np.float64)
 
     def _split(self, sim_state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        model = self._u.model
-        s = np.asarray(sim_state, np.float64).reshape(-1)
-        if s.shape != (model.nq + model.nv,):
-            raise ValueError(
-                f"cube sim_state must have shape ({model.nq + model.nv},) = qpos ({model.nq}) | "
-                f"qvel ({model.nv}), got {s.shape}"
-            )
-        return s[: model.nq], s[model.nq :]
+        return split_qpos_qvel(sim_state, self._u.model.nq, self._u.model.nv, "cube")
 
     def restore(self, sim_state: np.ndarray) -> None:
         """Set qpos | qvel (41,), as CubeEnv.reset's `state` option does (`cube_env.py:824-840`:

@@ -18,11 +18,11 @@ from collections.abc import Callable
 
 import numpy as np
 
-from jepax.envs.lewm.base import LeWMEnv, OneEnvBatch
+from jepax.envs.lewm.base import OneEnvBatch, SwmGymEnv
 from jepax.envs.lewm.swm import load_swm, require_module
 
 
-class PushTEnv(LeWMEnv):
+class PushTEnv(SwmGymEnv):
     name = "pusht"
     gym_id = "swm/PushT-v1"
     action_dim = 2
@@ -33,24 +33,8 @@ class PushTEnv(LeWMEnv):
         for mod in ("pygame", "pymunk", "shapely"):
             require_module(mod, "Push-T")
         load_swm()
-        import gymnasium as gym
-
         # The env renders at `resolution` itself (pygame draws at 512 px, then resizes).
-        self.env = gym.make(
-            self.gym_id,
-            resolution=self.image_size,
-            render_mode="rgb_array",
-            disable_env_checker=True,
-        )
-        self.u = self.env.unwrapped
-        self.env.reset(seed=seed)
-
-    def reset(self, seed: int) -> None:
-        self.env.reset(seed=int(seed))
-
-    def step(self, action: np.ndarray) -> bool:
-        _, _, terminated, _, _ = self.u.step(np.asarray(action, np.float32))
-        return bool(terminated)
+        self._make(resolution=self.image_size)
 
     def frame(self) -> np.ndarray:
         return np.ascontiguousarray(self.u.render())

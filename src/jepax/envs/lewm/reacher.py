@@ -40,7 +40,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from jepax.envs.lewm.base import LeWMEnv, render_without_shadows
+from jepax.envs.lewm.base import LeWMEnv, render_without_shadows, split_qpos_qvel
 from jepax.envs.lewm.swm import load_swm, require_module
 
 COLUMNS = {"qpos": 2, "qvel": 2, "finger_pos": 2}
@@ -119,13 +119,8 @@ class ReacherEnv(LeWMEnv):
         """Set qpos | qvel (4,) through the wrapper's reset `state` option (a fresh dm_control
         episode, so its time limit restarts); the goal (target qpos) is kept."""
         model = self._physics.model
-        s = np.asarray(sim_state, np.float64).reshape(-1)
-        if s.shape != (model.nq + model.nv,):
-            raise ValueError(
-                f"reacher sim_state must have shape ({model.nq + model.nv},) = qpos | qvel, "
-                f"got {s.shape}"
-            )
-        self.env.reset(options={"state": s})
+        qpos, qvel = split_qpos_qvel(sim_state, model.nq, model.nv, "reacher")
+        self.env.reset(options={"state": np.concatenate([qpos, qvel])})
 
     def set_goal(self, sim_state: np.ndarray) -> None:
         """Target configuration = the qpos (first 2 entries) of `sim_state` (4,)."""

@@ -17,14 +17,14 @@ from collections.abc import Callable
 
 import numpy as np
 
-from jepax.envs.lewm.base import LeWMEnv
+from jepax.envs.lewm.base import SwmGymEnv
 from jepax.envs.lewm.swm import load_swm
 
 SUCCESS_RADIUS = 16.0
 """px; TwoRoomEnv.step's termination distance (env.py:273)."""
 
 
-class TwoRoomEnv(LeWMEnv):
+class TwoRoomEnv(SwmGymEnv):
     name = "tworoom"
     gym_id = "swm/TwoRoom-v1"
     action_dim = 2
@@ -33,18 +33,7 @@ class TwoRoomEnv(LeWMEnv):
     def __init__(self, image_size: int = 64, seed: int = 0) -> None:
         super().__init__(image_size, seed)
         load_swm()
-        import gymnasium as gym
-
-        self.env = gym.make(self.gym_id, render_mode="rgb_array", disable_env_checker=True)
-        self.u = self.env.unwrapped
-        self.env.reset(seed=seed)
-
-    def reset(self, seed: int) -> None:
-        self.env.reset(seed=int(seed))
-
-    def step(self, action: np.ndarray) -> bool:
-        _, _, terminated, _, _ = self.u.step(np.asarray(action, np.float32))
-        return bool(terminated)
+        self._make()
 
     def frame(self) -> np.ndarray:
         from jepax.data.lewm_import import resize_frames
