@@ -74,7 +74,8 @@ def test_every_arm_trains_and_writes_a_complete_run_dir(tmp_path, arm):
     assert [r["step"] for r in rows] == [1, 2]
     for r in rows:
         assert {k[len("loss/") :] for k in r if k.startswith("loss/")} == set(ARMS[arm].terms)
-    assert len(_rows(run, "val")) == 1
+    # Validation at val_points evenly spread steps (smoke: 2 steps, so each step).
+    assert [r["step"] for r in _rows(run, "val")] == [1, 2]
     meta = json.loads((run / "meta.json").read_text())
     assert meta["seed"] == 0 and meta["arm"] == arm and meta["git_commit"] == git_commit()
     deployed = load_lewm(run / "deploy")
@@ -178,3 +179,92 @@ def test_ddp_two_gloo_processes(tmp_path):
     assert all(torch.isfinite(torch.tensor(r["loss"])) for r in rows)
     assert (run / "ckpt" / "last.ckpt").is_file() and (run / "deploy" / "weights.pt").is_file()
     load_lewm(run / "deploy")
+
+
+def test_step_budget_stops_mid_epoch_and_records_the_training(tmp_path):
+    """train.steps replaces epochs: 16 windows at batch 8 are 2 steps an epoch, so 3 steps end
+    in the middle of the second epoch; the schedule spans exactly 3 steps."""
+    run = train(
+        _cfg(tmp_path / "r", "train.steps=3", "train.val_points=3"),
+        SyntheticWindows(16, 32, 3, seed=0),
+        SyntheticWindows(8, 32, 3, seed=1),
+    )
+    assert [r["step"] for r in _rows(run)] == [1, 2, 3]
+    assert [r["step"] for r in _rows(run, "val")] == [1, 2, 3]
+    assert _rows(run)[-1]["lr"] == pytest.approx(0.0, abs=1e-12)  # cosine reached its end
+    rec = json.loads((run / "meta.json").read_text())["training"]
+    assert rec["steps"] == rec["budget_steps"] == 3 and rec["finished"] is True
+    assert rec["converged"] is None and rec["points"] == 3  # < min_points: no verdict
+    assert (run / "loss_curve.png").is_file()
+    deploy = json.loads((run / "deploy" / "config.json").read_text())["jepax"]
+    assert deploy["step"] == 3 and deploy["budget_steps"] == 3 and deploy["finished"] is True
+
+
+def test_partial_run_is_recorded_as_unfinished(tmp_path):
+    run = train(
+        _cfg(tmp_path / "r", "train.epochs=3", "train.stop_after_epochs=1"),
+        SyntheticWindows(16, 32, 3, seed=0),
+        SyntheticWindows(8, 32, 3, seed=1),
+    )
+    rec = json.loads((run / "meta.json").read_text())["training"]
+    assert (rec["steps"], rec["budget_steps"], rec["finished"]) == (2, 6, False)
+    assert rec["converged"] is None
+
+
+def test_validation_does_not_change_the_training_trajectory(tmp_path):
+    """Validating (BatchNorm on batch statistics, SIGReg counter restored) must leave training
+    bit-identical: the same run with 1 or 4 validation points logs the same training rows."""
+    runs = [
+        train(
+            _cfg(tmp_path / f"v{p}", "arm=jepax", "train.steps=4", f"train.val_points={p}"),
+            SyntheticWindows(16, 32, 3, seed=0),
+            SyntheticWindows(8, 32, 3, seed=1),
+        )
+        for p in (1, 4)
+    ]
+    a, b = (_rows(r) for r in runs)
+    assert a == b
+    assert len(_rows(runs[0], "val")) == 1 and len(_rows(runs[1], "val")) == 4
+
+
+def test_validation_mode_uses_batch_statistics_and_keeps_running_ones():
+    from jepax.train import _validation_mode
+
+    cfg = compose_config("smoke", ["arm=jepax"])
+    module = JepaxModule(cfg)
+    system = module.system
+    bns = [m for m in system.modules() if isinstance(m, torch.nn.BatchNorm1d)]
+    assert bns
+    for m in bns:  # running statistics far from any batch's
+        m.running_mean.fill_(100.0)
+        m.running_var.fill_(1e-4)
+    before = {k: v.clone() for k, v in system.state_dict().items()}
+    batch = default_collate([SyntheticWindows(8, 32, 3, seed=0)[i] for i in range(8)])
+    system.train()
+    with _validation_mode(system):
+        terms = compute_terms(system, batch)
+        assert not any(m.training for m in system.modules() if isinstance(m, torch.nn.Dropout))
+    assert system.training
+    after = system.state_dict()
+    assert all(torch.equal(before[k], after[k]) for k in before)  # nothing moved
+    for m in bns:  # the validation loss does not depend on the running statistics at all
+        m.reset_running_stats()
+    with _validation_mode(system):
+        again = compute_terms(system, batch)
+    assert all(torch.equal(terms[k], again[k]) for k in terms)
+    system.eval()  # ... whereas eval mode does
+    with torch.no_grad():
+        eval_terms = compute_terms(system, batch)
+    assert not torch.allclose(eval_terms["pred_o2o"], terms["pred_o2o"])
+
+
+def test_budget_and_seed_errors_are_clear(tmp_path):
+    from jepax.train import resolve_config
+
+    for bad, match in (
+        ("train.steps=0", "train.steps must be >= 1"),
+        ("train.epochs=0", "train.epochs must be >= 1"),
+        ("seed=-1", "seed must be >= 0"),
+    ):
+        with pytest.raises(ValueError, match=match):
+            resolve_config(_cfg(tmp_path, bad))

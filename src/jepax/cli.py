@@ -17,6 +17,7 @@
     jepax control data=data/smoke planner=random|expert   # reference rows, same scenarios
     jepax stats a=runs/a/eval b=runs/b/eval              # paired sign-flip + McNemar
     jepax report runs=[runs/visual,runs/jepax] refs=[runs/random] out=runs/report
+    jepax sweep data=data/tw arms=[visual,jepax] seeds=[0,1,2] out=runs/sweep  # arms x seeds
     jepax import-lewm src=tworoom.h5 env=tworoom out=data/tworoom   # LeWM's released datasets
 
 A token without `=` right after the command names a sub-command and becomes `kind=<token>`
@@ -43,6 +44,7 @@ COMMANDS = {
     "stats": ("stats", ()),
     "report": ("report", ()),
     "demo": ("demo", ()),
+    "sweep": ("sweep", ()),
     "probe": ("probe", ("probe",)),
     "train-action-prior": ("action_prior", ("prior",)),
     "import-lewm": ("import_lewm", ()),
@@ -121,6 +123,7 @@ def _register_schemas() -> None:
     from jepax.eval.control_config import ControlConfig, DemoConfig, ReportConfig, StatsConfig
     from jepax.eval.lewm_control import LeWMControlConfig
     from jepax.plan.config import register_configs as register_plan_configs
+    from jepax.sweep import SweepConfig
     from jepax.train import register_configs as register_train_configs
 
     register_train_configs()  # jepax_train_schema
@@ -133,6 +136,7 @@ def _register_schemas() -> None:
     cs.store(name="stats_schema", node=StatsConfig)
     cs.store(name="report_schema", node=ReportConfig)
     cs.store(name="demo_schema", node=DemoConfig)
+    cs.store(name="sweep_schema", node=SweepConfig)
     cs.store(name="import_lewm_schema", node=ImportLeWMConfig)
     cs.store(name="collect_lewm_schema", node=LeWMCollectConfig)
     cs.store(name="control_lewm_schema", node=LeWMControlConfig)
@@ -190,7 +194,10 @@ def cmd_train(cfg: DictConfig) -> None:
     from jepax.objectives import get_arm
     from jepax.train import resolve_config, train
 
-    cfg = resolve_config(cfg)
+    try:
+        cfg = resolve_config(cfg)
+    except ValueError as e:
+        raise SystemExit(f"jepax train: {e}") from None
     if not cfg.data:
         raise SystemExit("jepax train needs data=<corpus dir> (made by `jepax collect`)")
     manifest = read_manifest(Path(cfg.data))
@@ -208,9 +215,9 @@ def cmd_train(cfg: DictConfig) -> None:
         cfg.model.action_dim = chunk
     partner = cfg.seed if get_arm(cfg.arm).partner else None
     train_ds = WindowDataset(cfg.data, "train", history=cfg.model.history, partner_seed=partner)
-    # Validation keeps the true pairing for every arm, so shuffle's val loss shows what its
-    # mispaired training does to correctly paired data.
-    val_ds = WindowDataset(cfg.data, "val", history=cfg.model.history, partner_seed=None)
+    # Validation evaluates the arm's own objective on held-out episodes: for shuffle, with the
+    # validation episodes deranged the same way, so its val curve is its training loss's.
+    val_ds = WindowDataset(cfg.data, "val", history=cfg.model.history, partner_seed=partner)
     cfg.out = cfg.out or default_out(f"train-{cfg.arm}")
     print(
         f"jepax train: arm={cfg.arm} preset={cfg.preset} data={cfg.data} "
@@ -330,6 +337,15 @@ def cmd_demo(cfg: DictConfig) -> None:
     run_demo(c.preset, c.out, c.arms or ["visual", "jepax", "regress", "shuffle"], c.fresh, c.seed)
 
 
+def cmd_sweep(cfg: DictConfig) -> None:
+    from jepax.sweep import SweepConfig, run_sweep
+
+    c = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(SweepConfig), cfg))
+    c.out = c.out or default_out("sweep")
+    print(f"jepax sweep: arms={c.arms} seeds={c.seeds} steps={c.steps} data={c.data} -> {c.out}")
+    run_sweep(c)
+
+
 def cmd_import_lewm(cfg: DictConfig) -> None:
     from jepax.data.lewm_import import ImportLeWMConfig, LeWMImportError, import_lewm
 
@@ -357,6 +373,7 @@ HANDLERS = {
     "stats": cmd_stats,
     "report": cmd_report,
     "demo": cmd_demo,
+    "sweep": cmd_sweep,
     "import-lewm": cmd_import_lewm,
 }
 

@@ -34,6 +34,7 @@ import json
 import os
 import time
 from collections.abc import Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -45,8 +46,10 @@ from lightning.pytorch.plugins.io import TorchCheckpointIO
 from omegaconf import DictConfig, OmegaConf
 from torch.utils.data import DataLoader, Dataset, DistributedSampler
 
+from jepax.curves import ConvergenceConfig, convergence, plot_loss_curve, read_metrics
 from jepax.models.config import ModelConfig
 from jepax.models.lewm_interop import export_lewm
+from jepax.models.sigreg import SIGReg
 from jepax.objectives import (
     LossConfig,
     TrainingSystem,
@@ -86,7 +89,13 @@ class TrainConfig:
     """Loop, hardware and checkpointing settings."""
 
     epochs: int = 40
-    """Training epochs (paper: 40)."""
+    """Training epochs (paper: 40); the budget unless ``steps`` is set."""
+    steps: int | None = None
+    """Budget in optimizer steps; when set it replaces ``epochs`` (the warmup + cosine schedule
+    spans exactly these steps, and training stops after the last one, mid-epoch if need be)."""
+    val_points: int = 20
+    """Validations spread evenly over the budget (the last one at the final step): the
+    validation curve of ``loss_curve.png`` and of the convergence verdict."""
     batch_size: int = 256
     """Global batch size, split evenly over devices x nodes (paper: 256)."""
     precision: str = "auto"
@@ -116,6 +125,8 @@ class TrainConfig:
     """Optimizer and schedule."""
     loss: LossConfig = field(default_factory=LossConfig)
     """Loss weights and SIGReg settings."""
+    convergence: ConvergenceConfig = field(default_factory=ConvergenceConfig)
+    """The rule that decides whether a run has converged (``jepax.curves``)."""
 
 
 @dataclass
@@ -178,6 +189,18 @@ def resolve_config(cfg: RunConfig | DictConfig | dict) -> DictConfig:
     merged = OmegaConf.merge(OmegaConf.structured(RunConfig), cfg)
     OmegaConf.resolve(merged)
     get_arm(merged.arm)  # fail early on a typo
+    t = merged.train
+    for key, value in (
+        ("train.epochs", t.epochs),
+        ("train.batch_size", t.batch_size),
+        ("train.val_points", t.val_points),
+    ):
+        if value < 1:
+            raise ValueError(f"{key} must be >= 1, got {value}")
+    if t.steps is not None and t.steps < 1:
+        raise ValueError(f"train.steps must be >= 1 (or null for an epoch budget), got {t.steps}")
+    if merged.seed < 0:
+        raise ValueError(f"seed must be >= 0, got {merged.seed}")
     return merged
 
 
@@ -288,7 +311,9 @@ class WindowDataModule(L.LightningDataModule):
             ds,
             batch_size=per_device,
             sampler=sampler,
-            drop_last=train,
+            # Validation normalizes with batch statistics (``_validation_mode``): no ragged
+            # last batch when there is at least one full one.
+            drop_last=train or len(sampler) >= per_device,
             num_workers=t.num_workers,
             persistent_workers=t.num_workers > 0,
             pin_memory=torch.cuda.is_available(),
@@ -319,7 +344,8 @@ class AtomicCheckpointIO(TorchCheckpointIO):
 
 
 class MetricsLog(L.Callback):
-    """Append one JSON row per optimizer step and per validation epoch to metrics.jsonl.
+    """Append one JSON row per optimizer step (and per validation, for ``Validation``) to
+    metrics.jsonl.
 
     Rows: {"split", "step", "epoch", "loss", "loss/<term>"..., "lr"}. Training values are
     averaged over DDP ranks (SIGReg terms are already global). On resume, rows past the
@@ -328,7 +354,6 @@ class MetricsLog(L.Callback):
 
     def __init__(self, path: Path) -> None:
         self.path = path
-        self._val: dict[str, list[torch.Tensor]] = {}
 
     def _write(self, trainer: L.Trainer, row: dict) -> None:
         if trainer.is_global_zero:
@@ -364,23 +389,84 @@ class MetricsLog(L.Callback):
         row["lr"] = trainer.optimizers[0].param_groups[0]["lr"]
         self._write(trainer, row)
 
-    def on_validation_epoch_start(self, trainer, pl_module) -> None:
-        self._val = {}
 
-    def on_validation_batch_end(self, trainer, pl_module, outputs, batch, batch_idx, *_) -> None:
-        for k, v in {"loss": outputs["loss"], **outputs["terms"]}.items():
-            self._val.setdefault(k, []).append(v.float())
+@contextmanager
+def _validation_mode(system: torch.nn.Module):
+    """Evaluate the training objective on held-out data without touching the training state.
 
-    def on_validation_epoch_end(self, trainer, pl_module) -> None:
-        if trainer.sanity_checking or not self._val:
+    Dropout off; BatchNorm normalizes with the statistics of the validation batch, as the
+    training objective does, and leaves its running statistics alone. (With the running
+    statistics, the validation loss of a run still learning fast is 20-400x its training loss:
+    they average the last ~10 batches of a representation that has moved since, so the curve
+    says nothing until the learning rate has decayed.) SIGReg's call counter is restored, so
+    validating never changes the directions training draws next: a run's trajectory does not
+    depend on ``val_points``.
+    """
+    was_training = system.training
+    norms = [m for m in system.modules() if isinstance(m, torch.nn.modules.batchnorm._BatchNorm)]
+    counters = [(m, m.calls.clone()) for m in system.modules() if isinstance(m, SIGReg)]
+    system.eval()
+    for m in norms:  # batch statistics, no running-statistics update
+        m.train()
+        m.track_running_stats = False
+    try:
+        with torch.no_grad():
+            yield
+    finally:
+        for m in norms:
+            m.track_running_stats = True
+        for m, calls in counters:
+            m.calls.copy_(calls)
+        system.train(was_training)
+
+
+def validation_steps(total: int, points: int) -> list[int]:
+    """The optimizer steps after which to validate: ``points`` evenly spread, the last = total."""
+    return sorted({max(1, round(total * k / points)) for k in range(1, points + 1)})
+
+
+class Validation(L.Callback):
+    """Validate at ``validation_steps(budget, train.val_points)`` and log the means as a
+    ``split == "val"`` row of metrics.jsonl (averaged over DDP ranks, as training rows are).
+
+    Our own loop rather than Lightning's: validations fall on fixed optimizer steps whatever the
+    budget unit (epochs or steps), the last one on the final step, and in ``_validation_mode``.
+    """
+
+    def __init__(self, log: MetricsLog, points: int) -> None:
+        self.metrics = log
+        self.points = points
+        self.steps: set[int] = set()
+
+    def on_train_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        total = int(trainer.estimated_stepping_batches)
+        self.steps = set(validation_steps(total, self.points))
+
+    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
+        if trainer.global_step not in self.steps or trainer.datamodule.val_dataset is None:
             return
-        means = {k: torch.stack(v).mean() for k, v in self._val.items()}
+        sums: dict[str, torch.Tensor] = {}
+        n = 0
+        with _validation_mode(pl_module.system):
+            for vb in trainer.datamodule.val_dataloader():
+                vb = pl_module.transfer_batch_to_device(vb, pl_module.device, 0)
+                loss, terms = pl_module._terms(vb, "val")
+                for k, v in {"loss": loss, **terms}.items():
+                    sums[k] = sums.get(k, 0.0) + v.detach().float()
+                n += 1
+        if n == 0:
+            return
+        means = {k: v / n for k, v in sums.items()}
         loss = means.pop("loss")
-        self._write(trainer, self._row(pl_module, "val", loss, means, trainer.global_step))
+        row = self.metrics._row(pl_module, "val", loss, means, trainer.global_step)
+        self.metrics._write(trainer, row)
 
 
 class EpochArtifacts(L.Callback):
-    """At every epoch end: rewrite ckpt/last.ckpt, export deploy/, honour stop_after_epochs."""
+    """At every epoch end (and at the last step of a step budget): rewrite ckpt/last.ckpt,
+    export deploy/, honour stop_after_epochs. At the end of every invocation: the training
+    record in meta.json (steps done of the budget, finished, the convergence verdict) and
+    ``loss_curve.png``."""
 
     def __init__(self, run_dir: Path, cfg: DictConfig) -> None:
         self.run_dir = run_dir
@@ -388,17 +474,21 @@ class EpochArtifacts(L.Callback):
 
     def _export(self, trainer: L.Trainer, pl_module: JepaxModule) -> None:
         if trainer.is_global_zero:
+            budget = int(trainer.estimated_stepping_batches)
             extra = {
                 "arm": pl_module.arm.name,
                 "epoch": trainer.current_epoch,
                 "step": trainer.global_step,
+                "budget_steps": budget,
+                "finished": trainer.global_step >= budget,
                 "run": str(self.run_dir),
                 "seed": self.cfg.seed,
             }
             export_lewm(pl_module.system.deployed(), self.run_dir / "deploy", extra=extra)
 
     def on_train_epoch_end(self, trainer: L.Trainer, pl_module: JepaxModule) -> None:
-        trainer.save_checkpoint(self.run_dir / "ckpt" / "last.ckpt")  # every rank must call
+        # weights_only=False: the whole loop state (and no Lightning notice about the default).
+        trainer.save_checkpoint(self.run_dir / "ckpt" / "last.ckpt", weights_only=False)
         self._export(trainer, pl_module)
         stop = self.cfg.train.stop_after_epochs
         if stop is not None and trainer.current_epoch + 1 >= stop:
@@ -406,6 +496,39 @@ class EpochArtifacts(L.Callback):
 
     def on_train_end(self, trainer: L.Trainer, pl_module: JepaxModule) -> None:
         self._export(trainer, pl_module)
+        if trainer.is_global_zero:
+            write_training_record(
+                self.run_dir, trainer.global_step, int(trainer.estimated_stepping_batches), self.cfg
+            )
+
+
+def write_training_record(run_dir: Path, step: int, budget: int, cfg: DictConfig) -> dict:
+    """Record how far the run trained and whether it converged (meta.json's ``training``), and
+    draw ``loss_curve.png``. Returns the record."""
+    rows = read_metrics(run_dir)
+    rule = OmegaConf.to_object(cfg.train.convergence)
+    verdict = (
+        convergence(rows, rule)
+        if step >= budget
+        else {"converged": None, "rule": "not judged: the run has not finished its budget"}
+    )
+    record = {"steps": step, "budget_steps": budget, "finished": step >= budget, **verdict}
+    meta_path = run_dir / "meta.json"
+    meta = json.loads(meta_path.read_text()) if meta_path.exists() else {}
+    meta["training"] = record
+    tmp = meta_path.with_name("meta.json.tmp")
+    tmp.write_text(json.dumps(meta, indent=2))
+    os.replace(tmp, meta_path)
+    if rows:
+        verdict_text = {True: "converged", False: "NOT converged", None: "no verdict"}[
+            record["converged"]
+        ]
+        plot_loss_curve(
+            rows,
+            run_dir / "loss_curve.png",
+            title=f"{cfg.arm} seed {cfg.seed}: {step}/{budget} steps, {verdict_text}",
+        )
+    return record
 
 
 # -------------------------------------------------------------------------------- run dir
@@ -442,6 +565,17 @@ def _precision(p: str) -> str:
     if torch.cuda.is_available() and torch.cuda.is_bf16_supported():
         return "bf16-mixed"
     return "32-true"
+
+
+def _quiet_lightning() -> None:
+    """Lightning's INFO lines (accelerator found, logger tips, "fit stopped") and its pytree
+    deprecation notice are noise on a console that shows one progress line per stage."""
+    import logging
+    import warnings
+
+    for name in ("lightning.pytorch", "lightning.fabric"):
+        logging.getLogger(name).setLevel(logging.WARNING)
+    warnings.filterwarnings("ignore", message=r".*treespec, LeafSpec.*is deprecated")
 
 
 def _env_rank() -> int:
@@ -500,11 +634,14 @@ def train(
         (run_dir / "meta.json").write_text(json.dumps(meta, indent=2))
         print(f"[jepax] run dir: {run_dir}" + (f" (resuming {ckpt})" if resume else ""))
 
+    _quiet_lightning()
     L.seed_everything(cfg.seed, workers=True, verbose=False)
     module = JepaxModule(cfg)
     t = cfg.train
+    log = MetricsLog(run_dir / "metrics.jsonl")
     trainer = L.Trainer(
-        max_epochs=t.epochs,
+        max_epochs=-1 if t.steps else t.epochs,
+        max_steps=t.steps or -1,
         accelerator=t.accelerator,
         devices=t.devices,
         num_nodes=t.num_nodes,
@@ -512,14 +649,14 @@ def train(
         precision=_precision(t.precision),
         gradient_clip_val=t.grad_clip,
         sync_batchnorm=t.sync_batchnorm,
-        callbacks=[MetricsLog(run_dir / "metrics.jsonl"), EpochArtifacts(run_dir, cfg)],
+        callbacks=[log, Validation(log, t.val_points), EpochArtifacts(run_dir, cfg)],
         plugins=[AtomicCheckpointIO()],
         logger=False,
         enable_checkpointing=False,
         enable_model_summary=False,
         enable_progress_bar=t.progress,
         num_sanity_val_steps=0,
-        limit_val_batches=1.0 if val_dataset is not None else 0,
+        limit_val_batches=0,  # validation is the Validation callback's, at fixed steps
         use_distributed_sampler=False,  # WindowDataModule builds rank-aware samplers itself
         default_root_dir=str(run_dir),
     )

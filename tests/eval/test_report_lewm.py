@@ -274,7 +274,16 @@ def test_tabletop_only_report_keeps_its_structure(tmp_path):
     build_report(runs, [], tmp_path / "r", n_mc=99)
     md = (tmp_path / "r" / "report.md").read_text()
     numbers = json.loads((tmp_path / "r" / "report.json").read_text())
-    assert set(numbers) == {"forecast_decode", "control", "paired", "figures", "protocol"}
+    assert set(numbers) == {
+        "forecast_decode",
+        "control",
+        "paired",
+        "figures",
+        "protocol",
+        "paired_pooled",
+        "r2_per_axis",
+        "training",  # jepax.eval.report_runs
+    }
     assert "Table 5 layout" in md and "Table 4 layout" in md and "## Paired comparisons" in md
     assert "Table 1 layout" not in md and "environments" not in md
     assert numbers["forecast_decode"]["jepax"]["drift"] == [0.1]

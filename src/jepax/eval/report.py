@@ -37,6 +37,8 @@ from omegaconf import OmegaConf
 
 from jepax.data.corpus import write_json_atomic
 from jepax.envs.tabletop.tasks.base import EVALUATED_FAMILIES
+from jepax.eval import report_runs
+from jepax.eval.report_runs import converged_text
 from jepax.eval.stats import compare_control, mean_sd
 
 ARM_ORDER = (
@@ -98,6 +100,10 @@ def load_run(run: Path) -> dict:
         "preset": cfg.get("preset"),
         "suite": run_suite(cfg.get("data"), evals["control"]),
         "git_commit": meta.get("git_commit"),
+        # How far it trained and the convergence verdict (jepax.curves); None for runs made
+        # before the record existed.
+        "training": meta.get("training"),
+        "steps": (meta.get("training") or {}).get("steps"),
         **evals,
         "imagine_png": str(ev / "imagine.png") if (ev / "imagine.png").is_file() else None,
     }
@@ -151,8 +157,8 @@ def _by_arm(runs: list[dict]) -> dict[str, list[dict]]:
 def forecast_table(arms: dict[str, list[dict]]) -> tuple[str, dict]:
     rows, numbers = [], {}
     head = (
-        "| Arm | Raw ↓ | Copy | Drift ↓ | Manip.-object pos. R² ↑ | seeds |\n"
-        "|---|---|---|---|---|---|"
+        "| Arm | Raw ↓ | Copy | Drift ↓ | Manip.-object pos. R² ↑ | seeds | converged |\n"
+        "|---|---|---|---|---|---|---|"
     )
     for arm, rs in arms.items():
         f = [r["forecast"] for r in rs if r["forecast"]]
@@ -170,7 +176,7 @@ def forecast_table(arms: dict[str, list[dict]]) -> tuple[str, dict]:
         copy = f"{np.mean(numbers[arm]['copy']):.3f}" if f else "-"
         rows.append(
             f"| {ARM_LABEL.get(arm, arm)} | {raw} | {copy} | {_fmt(drift)} | "
-            f"{_fmt(r2)} | {len(rs)} |"
+            f"{_fmt(r2)} | {len(rs)} | {converged_text(rs)} |"
         )
     return head + "\n" + "\n".join(rows), numbers
 
@@ -379,6 +385,7 @@ def lewm_probe_numbers(envs: dict[str, dict[str, list[dict]]]) -> dict:
                 "raw": [r["forecast"]["raw_mean"] for r in f],
                 "copy": [r["forecast"]["copy_mean"] for r in f],
                 "drift_per_h": [r["forecast"]["drift_per_h"] for r in f],
+                "converged": converged_text(rs),
             }
         numbers[env] = {
             "r2_group": group,
@@ -406,8 +413,8 @@ def lewm_probe_table(numbers: dict, arms: list[str]) -> str:
         + " | ".join(f"Relative drift ↓ {x}" for x in labels)
         + " | "
         + " | ".join(f"Object-position R² ↑ {x}" for x in labels)
-        + " |\n|---|"
-        + "---|" * (2 * len(arms))
+        + " | Converged runs |\n|---|"
+        + "---|" * (2 * len(arms) + 1)
     )
     lines, agent_envs = [], []
     for env, n in numbers.items():
@@ -416,7 +423,10 @@ def lewm_probe_table(numbers: dict, arms: list[str]) -> str:
             agent_envs.append(_env_label(env))
         drift = [_cell(_values(n, a, "drift"), a in n["best_drift"]) for a in arms]
         r2 = [_cell(_values(n, a, "r2"), a in n["best_r2"], mark=mark) for a in arms]
-        lines.append(f"| {_env_label(env)} | " + " | ".join(drift + r2) + " |")
+        conv = ", ".join(
+            f"{ARM_LABEL.get(a, a)} {n['arms'][a]['converged']}" for a in arms if a in n["arms"]
+        )
+        lines.append(f"| {_env_label(env)} | " + " | ".join(drift + r2) + f" | {conv} |")
     table = head + "\n" + "\n".join(lines)
     if agent_envs:
         table += (
@@ -639,6 +649,56 @@ def _header(loaded: list[dict], with_envs: bool) -> list[str]:
     ]
 
 
+def _runs_section(
+    every: list[dict], loaded: list[dict], budgets: bool, out: Path, numbers: dict, n_mc: int
+) -> list[str]:
+    """Pooled paired tests, R² per axis, training / convergence of every run, loss curves,
+    seed-dot bars and (with several budgets) the budget sweep; figures go to
+    ``numbers["figures"]``."""
+    figs = numbers["figures"]
+    md: list[str] = []
+    tp, numbers["paired_pooled"] = report_runs.pooled_tests(loaded, n_mc)
+    if tp:
+        md += [
+            "## Paired tests over all training seeds",
+            "",
+            tp,
+            "",
+            "Per environment, arm vs Visual on the same scenarios: the per-scenario differences "
+            "of every seed both arms have are pooled and tested with the sign-flip test "
+            "clustered by source episode (all scenarios of an episode, in every seed, share one "
+            "sign); McNemar's exact test is per seed.",
+            "",
+        ]
+    t_axis, numbers["r2_per_axis"] = report_runs.r2_axis_table(loaded)
+    if numbers["r2_per_axis"]:
+        md += ["## Decodability per axis (held-out episodes)", "", t_axis, ""]
+    t_train, numbers["training"] = report_runs.training_table(every)
+    md += ["## Training: budget and convergence of every run", "", t_train, ""]
+    if report_runs.loss_curves_figure(loaded, out / "figures" / "loss_curves.png"):
+        figs["loss_curves"] = "figures/loss_curves.png"
+    for env in sorted({r["suite"] for r in loaded}):
+        runs_env = [r for r in loaded if r["suite"] == env]
+        name = f"figures/seeds_{env}.png"
+        if report_runs.seed_bars_figure(
+            runs_env, out / name, f"{env}: mean over seeds, a dot per seed"
+        ):
+            figs[f"seeds_{env}"] = name
+    if budgets:
+        numbers["budget"] = report_runs.budget_numbers(every)
+        report_runs.budget_figure(numbers["budget"], out / "figures" / "budget.png")
+        figs["budget"] = "figures/budget.png"
+        md += [
+            "## Training budget sweep",
+            "",
+            report_runs.budget_table(numbers["budget"]),
+            "",
+            "The tables above compare each arm at its largest budget.",
+            "",
+        ]
+    return md
+
+
 def build_report(runs: list[str], refs: list[str], out: str | Path, n_mc: int = 100_000) -> Path:
     """Write report.md, report.json and figures/ for `runs` (and reference control dirs).
 
@@ -646,8 +706,12 @@ def build_report(runs: list[str], refs: list[str], out: str | Path, n_mc: int = 
     tables (rendered, and stored under `lewm` in report.json, only when there are some)."""
     out = Path(out)
     (out / "figures").mkdir(parents=True, exist_ok=True)
-    loaded = [load_run(Path(r)) for r in runs]
+    every = [load_run(Path(r)) for r in runs]
     ref_ctl = load_refs(refs)
+    # Several budgets per arm (a budget sweep): the paper-layout tables compare each arm at its
+    # largest budget; the budget section shows them all.
+    budgets = report_runs.has_budgets(every)
+    loaded = report_runs.largest_budget(every) if budgets else every
     tabletop = [r for r in loaded if r["suite"] == TABLETOP]
     single = [r for r in loaded if r["suite"] != TABLETOP]
     table_refs = ref_ctl.get(TABLETOP, {})
@@ -659,6 +723,7 @@ def build_report(runs: list[str], refs: list[str], out: str | Path, n_mc: int = 
     if single:
         md_l, numbers["lewm"] = lewm_section(single, ref_ctl, n_mc)
         md += md_l
+    md += _runs_section(every, loaded, budgets, out, numbers, n_mc)
     for name, path in numbers["figures"].items():
         md += [f"![{name}]({path})", ""]
     (out / "report.md").write_text("\n".join(md))

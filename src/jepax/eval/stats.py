@@ -234,3 +234,50 @@ def compare_control(a: dict, b: dict, n_mc: int = 100_000, seed: int = 0) -> dic
             "mcnemar": mc.to_dict(),
         }
     return out
+
+
+def compare_control_pooled(
+    pairs: Sequence[tuple[dict, dict]], n_mc: int = 100_000, seed: int = 0
+) -> dict:
+    """The paper's pooled test: arm a vs arm b over the scenarios of several training seeds.
+
+    Each element of ``pairs`` is (a's control.json, b's control.json) of one training seed,
+    both on the same scenario set (the scenarios of one corpus: the same for every seed). The
+    per-scenario differences of all seeds are pooled and tested with the episode-clustered
+    sign-flip test, a cluster being a source episode with all its scenarios of every seed (so
+    seeds do not count as independent evidence about one episode); McNemar stays per seed
+    (``compare_control``).
+
+    Returns:
+        {"seeds": number of pairs, "n": scenarios x seeds, "success_a", "success_b" (pooled
+        means), "mean_diff", "sign_flip": SignFlipResult dict}.
+
+    Raises:
+        ValueError: a pair's scenario sets differ, or the seeds' scenario sets differ.
+    """
+    if not pairs:
+        raise ValueError("no (a, b) pairs to pool")
+    clusters, ya, yb, ref = [], [], [], None
+    for a, b in pairs:
+        compare_control(a, b, n_mc=1)  # same scenarios within the pair (raises otherwise)
+        sa = {s["id"]: s for s in a["scenarios"]}
+        sb = {s["id"]: s for s in b["scenarios"]}
+        key = sorted((i, s["episode"], s["start_row"]) for i, s in sa.items())
+        if ref is None:
+            ref = key
+        elif key != ref:
+            raise ValueError("the seeds were evaluated on different scenario sets")
+        for i in sorted(sa):
+            ya.append(float(sa[i]["success"]))
+            yb.append(float(sb[i]["success"]))
+            clusters.append(sa[i]["episode"])
+    ya_, yb_ = np.asarray(ya), np.asarray(yb)
+    sf = sign_flip_test(ya_ - yb_, np.asarray(clusters), n_mc=n_mc, seed=seed)
+    return {
+        "seeds": len(pairs),
+        "n": int(ya_.size),
+        "success_a": float(ya_.mean()),
+        "success_b": float(yb_.mean()),
+        "mean_diff": float((ya_ - yb_).mean()),
+        "sign_flip": sf.to_dict(),
+    }

@@ -1,0 +1,337 @@
+"""The parts of `jepax report` about the runs themselves rather than one table of the paper:
+training budget and convergence of every run, loss curves, the budget sweep (drift and R²
+against optimizer steps), R² per axis, per-arm bars with one dot per seed, and the paired
+tests pooled over training seeds.
+
+Every function takes the loaded runs of ``jepax.eval.report.load_run`` (dicts with ``arm``,
+``seed``, ``steps``, ``training``, ``forecast``, ``decode``, ``control``, ``dir``).
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from jepax.curves import CURVE_TERM, read_metrics, val_curve
+from jepax.eval.stats import compare_control_pooled, mean_sd
+
+AXES = ("x", "y", "z")
+
+
+def _label(arm: str) -> str:
+    from jepax.eval.report import ARM_LABEL
+
+    return ARM_LABEL.get(arm, arm)
+
+
+def _env(env: str) -> str:
+    from jepax.eval.report import ENV_LABEL
+
+    return ENV_LABEL.get(env, env)
+
+
+def _rank(arm: str) -> tuple[int, str]:
+    from jepax.eval.report import ARM_ORDER
+
+    return (ARM_ORDER.index(arm) if arm in ARM_ORDER else 99, arm)
+
+
+def _order(arms) -> list[str]:
+    return sorted(arms, key=_rank)
+
+
+def _r2_group(run: dict) -> str | None:
+    d = run.get("decode")
+    if not d:
+        return None
+    return next((g for g in ("object_pos", "effector_pos") if g in d["r2"]), None)
+
+
+# ------------------------------------------------------------------------------ convergence
+
+
+def converged_text(runs: list[dict]) -> str:
+    """ "3/3" (runs whose verdict is converged / runs), "?" where no run has a verdict."""
+    verdicts = [(r.get("training") or {}).get("converged") for r in runs]
+    known = [v for v in verdicts if v is not None]
+    if not known:
+        return "?"
+    return f"{sum(known)}/{len(verdicts)}"
+
+
+def training_table(runs: list[dict]) -> tuple[str, list[dict]]:
+    """One row per run: budget, steps done, final smoothed val loss, tail improvement and the
+    convergence verdict (rule in the table's note)."""
+    rows, numbers, rule = [], [], None
+    for r in sorted(runs, key=lambda r: (_rank(r["arm"]), r["steps"] or 0, r["seed"])):
+        t = r.get("training") or {}
+        rule = rule or t.get("rule")
+        verdict = {True: "yes", False: "**no**", None: "-"}[t.get("converged")]
+        imp = t.get("improvement")
+        end = t.get("loss_end")
+        numbers.append({"dir": r["dir"], "arm": r["arm"], "seed": r["seed"], **t})
+        rows.append(
+            f"| {_label(r['arm'])} | {r['seed']} | {t.get('steps', '?')}/"
+            f"{t.get('budget_steps', '?')} | {'-' if end is None else f'{end:.4f}'} | "
+            f"{'-' if imp is None else f'{100 * imp:+.1f} %'} | {verdict} |"
+        )
+    head = (
+        "| Arm | seed | steps / budget | val pred. loss (smoothed, end) | improvement over the "
+        "tail | converged |\n|---|---|---|---|---|---|"
+    )
+    note = f"Convergence rule: {rule}." if rule else "No run has a convergence record."
+    return head + "\n" + "\n".join(rows) + "\n\n" + note, numbers
+
+
+def loss_curves_figure(runs: list[dict], path: Path) -> bool:
+    """Validation prediction loss against step of every run, one colour per arm, one line per
+    seed (and budget). Returns whether anything was drawn."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5.5, 3.4))
+    colours = {a: f"C{i}" for i, a in enumerate(_order({r["arm"] for r in runs}))}
+    drawn, labelled = False, set()
+    for r in runs:
+        steps, values = val_curve(read_metrics(r["dir"]))
+        if not len(steps):
+            continue
+        arm = r["arm"]
+        ax.plot(
+            steps,
+            values,
+            "-o",
+            ms=2,
+            lw=1,
+            alpha=0.8,
+            color=colours[arm],
+            label=None if arm in labelled else _label(arm),
+        )
+        labelled.add(arm)
+        drawn = True
+    if drawn:
+        ax.set_yscale("log")
+        ax.set_xlabel("optimizer step")
+        ax.set_ylabel(f"validation {CURVE_TERM.split('/')[-1]}")
+        ax.set_title("Validation prediction loss of every run", fontsize=9)
+        ax.legend(frameon=False, fontsize=7)
+        fig.tight_layout()
+        fig.savefig(path, dpi=130)
+    plt.close(fig)
+    return drawn
+
+
+# ----------------------------------------------------------------------------- budget sweep
+
+
+def has_budgets(runs: list[dict]) -> bool:
+    """Whether some arm was trained at several budgets (a `jepax sweep steps=[...]`)."""
+    by_arm = defaultdict(set)
+    for r in runs:
+        by_arm[r["arm"]].add(r["steps"])
+    return any(len(s) > 1 for s in by_arm.values())
+
+
+def largest_budget(runs: list[dict]) -> list[dict]:
+    """Each arm's runs at its largest budget: what the paper-layout tables compare."""
+    top = defaultdict(int)
+    for r in runs:
+        top[r["arm"]] = max(top[r["arm"]], r["steps"] or 0)
+    return [r for r in runs if (r["steps"] or 0) == top[r["arm"]]]
+
+
+def budget_numbers(runs: list[dict]) -> dict:
+    """{arm: {steps: {"drift": [...], "r2": [...], "converged": [...], "seeds": [...]}}}."""
+    out: dict = defaultdict(lambda: defaultdict(lambda: defaultdict(list)))
+    for r in runs:
+        cell = out[r["arm"]][r["steps"] or 0]
+        cell["seeds"].append(r["seed"])
+        cell["converged"].append((r.get("training") or {}).get("converged"))
+        if r.get("forecast"):
+            cell["drift"].append(r["forecast"]["drift_mean"])
+        g = _r2_group(r)
+        if g:
+            cell["r2"].append(r["decode"]["r2"][g])
+    return {a: {n: dict(c) for n, c in sorted(v.items())} for a, v in out.items()}
+
+
+def _ms(values: list[float], digits: int = 3) -> str:
+    if not values:
+        return "-"
+    m, sd = mean_sd(values)
+    return f"{m:.{digits}f}" + (f" ± {sd:.{digits}f}" if len(values) > 1 else "")
+
+
+def budget_table(numbers: dict) -> str:
+    """Rows (arm, budget): drift, R², converged runs."""
+    lines = [
+        "| Arm | steps | Relative drift ↓ | R² ↑ | converged |",
+        "|---|---|---|---|---|",
+    ]
+    for arm in _order(numbers):
+        for n, c in numbers[arm].items():
+            v = [x for x in c["converged"] if x is not None]
+            conv = f"{sum(v)}/{len(c['converged'])}" if v else "?"
+            lines.append(f"| {_label(arm)} | {n} | {_ms(c['drift'])} | {_ms(c['r2'])} | {conv} |")
+    return "\n".join(lines)
+
+
+def budget_figure(numbers: dict, path: Path) -> None:
+    """Drift (left) and R² (right) against the training budget, one line per arm, a dot per
+    seed; the x axis is logarithmic (budgets double)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(8, 3.2))
+    for i, arm in enumerate(_order(numbers)):
+        steps = list(numbers[arm])
+        for ax, key in zip(axes, ("drift", "r2"), strict=True):
+            means = [
+                np.mean(numbers[arm][n][key]) if numbers[arm][n][key] else np.nan for n in steps
+            ]
+            ax.plot(steps, means, "-o", ms=3, color=f"C{i}", label=_label(arm))
+            for n in steps:
+                vals = numbers[arm][n][key]
+                ax.scatter([n] * len(vals), vals, s=8, color=f"C{i}", alpha=0.5)
+    for ax, name in zip(axes, ("relative drift ↓", "R² ↑"), strict=True):
+        ax.set_xscale("log", base=2)
+        ax.set_xlabel("training budget (optimizer steps)")
+        ax.set_ylabel(name)
+        ax.legend(frameon=False, fontsize=7)
+    fig.suptitle("Frozen-representation quality against training budget", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+
+
+# ------------------------------------------------------------------------------ R² per axis
+
+
+def r2_axis_table(runs: list[dict]) -> tuple[str, dict]:
+    """Per (environment, arm): the pooled position R² beside each axis's (mean ± SD over
+    seeds), and the held-out size, so a pooled number made by one axis is visible."""
+    cells: dict = defaultdict(lambda: defaultdict(list))
+    sizes = {}
+    for r in runs:
+        g = _r2_group(r)
+        if not g:
+            continue
+        d = r["decode"]
+        cols = (d.get("protocol") or {}).get("groups", {}).get(g, [])
+        per_col = d.get("r2_per_column") or []
+        key = (r["suite"], r["arm"], g)
+        cells[key]["pooled"].append(d["r2"][g])
+        for ax, c in zip(AXES, cols, strict=False):
+            v = per_col[c] if c < len(per_col) else None
+            if v is not None:
+                cells[key][ax].append(v)
+        split = (d.get("protocol") or {}).get("split", {})
+        sizes[r["suite"]] = (split.get("eval_episodes"), split.get("eval_rows"))
+    lines = [
+        "| Environment | Arm | group | pooled R² | x | y | z | held-out episodes (frames) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    numbers: dict = {}
+    for (env, arm, g), c in sorted(cells.items(), key=lambda kv: (kv[0][0], _rank(kv[0][1]))):
+        eps, rows = sizes.get(env, (None, None))
+        lines.append(
+            f"| {_env(env)} | {_label(arm)} | {g} | {_ms(c['pooled'])} | "
+            + " | ".join(_ms(c[ax]) for ax in AXES)
+            + f" | {eps} ({rows}) |"
+        )
+        numbers.setdefault(env, {})[arm] = {"group": g, **{k: list(v) for k, v in c.items()}}
+    return "\n".join(lines), numbers
+
+
+# ----------------------------------------------------------------------- seed-dot bar figure
+
+
+def seed_bars_figure(runs: list[dict], path: Path, title: str) -> bool:
+    """Bars of each arm's mean drift, R² and control success, one black dot per seed."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    arms = _order({r["arm"] for r in runs})
+    metrics = {
+        "relative drift ↓": lambda r: r["forecast"]["drift_mean"] if r.get("forecast") else None,
+        "R² ↑": lambda r: r["decode"]["r2"][_r2_group(r)] if _r2_group(r) else None,
+        "success % ↑": lambda r: (
+            100 * r["control"]["success"]["overall"] if r.get("control") else None
+        ),
+    }
+    fig, axes = plt.subplots(1, len(metrics), figsize=(3 * len(metrics), 3))
+    drawn = False
+    for ax, (name, get) in zip(axes, metrics.items(), strict=True):
+        for i, arm in enumerate(arms):
+            vals = [v for r in runs if r["arm"] == arm and (v := get(r)) is not None]
+            if not vals:
+                continue
+            drawn = True
+            ax.bar(i, np.mean(vals), 0.7, color=f"C{i}", alpha=0.7)
+            ax.scatter(i + np.linspace(-0.15, 0.15, len(vals)), vals, s=10, c="k", zorder=3)
+        ax.set_xticks(range(len(arms)), [_label(a) for a in arms], fontsize=7)
+        ax.set_title(name, fontsize=9)
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    if drawn:
+        fig.savefig(path, dpi=130)
+    plt.close(fig)
+    return drawn
+
+
+# --------------------------------------------------------------------------- pooled tests
+
+
+def pooled_tests(runs: list[dict], n_mc: int) -> tuple[str, dict]:
+    """Each arm vs Visual per environment: the sign-flip test over the scenarios of all seeds
+    that both arms have (clustered by source episode), beside the per-seed McNemar p-values of
+    the per-seed table."""
+    from jepax.eval.stats import compare_control
+
+    by_env: dict = defaultdict(lambda: defaultdict(dict))
+    for r in runs:
+        if r.get("control"):
+            by_env[r["suite"]][r["arm"]][r["seed"]] = r["control"]
+    lines, numbers = [], {}
+    for env, arms in by_env.items():
+        base = arms.get("visual", {})
+        for arm in _order(arms):
+            if arm == "visual":
+                continue
+            seeds = sorted(set(arms[arm]) & set(base))
+            if not seeds:
+                continue
+            try:
+                pooled = compare_control_pooled([(arms[arm][s], base[s]) for s in seeds], n_mc=n_mc)
+                mcn = [
+                    compare_control(arms[arm][s], base[s], n_mc=1)["all"]["mcnemar"] for s in seeds
+                ]
+            except ValueError as e:
+                lines.append(
+                    f"| {_env(env)} | {_label(arm)} − Visual | {seeds} | not comparable: {e} | | |"
+                )
+                continue
+            sf = pooled["sign_flip"]
+            numbers.setdefault(env, {})[arm] = {**pooled, "mcnemar_per_seed": mcn, "seeds": seeds}
+            lines.append(
+                f"| {_env(env)} | {_label(arm)} − Visual | {', '.join(map(str, seeds))} | "
+                f"{100 * pooled['mean_diff']:+.1f} pp | {sf['p_value']:.2g} ({sf['n_clusters']} "
+                f"episodes, {pooled['n']} scenario-seeds) | "
+                + ", ".join(f"{m['p_value']:.2g}" for m in mcn)
+                + " |"
+            )
+    if not lines:
+        return "", numbers
+    head = (
+        "| Environment | Comparison | seeds | difference | clustered sign-flip p, seeds pooled "
+        "| McNemar p per seed |\n|---|---|---|---|---|---|"
+    )
+    return head + "\n" + "\n".join(lines), numbers

@@ -1,0 +1,129 @@
+"""`jepax sweep`: a comparison of arms as one experiment on one fixed corpus.
+
+    jepax sweep data=data/tworoom arms=[visual,jepax,regress,shuffle] seeds=[0,1,2] \\
+        preset=tiny out=runs/sweep-tworoom                      # 12 runs, probes, control, report
+    jepax sweep data=data/tworoom arms=[visual,jepax] steps=[228,456,912,1824] with_control=false \\
+        out=runs/budget-tworoom                                 # the training-budget sweep
+
+Every (arm, seed[, budget]) is trained with the same preset, budget and optimisation
+(``train=[...]`` adds overrides for all of them), then probed (latents, forecast, decode) and,
+with ``with_control=true``, evaluated in closed loop on the same scenarios (z-CEM with one action
+prior on the tabletop suite, CEM with LeWM's protocol on a LeWM env), beside random and expert
+reference rows. Each stage is skipped when done and training resumes from its checkpoint, so an
+interrupted sweep continues where it stopped when run again. The report (``<out>/report``)
+aggregates seeds (mean ± SD, seed dots), runs the paired tests (episode-clustered sign-flip over
+the scenarios pooled across seeds, exact McNemar per seed), shows each run's loss curve and
+convergence verdict, and, with several budgets, drift and R² against the budget.
+
+Layout::
+
+    <out>/sweep.json                        the plan (corpus, arms, seeds, budgets, overrides)
+    <out>/runs/<arm>_seed<s>[_steps<n>]/    a `jepax train` run with eval/ (probes, control)
+    <out>/action_prior/                     z-CEM's action VAE (tabletop, with_control=true)
+    <out>/refs/{random,expert}/             reference control rows
+    <out>/report/                           `jepax report` over every run
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from jepax.data.corpus import read_manifest, write_json_atomic
+from jepax.stages import Stages
+
+
+@dataclass
+class SweepConfig:
+    """`jepax sweep data=<corpus> arms=[...] seeds=[...] [steps=[...]] preset=<p> out=<dir>`."""
+
+    data: str | None = None
+    """The corpus every run trains and is evaluated on (made by `jepax collect`)."""
+    arms: list[str] = field(default_factory=lambda: ["visual", "jepax"])
+    """Arms to compare (jepax.objectives.ARMS)."""
+    seeds: list[int] = field(default_factory=lambda: [0, 1, 2])
+    """Training seeds; the corpus, its splits and the control scenarios stay fixed."""
+    steps: list[int] | None = None
+    """Training budgets in optimizer steps (``train.steps``); null: the preset's budget."""
+    train: list[str] = field(default_factory=list)
+    """Extra `jepax train` overrides applied to every run (e.g. ["train.optim.lr=5e-4"])."""
+    preset: str = "tiny"
+    """smoke | tiny | paper, for every stage."""
+    out: str | None = None
+    """Sweep directory (default runs/sweep-<time>)."""
+    with_control: bool = True
+    """Also evaluate every run in closed loop (and the random / expert references)."""
+    fresh: bool = False
+    """Delete `out` first instead of resuming."""
+
+
+def run_name(arm: str, seed: int, steps: int | None) -> str:
+    """The run directory name of one (arm, seed, budget) under ``<out>/runs``."""
+    return f"{arm}_seed{seed}" + (f"_steps{steps}" if steps is not None else "")
+
+
+def _check_plan(c: SweepConfig, out: Path) -> None:
+    """Refuse a sweep directory made for another corpus or preset; record the plan (arms,
+    seeds and budgets may grow between invocations: finished runs are reused)."""
+    from jepax.objectives import ARMS
+
+    unknown = [a for a in c.arms if a not in ARMS]
+    if unknown:
+        raise SystemExit(f"jepax sweep: unknown arms {unknown}; arms: {', '.join(ARMS)}")
+    if not c.seeds or any(s < 0 for s in c.seeds):
+        raise SystemExit(f"jepax sweep: seeds must be a non-empty list of ints >= 0, got {c.seeds}")
+    if c.steps is not None and (not c.steps or any(n < 1 for n in c.steps)):
+        raise SystemExit(f"jepax sweep: steps must be a list of ints >= 1, got {c.steps}")
+    plan = {
+        "data": str(Path(c.data).resolve()),
+        "preset": c.preset,
+        "train": list(c.train),
+        "arms": list(c.arms),
+        "seeds": list(c.seeds),
+        "steps": c.steps,
+    }
+    path = out / "sweep.json"
+    if path.is_file():
+        old = json.loads(path.read_text())
+        for key in ("data", "preset", "train"):
+            if old.get(key) != plan[key]:
+                raise SystemExit(
+                    f"jepax sweep: {out} is a sweep with {key}={old.get(key)!r}, not "
+                    f"{plan[key]!r}; use another out= or fresh=true"
+                )
+    write_json_atomic(path, plan)
+
+
+def run_sweep(c: SweepConfig) -> Path:
+    """Train, probe, evaluate and report every (arm, seed, budget); returns report.md."""
+    if not c.data:
+        raise SystemExit("jepax sweep needs data=<corpus dir> (made by `jepax collect`)")
+    manifest = read_manifest(Path(c.data))
+    corpus = Path(c.data).resolve()
+    s = Stages.start(c.out, c.fresh, label="sweep")
+    _check_plan(c, s.out)
+    lewm = manifest.get("suite", "tabletop") != "tabletop"
+    planner = ["planner=cem"]
+    p = f"preset={c.preset}"
+    if c.with_control and not lewm:
+        prior = s.out / "action_prior"
+        s.run(
+            "action prior",
+            prior / "action_prior" / "weights.pt",
+            ["train-action-prior", f"data={corpus}", p, f"out={prior}", "seed=0"],
+        )
+        planner = ["planner=zcem", f"planner.prior={prior / 'action_prior'}"]
+    budgets = c.steps or [None]
+    jobs = [(a, seed, n) for n in budgets for seed in c.seeds for a in c.arms]
+    runs = []
+    for i, (arm, seed, steps) in enumerate(jobs, 1):
+        name = run_name(arm, seed, steps)
+        print(f"[sweep] run {i}/{len(jobs)}: {name}", flush=True)
+        extra = [*c.train, *([f"train.steps={steps}"] if steps is not None else [])]
+        run = s.train_and_probe(arm, corpus, c.preset, seed, name=name, train_overrides=extra)
+        if c.with_control:
+            s.control(arm, run, corpus, c.preset, planner)
+        runs.append(str(run))
+    refs = s.references(corpus, c.preset) if c.with_control else []
+    return s.report(runs, refs, corpus)
