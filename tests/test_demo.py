@@ -10,7 +10,7 @@ from jepax.cli import main
 @pytest.fixture(scope="module")
 def demo(tmp_path_factory):
     out = tmp_path_factory.mktemp("demo")
-    main(["demo", "preset=smoke", f"out={out}", "arms=[visual,jepax]"])
+    main(["demo", "suite=tabletop", "preset=smoke", f"out={out}", "arms=[visual,jepax]"])
     return out
 
 
@@ -37,7 +37,7 @@ def test_demo_writes_every_stage(demo):
 
 def test_second_run_reuses_finished_stages(demo, capsys):
     before = (demo / "runs" / "jepax" / "eval" / "control.json").stat().st_mtime_ns
-    main(["demo", "preset=smoke", f"out={demo}", "arms=[visual,jepax]"])
+    main(["demo", "suite=tabletop", "preset=smoke", f"out={demo}", "arms=[visual,jepax]"])
     text = capsys.readouterr().out
     assert "collect: reusing" in text and "control jepax: reusing" in text
     assert (demo / "runs" / "jepax" / "eval" / "control.json").stat().st_mtime_ns == before
@@ -61,14 +61,28 @@ def test_report_rejects_a_directory_that_is_not_a_run(tmp_path):
 
 
 def test_lewm_demo_end_to_end(tmp_path):
-    """`jepax demo suite=tworoom`: visual, jepax, shuffle; probes, LeWM control, Tables 1-2."""
+    """`jepax demo` (Two-Room, the default): probes, LeWM control, Tables 1-2; the corpus and
+    the training runs have their own seeds; the report opens with the demo's scale."""
     from jepax.envs.lewm.swm import swm_available
 
     ok, why = swm_available()
     if not ok:
         pytest.skip(why)
-    main(["demo", "suite=tworoom", "preset=smoke", f"out={tmp_path}"])
+    main(
+        [
+            "demo",
+            "preset=smoke",
+            f"out={tmp_path}",
+            "arms=[visual,jepax,shuffle]",
+            "data_seed=3",
+            "seed=1",
+            "steps=3",
+        ]
+    )
+    assert json.loads((tmp_path / "corpus" / "manifest.json").read_text())["seed"] == 3
     for arm in ("visual", "jepax", "shuffle"):
+        meta = json.loads((tmp_path / "runs" / arm / "meta.json").read_text())
+        assert meta["seed"] == 1 and meta["training"]["steps"] == 3
         ev = tmp_path / "runs" / arm / "eval"
         f = json.loads((ev / "forecast.json").read_text())
         assert f["protocol"]["protocol"] == "singletask" and f["protocol"]["head"] == "residual"
@@ -82,6 +96,8 @@ def test_lewm_demo_end_to_end(tmp_path):
     md = (tmp_path / "report" / "report.md").read_text()
     assert "Table 1 layout" in md and "Table 2 layout" in md and "Two-Room" in md
     assert "Table 5 layout" not in md  # no tabletop runs, no tabletop tables
+    assert "**Scale.**" in md and "training seed 1" in md and "data seed 3" in md
+    assert "## Training: budget and convergence of every run" in md
 
 
 def test_unknown_demo_suite(tmp_path):

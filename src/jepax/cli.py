@@ -217,7 +217,18 @@ def cmd_train(cfg: DictConfig) -> None:
     train_ds = WindowDataset(cfg.data, "train", history=cfg.model.history, partner_seed=partner)
     # Validation evaluates the arm's own objective on held-out episodes: for shuffle, with the
     # validation episodes deranged the same way, so its val curve is its training loss's.
-    val_ds = WindowDataset(cfg.data, "val", history=cfg.model.history, partner_seed=partner)
+    val_partner = partner
+    eps = manifest["episodes"]
+    long_enough = [
+        i for i in manifest["splits"].get("val", []) if eps[i]["length"] > cfg.model.history
+    ]
+    if partner is not None and len(long_enough) < 2:
+        print(
+            "jepax train: the val split has < 2 episodes, too few to derange: shuffle is "
+            "validated on the true pairing"
+        )
+        val_partner = None
+    val_ds = WindowDataset(cfg.data, "val", history=cfg.model.history, partner_seed=val_partner)
     cfg.out = cfg.out or default_out(f"train-{cfg.arm}")
     print(
         f"jepax train: arm={cfg.arm} preset={cfg.preset} data={cfg.data} "
@@ -314,27 +325,29 @@ def cmd_report(cfg: DictConfig) -> None:
     if not c.runs:
         raise SystemExit("jepax report needs runs=[<run dir>,...]")
     try:
-        path = build_report(c.runs, c.refs, c.out or default_out("report"), c.n_mc)
+        path = build_report(c.runs, c.refs, c.out or default_out("report"), c.n_mc, c.note)
     except FileNotFoundError as e:
         raise SystemExit(f"jepax report: {e}") from None
     print(f"report written to {path}")
 
 
 def cmd_demo(cfg: DictConfig) -> None:
-    from jepax.demo import run_demo
+    from jepax.demo import run_demo, run_lewm_demo
     from jepax.eval.control_config import DemoConfig
 
     c = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(DemoConfig), cfg))
-    if c.suite != "tabletop":
-        from jepax.demo import LEWM_ARMS, run_lewm_demo
-        from jepax.envs.lewm import SUITES
-
-        if c.suite not in SUITES:
-            raise SystemExit(f"unknown suite {c.suite!r}; suites: tabletop, {', '.join(SUITES)}")
-        out = c.out if c.out != "runs/demo" else f"runs/demo-{c.suite}"
-        run_lewm_demo(c.suite, c.preset, out, c.arms or LEWM_ARMS, c.fresh, c.seed)
+    if c.steps is not None and c.steps < 1:
+        raise SystemExit(f"jepax demo: steps must be >= 1 (or null), got {c.steps}")
+    if c.suite == "tabletop":
+        c.out = c.out or "runs/demo-tabletop"
+        run_demo(c)
         return
-    run_demo(c.preset, c.out, c.arms or ["visual", "jepax", "regress", "shuffle"], c.fresh, c.seed)
+    from jepax.envs.lewm import SUITES
+
+    if c.suite not in SUITES:
+        raise SystemExit(f"unknown suite {c.suite!r}; suites: tabletop, {', '.join(SUITES)}")
+    c.out = c.out or f"runs/demo-{c.suite}"
+    run_lewm_demo(c)
 
 
 def cmd_sweep(cfg: DictConfig) -> None:

@@ -23,44 +23,89 @@ from __future__ import annotations
 from pathlib import Path
 
 from jepax.data.corpus import read_manifest
+from jepax.eval.control_config import DemoConfig
 from jepax.stages import Stages
 
-LEWM_ARMS = ["visual", "jepax", "shuffle"]
-"""Arms of `jepax demo suite=<env>` unless `arms=` is given."""
+TABLETOP_ARMS = ["visual", "jepax", "regress", "shuffle"]
+"""Arms of `jepax demo suite=tabletop` unless `arms=` is given."""
+LEWM_ARMS = ["visual", "jepax"]
+"""Arms of `jepax demo suite=<env>` unless `arms=` is given: the comparison the demo is for
+(add shuffle, regress, ... with `arms=`; each costs another training run)."""
+DEMO_STEPS = {"smoke": None, "tiny": 912, "paper": None}
+"""Training budget (optimizer steps) of the demo's runs per preset (None: the preset's own
+budget). tiny: 912 = 4x the 3-epoch budget on Two-Room, chosen from the budget sweep in the
+README (`jepax sweep ... steps=[228,456,912,1824]`)."""
 
 
-def run_lewm_demo(suite: str, preset: str, out: str, arms: list[str], fresh: bool, seed: int):
+def _train_overrides(c: DemoConfig) -> list[str]:
+    steps = c.steps if c.steps is not None else DEMO_STEPS.get(c.preset)
+    return [f"train.steps={steps}"] if steps is not None else []
+
+
+def _scale_note(c: DemoConfig, corpus: Path, arms: list[str]) -> str:
+    """What the demo is and is not, in words, for the top of its report."""
+    m = read_manifest(corpus)
+    steps = c.steps if c.steps is not None else DEMO_STEPS.get(c.preset)
+    budget = f"{steps} optimizer steps" if steps else f"the `{c.preset}` preset's epochs"
+    n = len(m["episodes"])
+    split = {k: len(v) for k, v in m["splits"].items()}
+    return (
+        f"**Scale.** `jepax demo` (preset `{c.preset}`): environment `{c.suite}`, {n} episodes "
+        f"at {m['image_size']} px (splits {split}), arms {', '.join(arms)}, each trained for "
+        f"{budget} with training seed {c.seed} on a corpus of data seed {c.data_seed}. One "
+        "seed: a demonstration of the pipeline and of the direction of the effect, not a "
+        "result. It does not show the paper's scale (224 px, ViT-Tiny, 40 epochs on a GPU), "
+        "the variation over seeds (`jepax sweep seeds=[0,1,2]`), or the multi-task tabletop "
+        "suite (`jepax demo suite=tabletop`). Check the convergence column and the loss "
+        "curves before reading a difference between arms."
+    )
+
+
+def run_lewm_demo(c: DemoConfig) -> Path:
     """`jepax demo suite=<pusht|tworoom|cube|reacher>`: collect -> train each arm -> latents,
     forecast (single-task residual protocol), decode -> control with LeWM's protocol (CEM) and
     the random / expert references -> report (Tables 1-2 layout)."""
-    s = Stages.start(out, fresh)
+    arms = c.arms or LEWM_ARMS
+    s = Stages.start(c.out, c.fresh)
     corpus = s.out / "corpus"
     s.run(
         "collect",
         corpus / "manifest.json",
-        ["collect", f"suite={suite}", f"preset={preset}", f"out={corpus}", f"seed={seed}"],
+        [
+            "collect",
+            f"suite={c.suite}",
+            f"preset={c.preset}",
+            f"out={corpus}",
+            f"seed={c.data_seed}",
+        ],
     )
     runs = []
     for arm in arms:
-        run = s.train_and_probe(arm, corpus, preset, seed)
-        s.control(arm, run, corpus, preset, ["planner=cem"])
+        run = s.train_and_probe(arm, corpus, c.preset, c.seed, train_overrides=_train_overrides(c))
+        s.control(arm, run, corpus, c.preset, ["planner=cem"])
         runs.append(str(run))
-    return s.report(runs, s.references(corpus, preset), corpus)
+    refs = s.references(corpus, c.preset)
+    return s.report(runs, refs, corpus, note=_scale_note(c, corpus, arms))
 
 
-def run_demo(preset: str, out: str, arms: list[str], fresh: bool, seed: int) -> Path:
-    s = Stages.start(out, fresh)
+def run_demo(c: DemoConfig) -> Path:
+    """`jepax demo suite=tabletop`: the multi-task suite's whole pipeline (22 configurations at
+    the tiny preset), z-CEM control with an action prior, imagination (Figure 9)."""
+    arms = c.arms or TABLETOP_ARMS
+    s = Stages.start(c.out, c.fresh)
     corpus, prior = s.out / "corpus", s.out / "action_prior"
-    p = f"preset={preset}"
-    s.run("collect", corpus / "manifest.json", ["collect", p, f"out={corpus}", f"seed={seed}"])
+    p = f"preset={c.preset}"
+    s.run(
+        "collect", corpus / "manifest.json", ["collect", p, f"out={corpus}", f"seed={c.data_seed}"]
+    )
     s.run(
         "action prior",
         prior / "action_prior" / "weights.pt",
-        ["train-action-prior", f"data={corpus}", p, f"out={prior}", f"seed={seed}"],
+        ["train-action-prior", f"data={corpus}", p, f"out={prior}", f"seed={c.seed}"],
     )
     # Figure 9 uses a stacking episode (the paper's eraser-on-block when the corpus has it).
     configs = read_manifest(corpus)["configs"]
-    stacks = [c for c in configs if c.startswith("stack-")]
+    stacks = [x for x in configs if x.startswith("stack-")]
     imagine_cfg = (
         "stack-eraser-on-block"
         if "stack-eraser-on-block" in stacks
@@ -68,7 +113,7 @@ def run_demo(preset: str, out: str, arms: list[str], fresh: bool, seed: int) -> 
     )
     runs = []
     for arm in arms:
-        run = s.train_and_probe(arm, corpus, preset, seed)
+        run = s.train_and_probe(arm, corpus, c.preset, c.seed, train_overrides=_train_overrides(c))
         ev = run / "eval"
         if arm in ("visual", "jepax"):  # Figure 9: imagined rollouts of a stacking episode
             s.run(
@@ -88,7 +133,8 @@ def run_demo(preset: str, out: str, arms: list[str], fresh: bool, seed: int) -> 
                 after=run / "deploy" / "weights.pt",
             )
         s.control(
-            arm, run, corpus, preset, ["planner=zcem", f"planner.prior={prior / 'action_prior'}"]
+            arm, run, corpus, c.preset, ["planner=zcem", f"planner.prior={prior / 'action_prior'}"]
         )
         runs.append(str(run))
-    return s.report(runs, s.references(corpus, preset), corpus)
+    refs = s.references(corpus, c.preset)
+    return s.report(runs, refs, corpus, note=_scale_note(c, corpus, arms))

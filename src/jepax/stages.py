@@ -142,14 +142,23 @@ class Stages:
             )
         return refs
 
-    def report(self, runs: list[str], refs: list[str], corpus: Path, name: str = "report") -> Path:
-        """`jepax report` over ``runs`` and ``refs`` into ``<out>/<name>``; prints it."""
+    def report(
+        self,
+        runs: list[str],
+        refs: list[str],
+        corpus: Path,
+        name: str = "report",
+        note: str | None = None,
+    ) -> Path:
+        """`jepax report` over ``runs`` and ``refs`` into ``<out>/<name>`` (with ``note``, a
+        markdown text, under its title); prints it."""
         report = self.out / name
-        self.run(
-            "report",
-            None,
-            ["report", f"runs=[{','.join(runs)}]", f"refs=[{','.join(refs)}]", f"out={report}"],
-        )
+        argv = ["report", f"runs=[{','.join(runs)}]", f"refs=[{','.join(refs)}]", f"out={report}"]
+        if note:
+            path = self.out / f"{name}_note.md"
+            path.write_text(note)
+            argv.append(f"note={path}")
+        self.run("report", None, argv)
         total = time.time() - self.t0
         print(
             f"[{self.label} {total:6.0f}s] done. Stage times (s): "

@@ -62,3 +62,51 @@ def test_mcnemar_matches_binomial_test():
     assert mcnemar_exact(a, a).p_value == 1.0
     with pytest.raises(ValueError, match="binary outcomes"):
         mcnemar_exact(np.array([0, 2]), np.array([0, 1]))
+
+
+def _ctl(successes, episodes, first_id=0):
+    return {
+        "scenarios": [
+            {
+                "id": first_id + i,
+                "episode": e,
+                "config": "c",
+                "family": "f",
+                "start_row": i,
+                "success": bool(s),
+            }
+            for i, (s, e) in enumerate(zip(successes, episodes, strict=True))
+        ]
+    }
+
+
+def test_pooled_sign_flip_clusters_an_episode_across_seeds():
+    """Seeds pool scenarios, not clusters: 2 seeds x 6 scenarios of 3 episodes are 12
+    differences in 3 clusters, so the smallest attainable p stays 2 / 2^3 = 0.25."""
+    from jepax.eval.stats import compare_control_pooled, sign_flip_exact
+
+    eps = [0, 0, 1, 1, 2, 2]
+    a, b = _ctl([1] * 6, eps), _ctl([0] * 6, eps)
+    res = compare_control_pooled([(a, b), (a, b)], n_mc=20_000, seed=0)
+    assert res["n"] == 12 and res["seeds"] == 2 and res["sign_flip"]["n_clusters"] == 3
+    assert res["mean_diff"] == 1.0 and res["success_a"] == 1.0 and res["success_b"] == 0.0
+    exact = sign_flip_exact(np.ones(12), np.array(eps * 2)).p_value
+    assert exact == pytest.approx(0.25) and res["sign_flip"]["p_value"] == pytest.approx(
+        0.25, abs=0.02
+    )
+    same = compare_control_pooled([(a, a), (b, b)], n_mc=999)
+    assert same["mean_diff"] == 0.0 and same["sign_flip"]["p_value"] == 1.0
+
+
+def test_pooled_sign_flip_refuses_mismatched_scenarios():
+    from jepax.eval.stats import compare_control_pooled
+
+    eps = [0, 1, 2]
+    a, b = _ctl([1, 0, 1], eps), _ctl([0, 0, 1], eps)
+    other = _ctl([1, 1, 1], eps, first_id=10)
+    with pytest.raises(ValueError, match="different scenario sets"):
+        compare_control_pooled([(a, b), (other, _ctl([0, 0, 0], eps, first_id=10))])
+    with pytest.raises(ValueError):
+        compare_control_pooled([(a, other)])
+    with pytest.raises(ValueError, match="no"):
+        compare_control_pooled([])

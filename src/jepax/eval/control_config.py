@@ -81,6 +81,8 @@ class ReportConfig:
     """Report directory (report.md, report.json, figures/)."""
     n_mc: int = 100_000
     """Monte Carlo assignments of the paired sign-flip tests."""
+    note: str | None = None
+    """A markdown file whose text goes under the report's title (the demo's scale note)."""
 
 
 @dataclass
@@ -89,13 +91,21 @@ class DemoConfig:
 
     preset: str = "tiny"
     """smoke | tiny | paper, passed to every stage."""
-    suite: str = "tabletop"
-    """tabletop, or one of LeWM's single-task envs (pusht | tworoom | cube | reacher)."""
-    out: str = "runs/demo"
-    """Directory holding the corpus, runs, references and report."""
+    suite: str = "tworoom"
+    """tworoom (the default: LeWM's Two-Room, where the tiny models train to convergence in
+    minutes), another of LeWM's envs (pusht | cube | reacher), or tabletop (the 22-configuration
+    multi-task suite; its tiny models do not decode objects or plan: see the README)."""
+    out: str | None = None
+    """Directory holding the corpus, runs, references and report (default runs/demo-<suite>)."""
     arms: list[str] | None = None
-    """Arms to train and evaluate (default: visual, jepax, regress, shuffle on the tabletop
-    suite; visual, jepax, shuffle on a LeWM env)."""
+    """Arms to train and evaluate (default: visual, jepax on a LeWM env; visual, jepax,
+    regress, shuffle on the tabletop suite)."""
     fresh: bool = False
     """Delete `out` first instead of reusing finished stages."""
+    data_seed: int = 0
+    """Seed of the corpus (collection, splits) and so of the control scenarios."""
+    steps: int | None = None
+    """Training budget of every arm in optimizer steps (null: the preset's, see
+    ``DEMO_STEPS``)."""
     seed: int = 0
+    """Training seed of every arm (the corpus is fixed by ``data_seed``)."""

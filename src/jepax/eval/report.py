@@ -699,7 +699,13 @@ def _runs_section(
     return md
 
 
-def build_report(runs: list[str], refs: list[str], out: str | Path, n_mc: int = 100_000) -> Path:
+def build_report(
+    runs: list[str],
+    refs: list[str],
+    out: str | Path,
+    n_mc: int = 100_000,
+    note: str | Path | None = None,
+) -> Path:
     """Write report.md, report.json and figures/ for `runs` (and reference control dirs).
 
     Tabletop runs fill the multi-task tables; runs of LeWM's environments fill the single-task
@@ -718,7 +724,12 @@ def build_report(runs: list[str], refs: list[str], out: str | Path, n_mc: int = 
     md_t, numbers = tabletop_section(
         tabletop, table_refs, n_mc, out, show=bool(tabletop) or not single
     )
-    md = _header(loaded, with_envs=bool(single)) + md_t
+    md = _header(loaded, with_envs=bool(single))
+    if note is not None:
+        if not Path(note).is_file():
+            raise FileNotFoundError(f"{note}: no such note file (report note=<markdown file>)")
+        md += [Path(note).read_text().strip(), ""]
+    md += md_t
     numbers["protocol"] = _protocol(tabletop, table_refs, listed=loaded)
     if single:
         md_l, numbers["lewm"] = lewm_section(single, ref_ctl, n_mc)

@@ -1,0 +1,126 @@
+"""`jepax sweep` end to end on a smoke Two-Room corpus: arms x seeds x budgets, resume, report."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from jepax.cli import main
+
+
+@pytest.fixture(scope="module")
+def tworoom(tmp_path_factory):
+    from jepax.envs.lewm.swm import swm_available
+
+    ok, why = swm_available()
+    if not ok:
+        pytest.skip(why)
+    out = tmp_path_factory.mktemp("tw") / "corpus"
+    main(["collect", "suite=tworoom", "preset=smoke", f"out={out}"])
+    return out
+
+
+@pytest.fixture(scope="module")
+def sweep(tworoom, tmp_path_factory):
+    out = tmp_path_factory.mktemp("sweep")
+    main(
+        [
+            "sweep",
+            f"data={tworoom}",
+            "arms=[visual,jepax]",
+            "seeds=[0,1]",
+            "steps=[2,4]",
+            "preset=smoke",
+            f"out={out}",
+        ]
+    )
+    return out
+
+
+def test_every_arm_seed_and_budget_is_trained_probed_and_evaluated(sweep):
+    for arm in ("visual", "jepax"):
+        for seed in (0, 1):
+            for steps in (2, 4):
+                run = sweep / "runs" / f"{arm}_seed{seed}_steps{steps}"
+                meta = json.loads((run / "meta.json").read_text())
+                assert meta["seed"] == seed and meta["arm"] == arm
+                assert meta["training"]["steps"] == steps and meta["training"]["finished"]
+                for f in ("forecast.json", "decode.json", "control.json"):
+                    assert (run / "eval" / f).is_file(), (run, f)
+    for ref in ("random", "expert"):
+        assert (sweep / "refs" / ref / "control.json").is_file()
+    plan = json.loads((sweep / "sweep.json").read_text())
+    assert plan["arms"] == ["visual", "jepax"] and plan["seeds"] == [0, 1]
+    assert plan["steps"] == [2, 4]
+
+
+def test_report_compares_the_largest_budget_and_shows_the_sweep(sweep):
+    md = (sweep / "report" / "report.md").read_text()
+    numbers = json.loads((sweep / "report" / "report.json").read_text())
+    # Tables 1-2 pool each arm's two seeds at its largest budget (4 steps).
+    drift = numbers["lewm"]["probe"]["tworoom"]["arms"]["visual"]["drift"]
+    assert drift["seeds"] == [0, 1]
+    expected = [
+        json.loads(
+            (sweep / "runs" / f"visual_seed{s}_steps4" / "eval" / "forecast.json").read_text()
+        )["drift_mean"]
+        for s in (0, 1)
+    ]
+    assert drift["values"] == pytest.approx(expected)
+    assert set(numbers["budget"]["visual"]) == {"2", "4"}  # JSON keys
+    assert len(numbers["budget"]["jepax"]["4"]["drift"]) == 2
+    pooled = numbers["paired_pooled"]["tworoom"]["jepax"]
+    assert pooled["seeds"] == [0, 1] and len(pooled["mcnemar_per_seed"]) == 2
+    for title in (
+        "Training budget sweep",
+        "Paired tests over all training seeds",
+        "Training: budget and convergence",
+        "Decodability per axis",
+    ):
+        assert title in md
+    for fig in ("budget.png", "loss_curves.png", "seeds_tworoom.png"):
+        assert (sweep / "report" / "figures" / fig).is_file()
+    assert len(numbers["training"]) == 8  # every run, every budget
+
+
+def test_a_second_invocation_reuses_every_finished_stage(sweep, tworoom, capsys):
+    run = sweep / "runs" / "jepax_seed1_steps4"
+    before = (run / "deploy" / "weights.pt").stat().st_mtime_ns
+    main(
+        [
+            "sweep",
+            f"data={tworoom}",
+            "arms=[visual,jepax]",
+            "seeds=[0,1]",
+            "steps=[2,4]",
+            "preset=smoke",
+            f"out={sweep}",
+        ]
+    )
+    out = capsys.readouterr().out
+    assert "train jepax_seed1_steps4: reusing" in out and "jepax train arm=" not in out
+    assert (run / "deploy" / "weights.pt").stat().st_mtime_ns == before
+
+
+def test_a_sweep_directory_of_another_corpus_is_refused(sweep, tmp_path):
+    other = tmp_path / "other"
+    main(["collect", "suite=tworoom", "preset=smoke", f"out={other}", "seed=5"])
+    with pytest.raises(SystemExit, match="sweep with data="):
+        main(
+            ["sweep", f"data={other}", "arms=[visual]", "seeds=[0]", "preset=smoke", f"out={sweep}"]
+        )
+
+
+@pytest.mark.parametrize(
+    ("arg", "match"),
+    [
+        ("arms=[visual,bogus]", "unknown arms"),
+        ("seeds=[-1]", "seeds must be"),
+        ("steps=[0]", "steps must be"),
+    ],
+)
+def test_bad_plans_are_refused_before_anything_runs(tworoom, tmp_path, arg, match):
+    with pytest.raises(SystemExit, match=match):
+        main(["sweep", f"data={tworoom}", arg, "preset=smoke", f"out={tmp_path / 's'}"])
+    assert not (tmp_path / "s" / "runs").exists()
