@@ -54,7 +54,7 @@ def test_shuffle_is_validated_on_its_own_pairing(smoke_corpus, tmp_path, monkeyp
 
     seen = {}
 
-    def fake_train(cfg, train_ds, val_ds):
+    def fake_train(cfg, train_ds, val_ds, **_):
         seen.update(train=train_ds, val=val_ds)
         return tmp_path
 
@@ -75,3 +75,95 @@ def test_shuffle_is_validated_on_its_own_pairing(smoke_corpus, tmp_path, monkeyp
         assert (seen["val"].partner[eligible] != np.flatnonzero(eligible)).all()  # no fixed point
     else:
         assert seen["train"].partner is None and seen["val"].partner is None
+
+
+@pytest.fixture()
+def finished_run(smoke_corpus, tmp_path):
+    out = tmp_path / "run"
+    main(
+        [
+            "train",
+            "arm=visual",
+            f"data={smoke_corpus}",
+            "preset=smoke",
+            f"out={out}",
+            "train.steps=2",
+        ]
+    )
+    return out
+
+
+def _snapshot(run):
+    return {
+        p.name: p.read_bytes()
+        for p in (run / "config.yaml", run / "meta.json", run / "metrics.jsonl")
+    }
+
+
+@pytest.mark.parametrize(
+    ("override", "named"),
+    [
+        ("arm=jepax", "arm: 'visual' -> 'jepax'"),
+        ("seed=3", "seed: 0 -> 3"),
+        ("train.optim.lr=0.5", "train.optim.lr"),
+        ("model.embed_dim=16", "model.embed_dim"),
+    ],
+)
+def test_a_run_of_another_config_is_refused_before_writing(
+    finished_run, smoke_corpus, override, named
+):
+    before = _snapshot(finished_run)
+    with pytest.raises(SystemExit, match="run of another config") as e:
+        main(
+            [
+                "train",
+                "arm=visual",
+                f"data={smoke_corpus}",
+                "preset=smoke",
+                f"out={finished_run}",
+                "train.steps=2",
+                override,
+            ]
+        )
+    assert named in str(e.value) and "use another out=" in str(e.value)
+    assert _snapshot(finished_run) == before
+
+
+def test_a_run_of_another_corpus_is_refused_and_hardware_keys_are_not(
+    finished_run, smoke_corpus, tmp_path
+):
+    import shutil
+
+    meta = json.loads((finished_run / "meta.json").read_text())
+    assert len(meta["corpus_fingerprint"]) == 16
+    other = tmp_path / "other"
+    shutil.copytree(smoke_corpus, other)
+    m = json.loads((other / "manifest.json").read_text())
+    m["episodes"][0]["seed"] += 1  # another collection with the same shapes
+    (other / "manifest.json").write_text(json.dumps(m))
+    before = _snapshot(finished_run)
+    with pytest.raises(SystemExit, match="trained on corpus"):
+        main(
+            [
+                "train",
+                "arm=visual",
+                f"data={other}",
+                "preset=smoke",
+                f"out={finished_run}",
+                "train.steps=2",
+            ]
+        )
+    assert _snapshot(finished_run) == before
+    # Settings that do not change the trajectory may differ: the finished run is accepted.
+    main(
+        [
+            "train",
+            "arm=visual",
+            f"data={smoke_corpus}",
+            "preset=smoke",
+            f"out={finished_run}",
+            "train.steps=2",
+            "train.val_points=5",
+            "train.progress=true",
+        ]
+    )

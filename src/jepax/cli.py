@@ -234,7 +234,13 @@ def cmd_train(cfg: DictConfig) -> None:
         f"jepax train: arm={cfg.arm} preset={cfg.preset} data={cfg.data} "
         f"({len(train_ds)} train / {len(val_ds)} val windows) -> {cfg.out}"
     )
-    run_dir = train(cfg, train_ds, val_ds)
+    from jepax.data.corpus import corpus_fingerprint
+    from jepax.train import RunMismatchError
+
+    try:
+        run_dir = train(cfg, train_ds, val_ds, corpus_fingerprint=corpus_fingerprint(manifest))
+    except RunMismatchError as e:
+        raise SystemExit(f"jepax train: {e}") from None
     print(f"run directory: {run_dir} (deployed model: {run_dir / 'deploy'})")
 
 

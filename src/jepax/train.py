@@ -594,8 +594,77 @@ def _run_dir(cfg: DictConfig) -> Path:
     return Path("runs") / f"{stamp}-{cfg.arm}-{cfg.preset}"
 
 
+HARDWARE_KEYS = (
+    "num_workers",
+    "accelerator",
+    "devices",
+    "num_nodes",
+    "strategy",
+    "progress",
+    "resume",
+    "stop_after_epochs",
+    "val_points",
+    "convergence",
+)
+"""Train settings that do not change what is learned (validation never changes the trajectory:
+``_validation_mode``), so a run may be resumed with other values of them."""
+
+
+class RunMismatchError(ValueError):
+    """A run directory holds a run of another corpus or another training config."""
+
+
+def training_identity(cfg: DictConfig) -> dict:
+    """What makes a run this run: arm, seed, model sizes and every train setting that changes
+    the trajectory (budget, batch, precision, optimiser, loss), as a plain dict."""
+    c = OmegaConf.to_container(cfg, resolve=True)
+    train_keys = {k: v for k, v in c["train"].items() if k not in HARDWARE_KEYS}
+    return {"arm": c["arm"], "seed": c["seed"], "model": c["model"], "train": train_keys}
+
+
+def _flat(d: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        out.update(_flat(v, key + ".") if isinstance(v, dict) else {key: v})
+    return out
+
+
+def check_run_dir(run_dir: Path, cfg: DictConfig, corpus_fingerprint: str | None) -> None:
+    """Refuse, before anything is written, to continue a run made with another corpus or
+    another training config in ``run_dir`` (one line naming what differs and what to do)."""
+    old_cfg, meta = run_dir / "config.yaml", run_dir / "meta.json"
+    how = f"use another out=, or delete {run_dir} to start it over"
+    if old_cfg.is_file():
+        try:
+            old = training_identity(resolve_config(OmegaConf.load(old_cfg)))
+        except Exception as e:  # noqa: BLE001 - any unreadable config is a foreign directory
+            raise RunMismatchError(
+                f"{old_cfg}: not a readable jepax run config ({e}); {how}"
+            ) from None
+        a, b = _flat(old), _flat(training_identity(cfg))
+        diff = sorted(k for k in a.keys() | b.keys() if a.get(k) != b.get(k))
+        if diff:
+            shown = ", ".join(f"{k}: {a.get(k)!r} -> {b.get(k)!r}" for k in diff[:4])
+            more = f" and {len(diff) - 4} more" if len(diff) > 4 else ""
+            raise RunMismatchError(f"{run_dir} is a run of another config ({shown}{more}); {how}")
+    if corpus_fingerprint and meta.is_file():
+        try:
+            old_fp = json.loads(meta.read_text()).get("corpus_fingerprint")
+        except ValueError:
+            old_fp = None
+        if old_fp and old_fp != corpus_fingerprint:
+            raise RunMismatchError(
+                f"{run_dir} was trained on corpus {old_fp}, not this one ({corpus_fingerprint}); "
+                f"{how}"
+            )
+
+
 def train(
-    cfg: RunConfig | DictConfig | dict, train_dataset: Dataset, val_dataset: Dataset | None = None
+    cfg: RunConfig | DictConfig | dict,
+    train_dataset: Dataset,
+    val_dataset: Dataset | None = None,
+    corpus_fingerprint: str | None = None,
 ) -> Path:
     """Train one arm and return its run directory.
 
@@ -604,12 +673,20 @@ def train(
         train_dataset: window-dict dataset of the training split (for ``shuffle``, already
             re-paired with the partner episodes).
         val_dataset: window-dict dataset of the validation split, or None.
+        corpus_fingerprint: ``jepax.data.corpus.corpus_fingerprint`` of the corpus the datasets
+            read; recorded in meta.json, and a run of another corpus in the directory is refused.
 
     Returns:
         The run directory (see the module docstring for its layout).
+
+    Raises:
+        RunMismatchError: the directory holds a run of another corpus or config (and
+            ``train.resume`` is true); nothing is written then.
     """
     cfg = resolve_config(cfg)
     run_dir = _run_dir(cfg).resolve()
+    if cfg.train.resume and _env_rank() == 0:
+        check_run_dir(run_dir, cfg, corpus_fingerprint)
     os.environ[RUN_DIR_ENV] = str(run_dir)
     ckpt = run_dir / "ckpt" / "last.ckpt"
     resume = ckpt if cfg.train.resume and ckpt.is_file() else None
@@ -625,6 +702,7 @@ def train(
             seed=cfg.seed,
             arm=cfg.arm,
             preset=cfg.preset,
+            corpus_fingerprint=corpus_fingerprint or meta.get("corpus_fingerprint"),
             git_commit=git_commit(),
             torch=torch.__version__,
             lightning=L.__version__,
