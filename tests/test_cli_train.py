@@ -167,3 +167,37 @@ def test_a_run_of_another_corpus_is_refused_and_hardware_keys_are_not(
             "train.progress=true",
         ]
     )
+
+
+def test_evaluation_refuses_a_partial_run_and_warns_on_another_corpus(
+    smoke_corpus, tmp_path, capsys
+):
+    import shutil
+
+    run = tmp_path / "partial"
+    main(
+        [
+            "train",
+            "arm=visual",
+            f"data={smoke_corpus}",
+            "preset=smoke",
+            f"out={run}",
+            "train.epochs=2",
+            "train.stop_after_epochs=1",
+        ]
+    )
+    z = tmp_path / "z.npz"
+    with pytest.raises(
+        SystemExit, match=r"trained (\d+) of (\d+) steps \(unfinished\).*allow_partial"
+    ):
+        main(["probe", "latents", f"run={run}", f"data={smoke_corpus}", f"out={z}"])
+    assert not z.exists()
+    other = tmp_path / "other"
+    shutil.copytree(smoke_corpus, other)
+    m = json.loads((other / "manifest.json").read_text())
+    m["episodes"][0]["seed"] += 1
+    (other / "manifest.json").write_text(json.dumps(m))
+    capsys.readouterr()
+    main(["probe", "latents", f"run={run}", f"data={other}", f"out={z}", "allow_partial=true"])
+    err = capsys.readouterr().err
+    assert "WARNING" in err and "was trained on corpus" in err and z.is_file()

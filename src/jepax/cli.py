@@ -235,12 +235,8 @@ def cmd_train(cfg: DictConfig) -> None:
         f"({len(train_ds)} train / {len(val_ds)} val windows) -> {cfg.out}"
     )
     from jepax.data.corpus import corpus_fingerprint
-    from jepax.train import RunMismatchError
 
-    try:
-        run_dir = train(cfg, train_ds, val_ds, corpus_fingerprint=corpus_fingerprint(manifest))
-    except RunMismatchError as e:
-        raise SystemExit(f"jepax train: {e}") from None
+    run_dir = train(cfg, train_ds, val_ds, corpus_fingerprint=corpus_fingerprint(manifest))
     print(f"run directory: {run_dir} (deployed model: {run_dir / 'deploy'})")
 
 
@@ -408,10 +404,11 @@ def main(argv: list[str] | None = None) -> None:
     cfg = compose(command, overrides)
     from jepax.data.corpus import CorpusError
     from jepax.eval.latents import LatentsFileError
+    from jepax.identity import RunMismatchError
 
     try:
         HANDLERS[command](cfg)
-    except (CorpusError, LatentsFileError, FileNotFoundError) as e:
+    except (CorpusError, LatentsFileError, FileNotFoundError, RunMismatchError) as e:
         # Bad input files: one clear line naming the file, not a traceback.
         raise SystemExit(f"jepax {command}: {e}") from None
 

@@ -47,6 +47,7 @@ from omegaconf import DictConfig, OmegaConf
 from torch.utils.data import DataLoader, Dataset, DistributedSampler
 
 from jepax.curves import ConvergenceConfig, convergence, plot_loss_curve, read_metrics
+from jepax.identity import RunMismatchError
 from jepax.models.config import ModelConfig
 from jepax.models.lewm_interop import export_lewm
 from jepax.models.sigreg import SIGReg
@@ -608,10 +609,6 @@ HARDWARE_KEYS = (
 )
 """Train settings that do not change what is learned (validation never changes the trajectory:
 ``_validation_mode``), so a run may be resumed with other values of them."""
-
-
-class RunMismatchError(ValueError):
-    """A run directory holds a run of another corpus or another training config."""
 
 
 def training_identity(cfg: DictConfig) -> dict:

@@ -149,6 +149,9 @@ class ProbeConfig:
     folder."""
     data: str | None = None
     """`probe latents` / `probe imagine`: the corpus to encode."""
+    allow_partial: bool = False
+    """`probe latents` / `probe imagine`: accept a run that has not finished its training
+    budget (refused otherwise)."""
     encode: EncodeConfig = field(default_factory=lambda: EncodeConfig())
     progress: bool = True
     """Print training progress (about every tenth of the steps) to stderr."""

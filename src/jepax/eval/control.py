@@ -29,6 +29,7 @@ from jepax.envs.tabletop.env import TabletopEnv
 from jepax.envs.tabletop.tasks import get_config
 from jepax.envs.tabletop.tasks.base import Scenario as TaskScenario
 from jepax.eval.scenarios import Scenario, sample_scenarios
+from jepax.identity import check_evaluable
 
 
 class _ScenarioData:
@@ -234,6 +235,8 @@ def evaluate_control(c, log=print) -> dict:
     if not scenarios:
         raise SystemExit(f"{corpus}: no {c.scenarios.split}-split segment the expert completed")
     device = pick_device(c.device)
+    if c.run and c.planner.name not in ("random", "expert"):
+        check_evaluable(c.run, c.data, c.allow_partial)
     planner, history, receding, settings = make_planner(
         c.planner, c.run, device, c.history, m["image_size"]
     )

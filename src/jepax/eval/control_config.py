@@ -28,6 +28,8 @@ class ControlRunConfig:
     """smoke | tiny | paper: search budget and scenario count only."""
     run: str | None = None
     """Run directory (its deploy/) or LeWM checkpoint folder; not needed for random/expert."""
+    allow_partial: bool = False
+    """Evaluate a run that has not finished its training budget (refused otherwise)."""
     data: str | None = None
     """Corpus the scenarios are drawn from (and restored from)."""
     out: str | None = None

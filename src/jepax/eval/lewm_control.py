@@ -38,6 +38,7 @@ from jepax.data.corpus import read_manifest, write_json_atomic
 from jepax.eval.control import drive, keep_record, outcome
 from jepax.eval.control_config import ControlRunConfig
 from jepax.eval.scenarios import Scenario
+from jepax.identity import check_evaluable
 
 
 @dataclass
@@ -205,6 +206,8 @@ def evaluate_lewm_control(c: LeWMControlConfig, log=print) -> dict:
             m, c.scenarios, suite, accept=unsolved if c.scenarios.unsolved_only else None
         )
         device = pick_device(c.device)
+        if c.run and c.planner.name not in ("random", "expert"):
+            check_evaluable(c.run, c.data, c.allow_partial)
         planner, history, receding, settings = make_planner(
             c.planner, c.run, device, c.history, m["image_size"]
         )

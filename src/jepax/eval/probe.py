@@ -24,6 +24,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from jepax.eval.config import ProbeConfig, resolve_fit
 from jepax.eval.latents import Latents, load_latents, resolve_split
+from jepax.identity import check_evaluable
 
 
 def load_inputs(c: ProbeConfig) -> tuple[Latents, np.ndarray, dict]:
@@ -131,6 +132,7 @@ def probe_latents(c: ProbeConfig) -> dict:
 
     if not c.run or not c.data or not c.out:
         raise SystemExit("jepax probe latents needs run=<run dir> data=<corpus> out=<file.npz>")
+    check_evaluable(c.run, c.data, c.allow_partial)
     e = c.encode
     return encode_corpus(c.run, c.data, c.out, tuple(e.splits), e.batch, e.device, e.max_episodes)
 
@@ -143,6 +145,7 @@ def probe_imagine(c: ProbeConfig) -> dict:
 
     if not c.run or not c.data or not c.out:
         raise SystemExit("jepax probe imagine needs run=<run dir> data=<corpus> out=<dir>")
+    check_evaluable(c.run, c.data, c.allow_partial)
     fit = resolve_fit(c.probe, "decode")
     device = pick_device(c.encode.device)
     return imagine_probe(
