@@ -399,6 +399,13 @@ def main(argv: list[str] | None = None) -> None:
         print(__doc__)
         return
     command, overrides = argv[0], argv[1:]
+    if any(a in ("-h", "--help") for a in overrides):
+        if command not in COMMANDS:
+            raise SystemExit(f"unknown command {command!r}; commands: {', '.join(COMMANDS)}")
+        from jepax.cli_help import command_help
+
+        print(command_help(command, COMMANDS[command][1]))
+        return
     if overrides and "=" not in overrides[0]:  # `jepax probe forecast ...`: a sub-command
         overrides = [f"kind={overrides[0]}", *overrides[1:]]
     cfg = compose(command, overrides)
