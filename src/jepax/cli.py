@@ -327,7 +327,9 @@ def cmd_report(cfg: DictConfig) -> None:
     if not c.runs:
         raise SystemExit("jepax report needs runs=[<run dir>,...]")
     try:
-        path = build_report(c.runs, c.refs, c.out or default_out("report"), c.n_mc, c.note)
+        path = build_report(
+            c.runs, c.refs, c.out or default_out("report"), c.n_mc, c.note, c.convergence
+        )
     except FileNotFoundError as e:
         raise SystemExit(f"jepax report: {e}") from None
     print(f"report written to {path}")

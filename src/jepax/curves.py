@@ -13,11 +13,13 @@ w = ``ConvergenceConfig.smooth`` (the smoothing width) and tol ``ConvergenceConf
 loss that got worse over the tail also counts as converged (training no longer helps it);
 ``improvement`` is recorded so a reader can apply a stricter threshold.
 
-Why the tail is half the run by default, not the last 20 %: under a cosine schedule the learning
-rate over the last 20 % of steps is below 10 % of its peak, so almost any run looks flat there
-(LeWM's curves do); over the last half it is at most 50 % of the peak, and a run that still
-learns shows it. The budget sweep (``jepax sweep train.steps=[...]``) is the stronger evidence:
-a converged run gains little from a doubled budget, and ``report`` shows both.
+The default is f = 20 %, tol = 2 %. It is a weak test under a cosine schedule: over the last
+20 % of steps the learning rate is below 10 % of its peak, so a run still far from converged
+can look flat there, while over a longer tail the annealing itself lowers the loss of any run.
+The stronger evidence is the budget sweep (``jepax sweep steps=[N, 2N, ...]``): ``jepax report``
+shows, beside each run's verdict, how much its arm's loss, drift and R² still change when the
+budget doubles. The report recomputes every run's verdict from its metrics.jsonl with its own
+rule (``report convergence.*``), so runs trained at different times are judged alike.
 """
 
 from __future__ import annotations
@@ -36,7 +38,7 @@ CURVE_TERM = "loss/pred_o2o"
 class ConvergenceConfig:
     """The convergence rule (module docstring)."""
 
-    window: float = 0.5
+    window: float = 0.2
     """Tail fraction f of the run whose improvement is measured."""
     smooth: float = 0.1
     """Smoothing width w, as a fraction of the run's steps."""

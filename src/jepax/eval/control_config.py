@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from jepax.curves import ConvergenceConfig
 from jepax.plan.config import PlannerConfig
 
 
@@ -85,6 +86,8 @@ class ReportConfig:
     """Monte Carlo assignments of the paired sign-flip tests."""
     note: str | None = None
     """A markdown file whose text goes under the report's title (the demo's scale note)."""
+    convergence: ConvergenceConfig = field(default_factory=ConvergenceConfig)
+    """The rule the report judges every finished run's convergence by (``jepax.curves``)."""
 
 
 @dataclass

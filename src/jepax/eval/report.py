@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 from omegaconf import OmegaConf
 
+from jepax.curves import ConvergenceConfig, convergence, read_metrics
 from jepax.data.corpus import write_json_atomic
 from jepax.envs.tabletop.tasks.base import EVALUATED_FAMILIES
 from jepax.eval import report_runs
@@ -81,8 +82,9 @@ def _load(path: Path):
     return json.loads(path.read_text()) if path.is_file() else None
 
 
-def load_run(run: Path) -> dict:
-    """Everything the report reads from one run directory."""
+def load_run(run: Path, rule: ConvergenceConfig | None = None) -> dict:
+    """Everything the report reads from one run directory; a finished run's convergence
+    verdict is recomputed from its metrics.jsonl by ``rule`` (default: ``ConvergenceConfig()``)."""
     run = Path(run)
     cfg_path = run / "config.yaml"
     if not cfg_path.is_file():
@@ -93,6 +95,9 @@ def load_run(run: Path) -> dict:
     evals = {
         k: _load(ev / f"{k}.json") for k in ("forecast", "decode", "rank", "control", "imagine")
     }
+    training = meta.get("training")
+    if training and training.get("finished"):
+        training = {**training, **convergence(read_metrics(run), rule)}
     return {
         "dir": str(run),
         "arm": cfg["arm"],
@@ -102,8 +107,8 @@ def load_run(run: Path) -> dict:
         "git_commit": meta.get("git_commit"),
         # How far it trained and the convergence verdict (jepax.curves); None for runs made
         # before the record existed.
-        "training": meta.get("training"),
-        "steps": (meta.get("training") or {}).get("steps"),
+        "training": training,
+        "steps": (training or {}).get("steps"),
         **evals,
         "imagine_png": str(ev / "imagine.png") if (ev / "imagine.png").is_file() else None,
     }
@@ -705,6 +710,7 @@ def build_report(
     out: str | Path,
     n_mc: int = 100_000,
     note: str | Path | None = None,
+    rule: ConvergenceConfig | None = None,
 ) -> Path:
     """Write report.md, report.json and figures/ for `runs` (and reference control dirs).
 
@@ -712,7 +718,7 @@ def build_report(
     tables (rendered, and stored under `lewm` in report.json, only when there are some)."""
     out = Path(out)
     (out / "figures").mkdir(parents=True, exist_ok=True)
-    every = [load_run(Path(r)) for r in runs]
+    every = [load_run(Path(r), rule) for r in runs]
     ref_ctl = load_refs(refs)
     # Several budgets per arm (a budget sweep): the paper-layout tables compare each arm at its
     # largest budget; the budget section shows them all.

@@ -151,6 +151,8 @@ def budget_numbers(runs: list[dict]) -> dict:
         cell = out[r["arm"]][r["steps"] or 0]
         cell["seeds"].append(r["seed"])
         cell["converged"].append((r.get("training") or {}).get("converged"))
+        if (r.get("training") or {}).get("loss_end") is not None:
+            cell["val_loss"].append(r["training"]["loss_end"])
         if r.get("forecast"):
             cell["drift"].append(r["forecast"]["drift_mean"])
         g = _r2_group(r)
@@ -166,17 +168,34 @@ def _ms(values: list[float], digits: int = 3) -> str:
     return f"{m:.{digits}f}" + (f" ± {sd:.{digits}f}" if len(values) > 1 else "")
 
 
+def _change(a: list[float], b: list[float]) -> str:
+    """Relative change of the mean from a to b, as a signed percentage."""
+    if not a or not b or np.mean(a) == 0:
+        return "-"
+    return f"{100 * (np.mean(b) - np.mean(a)) / abs(np.mean(a)):+.1f} %"
+
+
 def budget_table(numbers: dict) -> str:
-    """Rows (arm, budget): drift, R², converged runs."""
+    """Rows (arm, budget): val loss, drift, R², converged runs, and how much the val loss and
+    the drift still change at the next budget (the cross-budget convergence evidence)."""
     lines = [
-        "| Arm | steps | Relative drift ↓ | R² ↑ | converged |",
-        "|---|---|---|---|---|",
+        "| Arm | steps | val pred. loss | Relative drift ↓ | R² ↑ | converged (rule) | "
+        "val loss at next budget | drift at next budget |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for arm in _order(numbers):
-        for n, c in numbers[arm].items():
+        budgets = list(numbers[arm])
+        for i, n in enumerate(budgets):
+            c = numbers[arm][n]
+            nxt = numbers[arm][budgets[i + 1]] if i + 1 < len(budgets) else None
             v = [x for x in c["converged"] if x is not None]
             conv = f"{sum(v)}/{len(c['converged'])}" if v else "?"
-            lines.append(f"| {_label(arm)} | {n} | {_ms(c['drift'])} | {_ms(c['r2'])} | {conv} |")
+            loss_next = _change(c.get("val_loss", []), nxt.get("val_loss", [])) if nxt else "-"
+            drift_next = _change(c["drift"], nxt["drift"]) if nxt else "-"
+            lines.append(
+                f"| {_label(arm)} | {n} | {_ms(c.get('val_loss', []), 4)} | {_ms(c['drift'])} | "
+                f"{_ms(c['r2'])} | {conv} | {loss_next} | {drift_next} |"
+            )
     return "\n".join(lines)
 
 
