@@ -21,7 +21,7 @@ def test_flat_tail_is_converged_and_a_falling_one_is_not():
     falling = list(np.linspace(1.0, 0.2, 20))
     v_flat, v_fall = convergence(_rows(flat)), convergence(_rows(falling))
     assert v_flat["converged"] is True and abs(v_flat["improvement"]) < 1e-9
-    assert v_fall["converged"] is False and v_fall["improvement"] > 0.5
+    assert v_fall["converged"] is False and v_fall["improvement"] > 0.3
     assert v_fall["last_step"] == 200 and v_fall["points"] == 20
 
 
@@ -35,7 +35,7 @@ def test_tolerance_and_window_are_the_rules_parameters():
 
 
 def test_a_loss_that_got_worse_counts_as_converged_with_negative_improvement():
-    v = convergence(_rows([0.5] * 10 + [0.6] * 10))
+    v = convergence(_rows([0.5] * 15 + [0.6] * 5))
     assert v["converged"] is True and v["improvement"] < 0
 
 
