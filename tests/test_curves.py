@@ -59,3 +59,14 @@ def test_validation_steps_are_spread_and_end_at_the_budget(points):
 
     steps = validation_steps(100, points)
     assert steps[-1] == 100 and len(steps) == points and steps == sorted(set(steps))
+
+
+def test_a_budget_is_stable_when_drift_and_r2_hold_at_the_next_one():
+    from jepax.eval.report_runs import budget_stable
+
+    cell = {"drift": [0.50, 0.52], "r2": [0.95, 0.96]}
+    assert budget_stable(cell, {"drift": [0.51, 0.52], "r2": [0.955, 0.96]}) is True
+    assert budget_stable(cell, {"drift": [0.40, 0.41], "r2": [0.95, 0.96]}) is False  # -20 %
+    assert budget_stable(cell, {"drift": [0.51, 0.51], "r2": [0.98, 0.99]}) is False  # +0.03
+    assert budget_stable(cell, None) is None
+    assert budget_stable(cell, {"drift": [], "r2": []}) is None

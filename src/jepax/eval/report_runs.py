@@ -175,13 +175,33 @@ def _change(a: list[float], b: list[float]) -> str:
     return f"{100 * (np.mean(b) - np.mean(a)) / abs(np.mean(a)):+.1f} %"
 
 
+BUDGET_DRIFT_TOL = 0.05
+"""A budget is *stable* when doubling it changes the arm's mean drift by less than this
+(relative) ..."""
+BUDGET_R2_TOL = 0.01
+"""... and its mean R² by less than this (absolute): the compared metrics have converged."""
+
+
+def budget_stable(cell: dict, nxt: dict | None) -> bool | None:
+    """Whether the compared metrics (drift, R²) of one budget hold at the next budget; None
+    without a next budget or without both metrics."""
+    if nxt is None or not (cell["drift"] and nxt["drift"] and cell["r2"] and nxt["r2"]):
+        return None
+    d0, d1 = np.mean(cell["drift"]), np.mean(nxt["drift"])
+    return bool(
+        abs(d1 - d0) / abs(d0) < BUDGET_DRIFT_TOL
+        and abs(np.mean(nxt["r2"]) - np.mean(cell["r2"])) < BUDGET_R2_TOL
+    )
+
+
 def budget_table(numbers: dict) -> str:
-    """Rows (arm, budget): val loss, drift, R², converged runs, and how much the val loss and
-    the drift still change at the next budget (the cross-budget convergence evidence)."""
+    """Rows (arm, budget): val loss, drift, R², the loss rule's verdict, how much the val loss
+    and the drift still change at the next budget, and whether the budget is stable (drift and
+    R² hold at the next budget: the cross-budget convergence test of the compared metrics)."""
     lines = [
-        "| Arm | steps | val pred. loss | Relative drift ↓ | R² ↑ | converged (rule) | "
-        "val loss at next budget | drift at next budget |",
-        "|---|---|---|---|---|---|---|---|",
+        "| Arm | steps | val pred. loss | Relative drift ↓ | R² ↑ | converged (loss rule) | "
+        "val loss at next budget | drift at next budget | stable at next budget |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for arm in _order(numbers):
         budgets = list(numbers[arm])
@@ -192,11 +212,16 @@ def budget_table(numbers: dict) -> str:
             conv = f"{sum(v)}/{len(c['converged'])}" if v else "?"
             loss_next = _change(c.get("val_loss", []), nxt.get("val_loss", [])) if nxt else "-"
             drift_next = _change(c["drift"], nxt["drift"]) if nxt else "-"
+            stable = {True: "yes", False: "**no**", None: "-"}[budget_stable(c, nxt)]
             lines.append(
                 f"| {_label(arm)} | {n} | {_ms(c.get('val_loss', []), 4)} | {_ms(c['drift'])} | "
-                f"{_ms(c['r2'])} | {conv} | {loss_next} | {drift_next} |"
+                f"{_ms(c['r2'])} | {conv} | {loss_next} | {drift_next} | {stable} |"
             )
-    return "\n".join(lines)
+    note = (
+        f"Stable: doubling the budget changes the mean drift by < {BUDGET_DRIFT_TOL:.0%} "
+        f"(relative) and the mean R² by < {BUDGET_R2_TOL} (absolute)."
+    )
+    return "\n".join(lines) + "\n\n" + note
 
 
 def budget_figure(numbers: dict, path: Path) -> None:
