@@ -33,8 +33,9 @@ LEWM_ARMS = ["visual", "jepax"]
 (add shuffle, regress, ... with `arms=`; each costs another training run)."""
 DEMO_STEPS = {"smoke": None, "tiny": 912, "paper": None}
 """Training budget (optimizer steps) of the demo's runs per preset (None: the preset's own
-budget). tiny: 912 = 4x the 3-epoch budget on Two-Room, chosen from the budget sweep in the
-README (`jepax sweep ... steps=[228,456,912,1824]`)."""
+budget). tiny: 912 = 4x the old 3-epoch budget on Two-Room, chosen from the budget sweep in the
+README (`jepax sweep ... steps=[228,456,912,1824]`): from 912 steps on, doubling the budget
+leaves Visual's drift and R² unchanged and moves JEPA-x's by 0.005 and 0.001."""
 
 
 def _train_overrides(c: DemoConfig) -> list[str]:
@@ -56,8 +57,11 @@ def _scale_note(c: DemoConfig, corpus: Path, arms: list[str]) -> str:
         "seed: a demonstration of the pipeline and of the direction of the effect, not a "
         "result. It does not show the paper's scale (224 px, ViT-Tiny, 40 epochs on a GPU), "
         "the variation over seeds (`jepax sweep seeds=[0,1,2]`), or the multi-task tabletop "
-        "suite (`jepax demo suite=tabletop`). Check the convergence column and the loss "
-        "curves before reading a difference between arms."
+        "suite (`jepax demo suite=tabletop`). Convergence: the per-run rule below judges the "
+        "validation loss, which keeps falling through the cosine annealing at every budget; "
+        "the budget itself comes from the README's budget sweep, where doubling it moves "
+        "neither arm's drift nor R² materially (`jepax sweep steps=[...]` shows it for your "
+        "own corpus)."
     )
 
 
