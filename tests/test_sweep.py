@@ -124,3 +124,18 @@ def test_bad_plans_are_refused_before_anything_runs(tworoom, tmp_path, arg, matc
     with pytest.raises(SystemExit, match=match):
         main(["sweep", f"data={tworoom}", arg, "preset=smoke", f"out={tmp_path / 's'}"])
     assert not (tmp_path / "s" / "runs").exists()
+
+
+def test_train_overrides_compose_and_are_part_of_the_plan(sweep, tworoom):
+    with pytest.raises(SystemExit, match="train_overrides="):
+        main(
+            [
+                "sweep",
+                f"data={tworoom}",
+                "arms=[visual]",
+                "seeds=[0]",
+                "preset=smoke",
+                f"out={sweep}",
+                "train_overrides=['train.optim.lr=0.5']",
+            ]
+        )

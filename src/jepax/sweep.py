@@ -6,14 +6,15 @@
         out=runs/budget-tworoom                                 # the training-budget sweep
 
 Every (arm, seed[, budget]) is trained with the same preset, budget and optimisation
-(``train=[...]`` adds overrides for all of them), then probed (latents, forecast, decode) and,
-with ``with_control=true``, evaluated in closed loop on the same scenarios (z-CEM with one action
-prior on the tabletop suite, CEM with LeWM's protocol on a LeWM env), beside random and expert
-reference rows. Each stage is skipped when done and training resumes from its checkpoint, so an
-interrupted sweep continues where it stopped when run again. The report (``<out>/report``)
-aggregates seeds (mean ± SD, seed dots), runs the paired tests (episode-clustered sign-flip over
-the scenarios pooled across seeds, exact McNemar per seed), shows each run's loss curve and
-convergence verdict, and, with several budgets, drift and R² against the budget.
+(``train_overrides=[...]`` adds overrides for all of them), then probed (latents, forecast,
+decode) and, with ``with_control=true``, evaluated in closed loop on the same scenarios (z-CEM
+with one action prior on the tabletop suite, CEM with LeWM's protocol on a LeWM env), beside
+random and expert reference rows. Each stage is skipped when done and training resumes from its
+checkpoint, so an interrupted sweep continues where it stopped when run again. The report
+(``<out>/report``) aggregates seeds (mean ± SD, seed dots), runs the paired tests (episode-
+clustered sign-flip over the scenarios pooled across seeds, exact McNemar per seed), shows each
+run's loss curve and convergence verdict, and, with several budgets, drift and R² against the
+budget.
 
 Layout::
 
@@ -46,8 +47,9 @@ class SweepConfig:
     """Training seeds; the corpus, its splits and the control scenarios stay fixed."""
     steps: list[int] | None = None
     """Training budgets in optimizer steps (``train.steps``); null: the preset's budget."""
-    train: list[str] = field(default_factory=list)
-    """Extra `jepax train` overrides applied to every run (e.g. ["train.optim.lr=5e-4"])."""
+    train_overrides: list[str] = field(default_factory=list)
+    """Extra `jepax train` overrides applied to every run, quoted for Hydra:
+    ``"train_overrides=['train.optim.lr=5e-4','model.vision.patch_size=16']"``."""
     preset: str = "tiny"
     """smoke | tiny | paper, for every stage."""
     out: str | None = None
@@ -78,7 +80,7 @@ def _check_plan(c: SweepConfig, out: Path) -> None:
     plan = {
         "data": str(Path(c.data).resolve()),
         "preset": c.preset,
-        "train": list(c.train),
+        "train_overrides": list(c.train_overrides),
         "arms": list(c.arms),
         "seeds": list(c.seeds),
         "steps": c.steps,
@@ -86,7 +88,7 @@ def _check_plan(c: SweepConfig, out: Path) -> None:
     path = out / "sweep.json"
     if path.is_file():
         old = json.loads(path.read_text())
-        for key in ("data", "preset", "train"):
+        for key in ("data", "preset", "train_overrides"):
             if old.get(key) != plan[key]:
                 raise SystemExit(
                     f"jepax sweep: {out} is a sweep with {key}={old.get(key)!r}, not "
@@ -120,7 +122,7 @@ def run_sweep(c: SweepConfig) -> Path:
     for i, (arm, seed, steps) in enumerate(jobs, 1):
         name = run_name(arm, seed, steps)
         print(f"[sweep] run {i}/{len(jobs)}: {name}", flush=True)
-        extra = [*c.train, *([f"train.steps={steps}"] if steps is not None else [])]
+        extra = [*c.train_overrides, *([f"train.steps={steps}"] if steps is not None else [])]
         run = s.train_and_probe(arm, corpus, c.preset, seed, name=name, train_overrides=extra)
         if c.with_control:
             s.control(arm, run, corpus, c.preset, planner)
