@@ -93,6 +93,21 @@ def finished_run(smoke_corpus, tmp_path):
     return out
 
 
+def _train_visual(data, out, *extra):
+    """`jepax train` of the visual arm for 2 steps at the smoke preset."""
+    main(
+        [
+            "train",
+            "arm=visual",
+            f"data={data}",
+            "preset=smoke",
+            f"out={out}",
+            "train.steps=2",
+            *extra,
+        ]
+    )
+
+
 def _snapshot(run):
     return {
         p.name: p.read_bytes()
@@ -114,17 +129,7 @@ def test_a_run_of_another_config_is_refused_before_writing(
 ):
     before = _snapshot(finished_run)
     with pytest.raises(SystemExit, match="run of another config") as e:
-        main(
-            [
-                "train",
-                "arm=visual",
-                f"data={smoke_corpus}",
-                "preset=smoke",
-                f"out={finished_run}",
-                "train.steps=2",
-                override,
-            ]
-        )
+        _train_visual(smoke_corpus, finished_run, override)
     assert named in str(e.value) and "use another out=" in str(e.value)
     assert _snapshot(finished_run) == before
 
@@ -143,30 +148,10 @@ def test_a_run_of_another_corpus_is_refused_and_hardware_keys_are_not(
     (other / "manifest.json").write_text(json.dumps(m))
     before = _snapshot(finished_run)
     with pytest.raises(SystemExit, match="trained on corpus"):
-        main(
-            [
-                "train",
-                "arm=visual",
-                f"data={other}",
-                "preset=smoke",
-                f"out={finished_run}",
-                "train.steps=2",
-            ]
-        )
+        _train_visual(other, finished_run)
     assert _snapshot(finished_run) == before
     # Settings that do not change the trajectory may differ: the finished run is accepted.
-    main(
-        [
-            "train",
-            "arm=visual",
-            f"data={smoke_corpus}",
-            "preset=smoke",
-            f"out={finished_run}",
-            "train.steps=2",
-            "train.val_points=5",
-            "train.progress=true",
-        ]
-    )
+    _train_visual(smoke_corpus, finished_run, "train.val_points=5", "train.progress=true")
 
 
 def test_evaluation_refuses_a_partial_run_and_warns_on_another_corpus(

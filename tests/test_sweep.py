@@ -21,20 +21,23 @@ def tworoom(tmp_path_factory):
     return out
 
 
+def _sweep_argv(data, out) -> list[str]:
+    """Visual and JEPA-x, seeds 0 and 1, budgets 2 and 4 steps, smoke preset."""
+    return [
+        "sweep",
+        f"data={data}",
+        "arms=[visual,jepax]",
+        "seeds=[0,1]",
+        "steps=[2,4]",
+        "preset=smoke",
+        f"out={out}",
+    ]
+
+
 @pytest.fixture(scope="module")
 def sweep(tworoom, tmp_path_factory):
     out = tmp_path_factory.mktemp("sweep")
-    main(
-        [
-            "sweep",
-            f"data={tworoom}",
-            "arms=[visual,jepax]",
-            "seeds=[0,1]",
-            "steps=[2,4]",
-            "preset=smoke",
-            f"out={out}",
-        ]
-    )
+    main(_sweep_argv(tworoom, out))
     return out
 
 
@@ -87,17 +90,7 @@ def test_report_compares_the_largest_budget_and_shows_the_sweep(sweep):
 def test_a_second_invocation_reuses_every_finished_stage(sweep, tworoom, capsys):
     run = sweep / "runs" / "jepax_seed1_steps4"
     before = (run / "deploy" / "weights.pt").stat().st_mtime_ns
-    main(
-        [
-            "sweep",
-            f"data={tworoom}",
-            "arms=[visual,jepax]",
-            "seeds=[0,1]",
-            "steps=[2,4]",
-            "preset=smoke",
-            f"out={sweep}",
-        ]
-    )
+    main(_sweep_argv(tworoom, sweep))
     out = capsys.readouterr().out
     assert "train jepax_seed1_steps4: reusing" in out and "jepax train arm=" not in out
     assert (run / "deploy" / "weights.pt").stat().st_mtime_ns == before

@@ -438,18 +438,22 @@ class Validation(L.Callback):
         self.metrics = log
         self.points = points
         self.steps: set[int] = set()
+        self.loader = None
 
     def on_train_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         total = int(trainer.estimated_stepping_batches)
         self.steps = set(validation_steps(total, self.points))
+        # One loader for the whole run: its (persistent) workers start once, not per validation.
+        dm = trainer.datamodule
+        self.loader = None if dm.val_dataset is None else dm.val_dataloader()
 
     def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
-        if trainer.global_step not in self.steps or trainer.datamodule.val_dataset is None:
+        if trainer.global_step not in self.steps or self.loader is None:
             return
         sums: dict[str, torch.Tensor] = {}
         n = 0
         with _validation_mode(pl_module.system):
-            for vb in trainer.datamodule.val_dataloader():
+            for vb in self.loader:
                 vb = pl_module.transfer_batch_to_device(vb, pl_module.device, 0)
                 loss, terms = pl_module._terms(vb, "val")
                 for k, v in {"loss": loss, **terms}.items():

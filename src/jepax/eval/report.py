@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 from omegaconf import OmegaConf
 
-from jepax.curves import ConvergenceConfig, convergence, read_metrics
+from jepax.curves import ConvergenceConfig, convergence, read_metrics, val_curve
 from jepax.data.corpus import write_json_atomic
 from jepax.envs.tabletop.tasks.base import EVALUATED_FAMILIES
 from jepax.eval import report_runs
@@ -95,9 +95,10 @@ def load_run(run: Path, rule: ConvergenceConfig | None = None) -> dict:
     evals = {
         k: _load(ev / f"{k}.json") for k in ("forecast", "decode", "rank", "control", "imagine")
     }
+    rows = read_metrics(run)  # read once: the verdict and the loss-curves figure use it
     training = meta.get("training")
     if training and training.get("finished"):
-        training = {**training, **convergence(read_metrics(run), rule)}
+        training = {**training, **convergence(rows, rule)}
     return {
         "dir": str(run),
         "arm": cfg["arm"],
@@ -109,6 +110,7 @@ def load_run(run: Path, rule: ConvergenceConfig | None = None) -> dict:
         # before the record existed.
         "training": training,
         "steps": (training or {}).get("steps"),
+        "val_curve": val_curve(rows),
         **evals,
         "imagine_png": str(ev / "imagine.png") if (ev / "imagine.png").is_file() else None,
     }

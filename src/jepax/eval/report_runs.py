@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from jepax.curves import CURVE_TERM, read_metrics, val_curve
+from jepax.curves import CURVE_TERM
 from jepax.eval.stats import compare_control_pooled, mean_sd
 
 AXES = ("x", "y", "z")
@@ -97,7 +97,7 @@ def loss_curves_figure(runs: list[dict], path: Path) -> bool:
     colours = {a: f"C{i}" for i, a in enumerate(_order({r["arm"] for r in runs}))}
     drawn, labelled = False, set()
     for r in runs:
-        steps, values = val_curve(read_metrics(r["dir"]))
+        steps, values = r["val_curve"]
         if not len(steps):
             continue
         arm = r["arm"]
@@ -338,8 +338,6 @@ def pooled_tests(runs: list[dict], n_mc: int) -> tuple[str, dict]:
     """Each arm vs Visual per environment: the sign-flip test over the scenarios of all seeds
     that both arms have (clustered by source episode), beside the per-seed McNemar p-values of
     the per-seed table."""
-    from jepax.eval.stats import compare_control
-
     by_env: dict = defaultdict(lambda: defaultdict(dict))
     for r in runs:
         if r.get("control"):
@@ -355,16 +353,15 @@ def pooled_tests(runs: list[dict], n_mc: int) -> tuple[str, dict]:
                 continue
             try:
                 pooled = compare_control_pooled([(arms[arm][s], base[s]) for s in seeds], n_mc=n_mc)
-                mcn = [
-                    compare_control(arms[arm][s], base[s], n_mc=1)["all"]["mcnemar"] for s in seeds
-                ]
+
             except ValueError as e:
                 lines.append(
                     f"| {_env(env)} | {_label(arm)} − Visual | {seeds} | not comparable: {e} | | |"
                 )
                 continue
             sf = pooled["sign_flip"]
-            numbers.setdefault(env, {})[arm] = {**pooled, "mcnemar_per_seed": mcn, "seeds": seeds}
+            mcn = pooled["mcnemar_per_seed"]
+            numbers.setdefault(env, {})[arm] = {**pooled, "seeds": seeds}
             lines.append(
                 f"| {_env(env)} | {_label(arm)} − Visual | {', '.join(map(str, seeds))} | "
                 f"{100 * pooled['mean_diff']:+.1f} pp | {sf['p_value']:.2g} ({sf['n_clusters']} "

@@ -250,16 +250,18 @@ def compare_control_pooled(
 
     Returns:
         {"seeds": number of pairs, "n": scenarios x seeds, "success_a", "success_b" (pooled
-        means), "mean_diff", "sign_flip": SignFlipResult dict}.
+        means), "mean_diff", "sign_flip": SignFlipResult dict, "mcnemar_per_seed": the exact
+        McNemar result of each pair over all its scenarios}.
 
     Raises:
         ValueError: a pair's scenario sets differ, or the seeds' scenario sets differ.
     """
     if not pairs:
         raise ValueError("no (a, b) pairs to pool")
-    clusters, ya, yb, ref = [], [], [], None
+    clusters, ya, yb, ref, mcnemar = [], [], [], None, []
     for a, b in pairs:
-        compare_control(a, b, n_mc=1)  # same scenarios within the pair (raises otherwise)
+        # Checks the pair evaluated the same scenarios (raises otherwise); its McNemar is kept.
+        mcnemar.append(compare_control(a, b, n_mc=1)["all"]["mcnemar"])
         sa = {s["id"]: s for s in a["scenarios"]}
         sb = {s["id"]: s for s in b["scenarios"]}
         key = sorted((i, s["episode"], s["start_row"]) for i, s in sa.items())
@@ -280,4 +282,5 @@ def compare_control_pooled(
         "success_b": float(yb_.mean()),
         "mean_diff": float((ya_ - yb_).mean()),
         "sign_flip": sf.to_dict(),
+        "mcnemar_per_seed": mcnemar,
     }
