@@ -29,6 +29,7 @@ key overrides one field. The resolved config is printed and saved beside the res
 
 from __future__ import annotations
 
+import os
 import sys
 import time
 from pathlib import Path
@@ -77,7 +78,25 @@ def compose(command: str, overrides: list[str]) -> DictConfig:
         try:
             return hydra_compose(config_name=name, overrides=out)
         except Exception as e:  # Hydra's own errors already name the bad key / group option
-            raise SystemExit(f"jepax {command}: bad arguments: {e}") from None
+            raise SystemExit(f"jepax {command}: bad arguments: {_explain(e)}") from None
+
+
+def _explain(e: BaseException) -> str:
+    """Hydra's message plus OmegaConf's reason (the expected type, the unknown key), one line."""
+    msg = str(e).splitlines()[0]
+    cause = e.__cause__ or e.__context__
+    if cause is not None and "$VALUE" not in str(cause):
+        reason = str(cause).splitlines()[0]
+        key = next(
+            (
+                ln.split(":", 1)[1].strip()
+                for ln in str(cause).splitlines()
+                if ln.strip().startswith("full_key:")
+            ),
+            None,
+        )
+        msg += f": {reason}" + (f" (key {key})" if key and key not in reason else "")
+    return msg
 
 
 def _variant(command: str, overrides: list[str]) -> tuple[str, tuple[str, ...]]:
@@ -142,6 +161,55 @@ def _register_schemas() -> None:
     cs.store(name="control_lewm_schema", node=LeWMControlConfig)
 
 
+POSITIVE_KEYS = frozenset(
+    "epochs steps batch_size batch image_size episodes_per_shard shard_count heads depth width "
+    "samples iterations elites patch_size num_layers num_heads mlp_dim hidden_size hidden "
+    "horizon embed_dim dim_head ffn_dim history n_mc episode_steps val_points log_every "
+    "sigreg_num_proj max_iters".split()
+)
+"""Integer settings that count something: 0 or less is rejected before anything runs."""
+NONNEGATIVE_KEYS = frozenset("workers num_workers shard_index episodes rollouts".split())
+"""Integer settings where 0 is meaningful but a negative value is not (and every `*seed`)."""
+
+
+def check_ranges(cfg, path: str = "") -> None:
+    """Reject counts < 1, and negative seeds, indices and episode counts, naming the key."""
+    items = cfg.items() if hasattr(cfg, "items") else enumerate(cfg)
+    for k, v in items:
+        in_list = isinstance(k, int)
+        key = f"{path}.{k}" if path and not in_list else path if in_list else str(k)
+        leaf = key.rsplit(".", 1)[-1]
+        shown = f" ({path}[{k}] = {v})" if in_list else f", got {v}"
+        if isinstance(v, bool) or v is None:
+            continue
+        if isinstance(v, (int, float)):
+            if isinstance(v, int) and leaf in POSITIVE_KEYS and v < 1:
+                raise SystemExit(f"{key} must be an integer >= 1{shown}")
+            nonneg = leaf in NONNEGATIVE_KEYS or "seed" in leaf or path.endswith("episodes")
+            if nonneg and v < 0:
+                raise SystemExit(f"{key} must be >= 0{shown}")
+        elif hasattr(v, "items") or (hasattr(v, "__iter__") and not isinstance(v, str)):
+            check_ranges(v, key)
+
+
+def check_out(command: str, cfg) -> None:
+    """`out=` must name a directory we can create or write (a file for `probe latents`)."""
+    out = cfg.get("out")
+    if not out:
+        return
+    p = Path(out)
+    wants_file = command == "probe" and cfg.get("kind") == "latents"
+    if wants_file and p.is_dir():
+        raise SystemExit(f"jepax {command}: out={out} is a directory; latents go to a .npz file")
+    if not wants_file and p.exists() and not p.is_dir():
+        raise SystemExit(f"jepax {command}: out={out} is an existing file, not a directory")
+    probe = p.parent if wants_file or not p.exists() else p
+    while not probe.exists():
+        probe = probe.parent
+    if not probe.is_dir() or not os.access(probe, os.W_OK | os.X_OK):
+        raise SystemExit(f"jepax {command}: out={out} is not writable ({probe} is read-only)")
+
+
 def default_out(kind: str) -> str:
     return str(Path("runs") / f"{kind}-{time.strftime('%Y%m%d-%H%M%S')}")
 
@@ -165,7 +233,10 @@ def cmd_collect(cfg: DictConfig) -> None:
     c.configs = _known_configs(c.configs)
     c.out = c.out or default_out("corpus")
     print(f"jepax collect: preset={c.preset} -> {c.out}")
-    collect(c)
+    try:
+        collect(c)
+    except ValueError as e:  # a bad tier, stage or split: nothing was written
+        raise SystemExit(f"jepax collect: {e}") from None
     if c.stage in ("all", "merge"):
         print(f"corpus written to {c.out} (manifest: {Path(c.out) / 'manifest.json'})")
 
@@ -189,7 +260,7 @@ def cmd_experts(cfg: DictConfig) -> None:
 
 
 def cmd_train(cfg: DictConfig) -> None:
-    from jepax.data.corpus import read_manifest
+    from jepax.data.corpus import open_corpus
     from jepax.data.windows import WindowDataset
     from jepax.objectives import get_arm
     from jepax.train import resolve_config, train
@@ -200,7 +271,7 @@ def cmd_train(cfg: DictConfig) -> None:
         raise SystemExit(f"jepax train: {e}") from None
     if not cfg.data:
         raise SystemExit("jepax train needs data=<corpus dir> (made by `jepax collect`)")
-    manifest = read_manifest(Path(cfg.data))
+    manifest = open_corpus(Path(cfg.data))
     if manifest["image_size"] != cfg.model.vision.image_size:
         raise SystemExit(
             f"corpus {cfg.data} has {manifest['image_size']} px frames but the model expects "
@@ -395,8 +466,16 @@ HANDLERS = {
 }
 
 
+def _debug() -> bool:
+    """Tracebacks for anticipated errors too (``-v`` / ``--verbose`` or ``JEPAX_DEBUG=1``)."""
+    return os.environ.get("JEPAX_DEBUG", "") not in ("", "0")
+
+
 def main(argv: list[str] | None = None) -> None:
     argv = sys.argv[1:] if argv is None else argv
+    if any(a in ("-v", "--verbose") for a in argv):
+        os.environ["JEPAX_DEBUG"] = "1"
+        argv = [a for a in argv if a not in ("-v", "--verbose")]
     if not argv or argv[0] in ("-h", "--help", "help"):
         print(__doc__)
         return
@@ -411,15 +490,43 @@ def main(argv: list[str] | None = None) -> None:
     if overrides and "=" not in overrides[0]:  # `jepax probe forecast ...`: a sub-command
         overrides = [f"kind={overrides[0]}", *overrides[1:]]
     cfg = compose(command, overrides)
+    check_ranges(OmegaConf.to_container(cfg, resolve=True))
+    check_out(command, cfg)
+    from jepax import signals
     from jepax.data.corpus import CorpusError
     from jepax.eval.latents import LatentsFileError
     from jepax.identity import RunMismatchError
+    from jepax.locks import LockedError
 
+    previous = signals.install()
     try:
         HANDLERS[command](cfg)
-    except (CorpusError, LatentsFileError, FileNotFoundError, RunMismatchError) as e:
-        # Bad input files: one clear line naming the file, not a traceback.
+        signals.check()  # a signal whose exception was swallowed still stops the job
+    except signals.Interrupted as e:
+        # Everything on disk is whole (atomic writes) and resumable: say so, exit 128 + n.
+        print(
+            f"jepax {command}: stopped by {e.name}; what is written is kept and the same "
+            "command resumes from it",
+            file=sys.stderr,
+            flush=True,
+        )
+        raise SystemExit(e.exit_code) from None
+    except (
+        CorpusError,
+        LatentsFileError,
+        FileNotFoundError,
+        RunMismatchError,
+        LockedError,
+        FloatingPointError,
+        NotADirectoryError,
+        PermissionError,
+    ) as e:
+        if _debug():
+            raise
+        # Anticipated faults: one clear line naming the file or value, not a traceback.
         raise SystemExit(f"jepax {command}: {e}") from None
+    finally:
+        signals.restore(previous)
 
 
 if __name__ == "__main__":

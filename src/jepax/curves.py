@@ -46,6 +46,12 @@ class ConvergenceConfig:
     """Relative improvement over the tail below which the run counts as converged."""
     min_points: int = 5
     """Fewer validation points than this give no verdict (converged = None)."""
+    measure: str = "level"
+    """What the tail's improvement is compared with: ``level``, the loss at the tail's start
+    (improvement < tol), or ``share``, the run's whole improvement since its first validation
+    point (share < share_tol). Both numbers are always recorded."""
+    share_tol: float = 0.05
+    """Largest share of the run's improvement the tail may still make (``measure=share``)."""
 
 
 def read_metrics(run_dir: str | Path) -> list[dict]:
@@ -80,12 +86,28 @@ def convergence(rows: list[dict], rule: ConvergenceConfig | None = None) -> dict
         "loss_start", "loss_end" (smoothed, at T - fT and T), "rule": a sentence}.
     """
     rule = rule or ConvergenceConfig()
+    if rule.measure not in ("level", "share"):
+        raise ValueError(f"convergence.measure must be level or share, got {rule.measure!r}")
     steps, values = val_curve(rows)
-    sentence = (
-        f"smoothed val {CURVE_TERM.split('/')[-1]} (mean over the last {rule.smooth:.0%} of "
-        f"steps) improves by < {rule.tol:.0%} over the last {rule.window:.0%} of steps"
-    )
-    out = {"converged": None, "improvement": None, "points": int(len(steps)), "rule": sentence}
+    term = CURVE_TERM.split("/")[-1]
+    if rule.measure == "level":
+        sentence = (
+            f"smoothed val {term} (mean over the last {rule.smooth:.0%} of steps) improves by "
+            f"< {rule.tol:.0%} over the last {rule.window:.0%} of steps"
+        )
+    else:
+        sentence = (
+            f"the last {rule.window:.0%} of steps make < {rule.share_tol:.0%} of the run's "
+            f"improvement in smoothed val {term} (mean over {rule.smooth:.0%} of steps) since "
+            "its first validation"
+        )
+    out = {
+        "converged": None,
+        "improvement": None,
+        "share": None,
+        "points": int(len(steps)),
+        "rule": sentence,
+    }
     if len(steps) < rule.min_points or not np.isfinite(values).all():
         return out
     total = float(steps.max())
@@ -95,9 +117,14 @@ def convergence(rows: list[dict], rule: ConvergenceConfig | None = None) -> dict
         _smoothed(steps, values, total, width),
     )
     improvement = (start - end) / start if start > 0 else 0.0
+    first = float(values[0])
+    share = (start - end) / (first - end) if first > end else 0.0
+    verdict = improvement < rule.tol if rule.measure == "level" else share < rule.share_tol
     out.update(
-        converged=bool(improvement < rule.tol),
+        converged=bool(verdict),
         improvement=float(improvement),
+        share=float(share),
+        loss_first=first,
         last_step=int(total),
         loss_start=start,
         loss_end=end,

@@ -69,8 +69,11 @@ def run_lewm_demo(c: DemoConfig) -> Path:
     """`jepax demo suite=<pusht|tworoom|cube|reacher>`: collect -> train each arm -> latents,
     forecast (single-task residual protocol), decode -> control with LeWM's protocol (CEM) and
     the random / expert references -> report (Tables 1-2 layout)."""
-    arms = c.arms or LEWM_ARMS
-    s = Stages.start(c.out, c.fresh)
+    with Stages.start(c.out, c.fresh) as s:
+        return _lewm_demo(c, s, c.arms or LEWM_ARMS)
+
+
+def _lewm_demo(c: DemoConfig, s: Stages, arms: list[str]) -> Path:
     corpus = s.out / "corpus"
     s.run(
         "collect",
@@ -95,8 +98,11 @@ def run_lewm_demo(c: DemoConfig) -> Path:
 def run_demo(c: DemoConfig) -> Path:
     """`jepax demo suite=tabletop`: the multi-task suite's whole pipeline (22 configurations at
     the tiny preset), z-CEM control with an action prior, imagination (Figure 9)."""
-    arms = c.arms or TABLETOP_ARMS
-    s = Stages.start(c.out, c.fresh)
+    with Stages.start(c.out, c.fresh) as s:
+        return _tabletop_demo(c, s, c.arms or TABLETOP_ARMS)
+
+
+def _tabletop_demo(c: DemoConfig, s: Stages, arms: list[str]) -> Path:
     corpus, prior = s.out / "corpus", s.out / "action_prior"
     p = f"preset={c.preset}"
     s.run(

@@ -14,7 +14,9 @@ import shutil
 import time
 from pathlib import Path
 
+from jepax import signals
 from jepax.cli import main as jepax
+from jepax.locks import DirLock
 
 
 def run_finished(run: Path) -> bool:
@@ -29,10 +31,11 @@ def run_finished(run: Path) -> bool:
 class Stages:
     """The stages of one experiment directory, timed, with one console line per stage."""
 
-    def __init__(self, out: Path, label: str = "demo"):
+    def __init__(self, out: Path, label: str = "demo", fresh: bool = False):
         self.t0 = time.time()
         self.out = out
         self.label = label
+        self.fresh = fresh
         self.timings: dict[str, float] = {}
 
     def run(self, name: str, done: Path | None, argv: list[str], after: Path | None = None):
@@ -48,20 +51,37 @@ class Stages:
         print(f"{stamp} {name}: jepax {' '.join(argv)}", flush=True)
         t = time.time()
         jepax(argv)
+        signals.check()  # never start the next stage after a stop signal
         self.timings[name] = time.time() - t
 
     @staticmethod
     def start(out: str | Path, fresh: bool, label: str = "demo") -> Stages:
-        """A fresh or reused directory, at most 2 torch threads (the CPU default)."""
+        """A fresh or reused directory, at most 2 torch threads (the CPU default).
+
+        Use as ``with Stages.start(out, fresh) as s:``: the directory is locked for the block
+        (a second demo or sweep on it refuses at once), and ``fresh`` empties it only once
+        the lock is held, so it never deletes what another live process is writing.
+        """
         import torch
 
-        out = Path(out)
-        if fresh and out.exists():
-            shutil.rmtree(out)
-        out.mkdir(parents=True, exist_ok=True)
+        s = Stages(Path(out), label, fresh)
         if torch.get_num_threads() > 2:
             torch.set_num_threads(2)
-        return Stages(out, label)
+        return s
+
+    def __enter__(self) -> Stages:
+        self.lock = DirLock(self.out, "experiment")
+        self.lock.acquire()
+        if self.fresh:  # everything but our own lock
+            for p in self.out.iterdir():
+                if p.is_dir():
+                    shutil.rmtree(p)
+                elif p != self.lock.file:
+                    p.unlink()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.lock.release()
 
     def train_and_probe(
         self,

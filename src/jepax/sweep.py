@@ -103,8 +103,12 @@ def run_sweep(c: SweepConfig) -> Path:
         raise SystemExit("jepax sweep needs data=<corpus dir> (made by `jepax collect`)")
     manifest = read_manifest(Path(c.data))
     corpus = Path(c.data).resolve()
-    s = Stages.start(c.out, c.fresh, label="sweep")
-    _check_plan(c, s.out)
+    with Stages.start(c.out, c.fresh, label="sweep") as s:
+        _check_plan(c, s.out)
+        return _sweep(c, s, manifest, corpus)
+
+
+def _sweep(c: SweepConfig, s: Stages, manifest: dict, corpus: Path) -> Path:
     lewm = manifest.get("suite", "tabletop") != "tabletop"
     planner = ["planner=cem"]
     p = f"preset={c.preset}"

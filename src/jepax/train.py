@@ -46,13 +46,17 @@ from lightning.pytorch.plugins.io import TorchCheckpointIO
 from omegaconf import DictConfig, OmegaConf
 from torch.utils.data import DataLoader, Dataset, DistributedSampler
 
+from jepax import signals
 from jepax.curves import ConvergenceConfig, convergence, plot_loss_curve, read_metrics
+from jepax.data.windows import nonfinite_input
 from jepax.identity import RunMismatchError
+from jepax.locks import DirLock
 from jepax.models.config import ModelConfig
 from jepax.models.lewm_interop import export_lewm
 from jepax.models.sigreg import SIGReg
 from jepax.objectives import (
     LossConfig,
+    NonFiniteLossError,
     TrainingSystem,
     combine,
     compute_terms,
@@ -243,7 +247,15 @@ class JepaxModule(L.LightningModule):
     def _terms(self, batch: dict, split: str) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         terms = compute_terms(self.system, batch)
         where = f"arm={self.arm.name} {split} step={self.global_step}"
-        return combine(terms, self.weights, where=where), terms
+        try:
+            return combine(terms, self.weights, where=where), terms
+        except NonFiniteLossError as e:  # name the data when the data is the cause
+            dm = self.trainer.datamodule if self._trainer is not None else None
+            ds = getattr(dm, f"{split}_dataset", None)
+            cause = nonfinite_input(batch, ds)
+            if cause is None:
+                raise
+            raise NonFiniteLossError(f"{cause}, so: {e}") from None
 
     def training_step(self, batch: dict, batch_idx: int) -> dict:
         # Dropout masks as a pure function of (seed, step, rank): exact resume, any world size.
@@ -467,6 +479,13 @@ class Validation(L.Callback):
         self.metrics._write(trainer, row)
 
 
+class StopOnSignal(L.Callback):
+    """Stop at the next batch once a stop signal was received (see `jepax.signals`)."""
+
+    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
+        signals.check()
+
+
 class EpochArtifacts(L.Callback):
     """At every epoch end (and at the last step of a step budget): rewrite ckpt/last.ckpt,
     export deploy/, honour stop_after_epochs. At the end of every invocation: the training
@@ -686,8 +705,15 @@ def train(
     """
     cfg = resolve_config(cfg)
     run_dir = _run_dir(cfg).resolve()
-    if cfg.train.resume and _env_rank() == 0:
-        check_run_dir(run_dir, cfg, corpus_fingerprint)
+    if _env_rank() != 0:  # DDP children write into the directory their rank 0 holds
+        return _train(cfg, run_dir, train_dataset, val_dataset, corpus_fingerprint)
+    with DirLock(run_dir):
+        if cfg.train.resume:
+            check_run_dir(run_dir, cfg, corpus_fingerprint)
+        return _train(cfg, run_dir, train_dataset, val_dataset, corpus_fingerprint)
+
+
+def _train(cfg, run_dir: Path, train_dataset, val_dataset, corpus_fingerprint) -> Path:
     os.environ[RUN_DIR_ENV] = str(run_dir)
     ckpt = run_dir / "ckpt" / "last.ckpt"
     resume = ckpt if cfg.train.resume and ckpt.is_file() else None
@@ -728,7 +754,12 @@ def train(
         precision=_precision(t.precision),
         gradient_clip_val=t.grad_clip,
         sync_batchnorm=t.sync_batchnorm,
-        callbacks=[log, Validation(log, t.val_points), EpochArtifacts(run_dir, cfg)],
+        callbacks=[
+            log,
+            Validation(log, t.val_points),
+            EpochArtifacts(run_dir, cfg),
+            StopOnSignal(),
+        ],
         plugins=[AtomicCheckpointIO()],
         logger=False,
         enable_checkpointing=False,

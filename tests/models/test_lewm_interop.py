@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 
+import pytest
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -284,3 +285,21 @@ def _tiny_model():
     from jepax.models.config import ModelConfig, VisionConfig
 
     return ModelConfig(embed_dim=32, vision=VisionConfig(32, 8, 32, 1, 2))
+
+
+def test_the_weights_file_given_is_the_one_loaded(tmp_path, smoke_cfg, batch, capsys):
+    """swm 0.1.1's training script writes weights_epoch_{N}.pt and the whole training config
+    (the model under "model"); a file means that file, a folder its newest epoch."""
+    refs = {n: _reference(smoke_cfg) for n in (3, 10)}
+    with torch.no_grad():  # epoch 10 trained on: other weights than epoch 3's
+        for p in refs[10].parameters():
+            p.add_(0.05 * torch.randn_like(p))
+    for n, ref in refs.items():
+        torch.save(ref.state_dict(), tmp_path / f"weights_epoch_{n}.pt")
+    training_config = {"trainer": {"max_epochs": 10}, "model": _lewm_config_json(smoke_cfg)}
+    (tmp_path / "config.json").write_text(json.dumps(training_config))
+    _compare(refs[3], load_lewm(tmp_path / "weights_epoch_3.pt"), batch)
+    _compare(refs[10], load_lewm(tmp_path), batch)
+    assert "loading weights_epoch_10.pt" in capsys.readouterr().err
+    with pytest.raises(FileNotFoundError, match="weights_epoch_7.pt: no such weights file"):
+        load_lewm(tmp_path / "weights_epoch_7.pt")

@@ -9,6 +9,7 @@ validates every shard and writes `manifest.json` (episode table, splits, normali
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import multiprocessing as mp
 import os
@@ -29,6 +30,8 @@ from jepax.data.corpus import (
     write_json_atomic,
     write_shard,
 )
+from jepax.data.plan import PLAN_FILE, check_shard_plan, claim
+from jepax.locks import DirLock
 from jepax.state.schema import EE_TOKEN_DIM, OBJ_TOKEN_DIM
 
 SPLITS = ("train", "val", "test")
@@ -82,8 +85,9 @@ def make_jobs(cfg, calibrations: dict[tuple[str, str], Calibration]) -> list[Job
     return jobs
 
 
-def run_job(job: Job, shard_dir: str) -> tuple[str, int, float]:
-    """Collect one job's episodes and write its shard. Returns (file, episodes, seconds)."""
+def run_job(job: Job, shard_dir: str, plan: str = "") -> tuple[str, int, float]:
+    """Collect one job's episodes and write its shard (recording `plan`, the collection plan's
+    fingerprint, and the job). Returns (file, episodes, seconds)."""
     os.environ.setdefault("LP_NUM_THREADS", "1")  # one llvmpipe thread per process (SIM-NOTES)
     from jepax.data.noise import NoiseLevel
     from jepax.envs.tabletop.env import TabletopEnv
@@ -144,6 +148,8 @@ def run_job(job: Job, shard_dir: str) -> tuple[str, int, float]:
         "camera": job.camera,
         "asset_names": json.dumps(list(cfg.asset_names)),
         "families": json.dumps(list(FAMILIES)),
+        "plan": plan,
+        "job": json.dumps(dataclasses.asdict(job)),
     }
     write_shard(Path(shard_dir) / job.filename, episodes, attrs)
     return job.filename, job.count, time.time() - t0
@@ -151,19 +157,39 @@ def run_job(job: Job, shard_dir: str) -> tuple[str, int, float]:
 
 def collect(cfg, log=print) -> Path:
     """Run the collection stages of `cfg` (a `CollectConfig`) and return the corpus directory."""
-    from jepax.envs.tabletop.tasks import get_config
-
     out = Path(cfg.out)
-    shard_dir = out / "shards"
-    shard_dir.mkdir(parents=True, exist_ok=True)
+    if cfg.stage not in ("all", "calibrate", "collect", "merge"):
+        raise ValueError(f"stage must be all, calibrate, collect or merge, got {cfg.stage!r}")
+    check_split(cfg.split)
     unknown_tiers = [t for t in cfg.episodes if t not in TIERS]
     if unknown_tiers:
         raise ValueError(f"unknown noise tiers {unknown_tiers}; known tiers: {list(TIERS)}")
+    if cfg.fresh and cfg.shard_count > 1:
+        raise ValueError(
+            "fresh=true in an array job would delete the other parts' shards; clear the corpus "
+            "once first (`jepax collect ... stage=calibrate fresh=true`)"
+        )
+    part = f"collect-{cfg.shard_index}of{cfg.shard_count}" if cfg.stage != "merge" else "merge"
+    with DirLock(out, part):
+        if cfg.stage == "merge":  # after an array job: the split its plan recorded
+            split, seed = cfg.split, cfg.seed
+            if (out / PLAN_FILE).is_file():
+                recorded = json.loads((out / PLAN_FILE).read_text())
+                split, seed = recorded.get("split", split), recorded.get("seed", seed)
+            merge(out, split_fractions=tuple(split), seed=seed, log=log)
+            return out
+        plan = claim(out, dataclasses.asdict(cfg), cfg.fresh, log)
+        return _collect(cfg, out, plan, log)
+
+
+def _collect(cfg, out: Path, plan: str, log) -> Path:
+    from jepax.envs.tabletop.tasks import get_config
+
+    shard_dir = out / "shards"
+    shard_dir.mkdir(parents=True, exist_ok=True)
     groups: dict[str, list[str]] = {}
     for name in cfg.configs:
         groups.setdefault(get_config(name).group, []).append(name)
-    if cfg.stage not in ("all", "calibrate", "collect", "merge"):
-        raise ValueError(f"stage must be all, calibrate, collect or merge, got {cfg.stage!r}")
     if cfg.stage in ("all", "calibrate", "collect"):
         noisy = [t for t, n in cfg.episodes.items() if n > 0 and TIERS[t] is not None]
         cal_path = Path(cfg.calibration.file) if cfg.calibration.file else out / "calibration.json"
@@ -183,20 +209,23 @@ def collect(cfg, log=print) -> Path:
             return out
         jobs = make_jobs(cfg, cals)
         mine = jobs[cfg.shard_index :: cfg.shard_count]
-        todo = [j for j in mine if not (shard_dir / j.filename).exists()]
+        done = [j for j in mine if (shard_dir / j.filename).exists()]
+        for j in done:  # reuse only shards of this plan (resume stays exact)
+            check_shard_plan(shard_dir / j.filename, plan)
+        todo = [j for j in mine if j not in done]
         for stale in shard_dir.glob("*.tmp"):
             stale.unlink()  # a half-written shard of an interrupted run
         log(
             f"collect: {len(todo)} of {len(mine)} jobs to run ({len(mine) - len(todo)} done), "
             f"{sum(j.count for j in todo)} episodes, {cfg.workers} worker(s) -> {shard_dir}"
         )
-        _run_jobs(todo, shard_dir, cfg.workers, log)
+        _run_jobs(todo, shard_dir, cfg.workers, log, plan)
     if cfg.stage in ("all", "merge"):
         merge(out, split_fractions=tuple(cfg.split), seed=cfg.seed, log=log)
     return out
 
 
-def _run_jobs(jobs: list[Job], shard_dir: Path, workers: int, log) -> None:
+def _run_jobs(jobs: list[Job], shard_dir: Path, workers: int, log, plan: str = "") -> None:
     from tqdm import tqdm
 
     if not jobs:
@@ -205,14 +234,15 @@ def _run_jobs(jobs: list[Job], shard_dir: Path, workers: int, log) -> None:
     n_eps = 0
     bar = tqdm(total=sum(j.count for j in jobs), unit="ep", desc="collect", mininterval=2.0)
     if workers <= 1:
-        results = (run_job(j, str(shard_dir)) for j in jobs)
+        results = (run_job(j, str(shard_dir), plan) for j in jobs)
         for _, n, _ in results:
             n_eps += n
             bar.update(n)
     else:
         ctx = mp.get_context("spawn")  # EGL contexts do not survive fork
         with ctx.Pool(workers) as pool:
-            for _, n, _ in pool.imap_unordered(_run_job_star, [(j, str(shard_dir)) for j in jobs]):
+            args = [(j, str(shard_dir), plan) for j in jobs]
+            for _, n, _ in pool.imap_unordered(_run_job_star, args):
                 n_eps += n
                 bar.update(n)
     bar.close()
@@ -222,6 +252,14 @@ def _run_jobs(jobs: list[Job], shard_dir: Path, workers: int, log) -> None:
 
 def _run_job_star(args):
     return run_job(*args)
+
+
+def check_split(split_fractions) -> np.ndarray:
+    """The train / val / test fractions as an array, or ValueError."""
+    fr = np.asarray(split_fractions, float)
+    if fr.shape != (3,) or np.any(fr < 0) or not np.isclose(fr.sum(), 1.0):
+        raise ValueError(f"split must be 3 non-negative fractions summing to 1, got {list(fr)}")
+    return fr
 
 
 def merge(out: Path, split_fractions=(0.8, 0.1, 0.1), seed: int = 0, log=print) -> dict:
@@ -293,9 +331,7 @@ def merge(out: Path, split_fractions=(0.8, 0.1, 0.1), seed: int = 0, log=print) 
     if len(sizes) != 1:
         raise CorpusError(f"{out}: shards have different image sizes {sorted(sizes)}")
     rng = np.random.default_rng(seed)
-    fr = np.asarray(split_fractions, float)
-    if fr.shape != (3,) or np.any(fr < 0) or not np.isclose(fr.sum(), 1.0):
-        raise ValueError(f"split fractions must be 3 non-negative numbers summing to 1, got {fr}")
+    fr = check_split(split_fractions)
     for name in configs:
         idx = [i for i, e in enumerate(episodes) if e["config"] == name]
         perm = rng.permutation(idx)

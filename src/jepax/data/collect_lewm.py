@@ -30,6 +30,8 @@ from pathlib import Path
 import numpy as np
 
 from jepax.data.corpus import SHARD_SUFFIX, CorpusError, validate_shard, write_shard
+from jepax.data.plan import check_shard_plan, claim
+from jepax.locks import DirLock
 
 ENV_DEFAULTS = {
     # env: (policy, action noise, episode_steps, stop_on_success)
@@ -72,6 +74,8 @@ class LeWMCollectConfig:
     seed: int = 0
     split: list[float] = field(default_factory=lambda: [0.8, 0.1, 0.1])
     """Episode-level train / val / test fractions."""
+    fresh: bool = False
+    """Replace a corpus of another collection plan in `out` instead of refusing."""
 
 
 @dataclass
@@ -175,16 +179,34 @@ def _run_job(job: _Job) -> tuple[str, int, float]:
 
 
 def collect_lewm(cfg: LeWMCollectConfig, log=print) -> Path:
-    """Collect, shard and merge a corpus of `cfg.suite`; returns the corpus directory."""
-    from jepax.data.collect import merge
-    from jepax.data.lewm_import import shard_attrs
+    """Collect, shard and merge a corpus of `cfg.suite`; returns the corpus directory.
+
+    Raises:
+        CorpusError: bad settings, or `out` holds a corpus of another plan (see
+            `jepax.data.plan`); nothing is written then.
+        LockedError: another process is writing `out`.
+    """
+    from jepax.data.collect import check_split
     from jepax.envs.lewm import adapter_class
 
     c = resolved(cfg)
     cls = adapter_class(c.suite)
     if c.policy not in cls.policies:
         raise CorpusError(f"{c.suite} policies are {cls.policies}, got policy={c.policy!r}")
+    try:
+        check_split(c.split)
+    except ValueError as e:
+        raise CorpusError(str(e)) from None
     out = Path(c.out)
+    with DirLock(out, "collect-0of1"):
+        plan = claim(out, dict(c.__dict__), c.fresh, log)
+        return _collect(c, out, plan, log)
+
+
+def _collect(c: LeWMCollectConfig, out: Path, plan: str, log) -> Path:
+    from jepax.data.collect import merge
+    from jepax.data.lewm_import import shard_attrs
+
     shard_dir = out / "shards"
     shard_dir.mkdir(parents=True, exist_ok=True)
     for stale in shard_dir.glob("*.tmp"):
@@ -203,6 +225,7 @@ def collect_lewm(cfg: LeWMCollectConfig, log=print) -> Path:
         noise=float(c.noise),
         source="jepax collect",
     )
+    attrs["plan"] = plan
     jobs = []
     for part, start in enumerate(range(0, c.episodes, c.episodes_per_shard)):
         idx = list(range(start, min(start + c.episodes_per_shard, c.episodes)))
@@ -229,9 +252,11 @@ def collect_lewm(cfg: LeWMCollectConfig, log=print) -> Path:
         if p.exists():
             try:
                 validate_shard(p)
-                continue  # resume: a shard under its final name is whole
             except CorpusError:
-                p.unlink()
+                p.unlink()  # damaged after it was written: collect it again
+            else:
+                check_shard_plan(p, plan)
+                continue  # resume: a shard under its final name is whole
         todo.append(job)
     log(
         f"collect {c.suite}: {c.episodes} episodes ({c.policy} policy, noise {c.noise}, "
@@ -251,10 +276,13 @@ def collect_lewm(cfg: LeWMCollectConfig, log=print) -> Path:
             for path, n, dt in results:
                 rows += n
                 log(f"  {Path(path).name}: {n} rows in {dt:.1f}s")
-        finally:
+        except BaseException:  # an error or a stop signal: do not wait for the other jobs
             if workers > 1:
-                pool.close()
-                pool.join()
+                pool.terminate()
+            raise
+        if workers > 1:
+            pool.close()
+            pool.join()
     dt = time.time() - t0
     n_new = sum(len(j.episodes) for j in todo)
     if n_new:

@@ -50,6 +50,9 @@ class CollectConfig:
     split: list[float] = field(default_factory=lambda: [0.8, 0.1, 0.1])
     """Episode-level train/val/test fractions (drawn per configuration)."""
     calibration: CalibrationConfig = field(default_factory=CalibrationConfig)
+    fresh: bool = False
+    """Replace a corpus of another collection plan in `out` (its shards, manifest, plan and
+    calibration) instead of refusing; without it an interrupted collection resumes."""
 
 
 @dataclass

@@ -43,6 +43,8 @@ from pathlib import Path
 import h5py
 import numpy as np
 
+from jepax.data.batch import CHUNK_ACTION_DIM
+
 SCHEMA_VERSION = 1
 SHARD_SUFFIX = ".h5"
 MANIFEST = "manifest.json"
@@ -186,6 +188,100 @@ def read_manifest(corpus: Path) -> dict:
         if key not in m:
             raise CorpusError(f"{p}: manifest lacks {key!r}")
     return m
+
+
+_OPENED: dict[tuple[str, int, int], dict] = {}
+
+
+def open_corpus(corpus: str | Path) -> dict:
+    """The manifest of `corpus`, after checking it against every shard: the one corpus check of
+    every reader (training, latents, control, imagination, the action prior).
+
+    Checked at open, cheaply (shard headers and per-episode arrays, no frames): each shard is a
+    whole jepax shard (`validate_shard`); its row and episode counts are the manifest's; every
+    episode's (offset, length) in the manifest is the shard's ``ep_offset`` / ``ep_len``;
+    ``pixels`` is uint8 (N, S, S, 3) with S the manifest's image size; ``action`` is float with
+    the manifest's action-chunk width; normalisation statistics are finite with std > 0.
+    Values (actions, privileged columns) are checked where a reader loads them
+    (`check_finite`). A corpus is checked once per process (until its manifest changes).
+
+    Raises:
+        CorpusError: naming the file, the dataset, the episode or row, and what was expected.
+    """
+    import h5py
+
+    root = Path(corpus)
+    manifest = read_manifest(root)
+    st = (root / MANIFEST).stat()
+    key = (str(root.resolve()), st.st_mtime_ns, st.st_size)
+    if key in _OPENED:
+        return _OPENED[key]
+    mpath = root / MANIFEST
+    for name in ("obj_mean", "obj_std", "ee_mean", "ee_std"):
+        v = np.asarray(manifest["norm"].get(name, []), np.float64)
+        if v.size == 0 or not np.all(np.isfinite(v)) or (name.endswith("std") and np.any(v <= 0)):
+            raise CorpusError(
+                f"{mpath}: norm.{name} must be finite{' and > 0' if name.endswith('std') else ''}"
+                f" (found {v[~np.isfinite(v)][:3].tolist() or v[v <= 0][:3].tolist()})"
+            )
+    size = int(manifest["image_size"])
+    chunk = int(manifest.get("action", {}).get("chunk_dim", CHUNK_ACTION_DIM))
+    by_shard: dict[int, list[tuple[int, dict]]] = {}
+    for i, e in enumerate(manifest["episodes"]):
+        if not 0 <= e.get("shard", -1) < len(manifest["shards"]):
+            raise CorpusError(
+                f"{mpath}: episode {i} names shard {e.get('shard')}, which is not listed"
+            )
+        by_shard.setdefault(e["shard"], []).append((i, e))
+    for si, entry in enumerate(manifest["shards"]):
+        path = root / entry["file"]
+        info = validate_shard(path)
+        if info["rows"] != entry["rows"] or info["episodes"] != entry["episodes"]:
+            raise CorpusError(
+                f"{path}: {info['rows']} rows / {info['episodes']} episodes, the manifest "
+                f"expects {entry['rows']} / {entry['episodes']} (re-run `jepax collect "
+                f"out={root} stage=merge`)"
+            )
+        with h5py.File(path, "r") as h:
+            px, act = h["pixels"], h["action"]
+            if px.dtype != np.uint8 or px.shape[1:] != (size, size, 3):
+                raise CorpusError(
+                    f"{path}: dataset 'pixels' is {px.dtype} {px.shape[1:]}, expected uint8 "
+                    f"({size}, {size}, 3) (the manifest's image_size)"
+                )
+            if act.dtype.kind != "f" or act.shape[1:] != (chunk,):
+                raise CorpusError(
+                    f"{path}: dataset 'action' is {act.dtype} {act.shape[1:]}, expected float "
+                    f"({chunk},) (the manifest's action chunk width)"
+                )
+            lens, offs = h["ep_len"][:], h["ep_offset"][:]
+        for i, e in by_shard.get(si, []):
+            j = e.get("index", -1)
+            if not 0 <= j < len(lens) or (offs[j], lens[j]) != (e["offset"], e["length"]):
+                found = (int(offs[j]), int(lens[j])) if 0 <= j < len(lens) else "no such episode"
+                raise CorpusError(
+                    f"{path}: episode {i} (shard index {j}) has (offset, length) {found}, the "
+                    f"manifest says ({e['offset']}, {e['length']})"
+                )
+    _OPENED[key] = manifest
+    return manifest
+
+
+def check_finite(
+    path: str | Path, dataset: str, values: np.ndarray, first_row: int = 0, unit: str = "row"
+) -> None:
+    """CorpusError naming `path`, `dataset` and the first shard row (or episode, ``unit``) of
+    `values` (its leading axis numbered from `first_row`) that holds NaN or inf."""
+    values = np.asarray(values)
+    if values.dtype.kind != "f":
+        return
+    finite = np.isfinite(values.reshape(len(values), -1)).all(axis=1)
+    if not finite.all():
+        row = int(np.argmin(finite))
+        raise CorpusError(
+            f"{path}: dataset {dataset!r} {unit} {first_row + row} is not finite "
+            f"({values[row].reshape(-1)[~np.isfinite(values[row].reshape(-1))][:3].tolist()})"
+        )
 
 
 def corpus_fingerprint(manifest: dict) -> str:

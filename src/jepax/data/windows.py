@@ -20,7 +20,7 @@ import torch
 from torch.utils.data import Dataset
 
 from jepax.data.batch import PRIVILEGED_KEYS
-from jepax.data.corpus import CorpusError, read_manifest, validate_shard
+from jepax.data.corpus import CorpusError, check_finite, open_corpus
 from jepax.state.schema import NUM_SLOTS, OBJ_TOKEN_DIM, POSE_SLICE, POSE_TARGET_DIM
 
 _PRIV_COLUMNS = ("obj_pos", "obj_rot", "ee_rot", "ee_pos", "ee_open", "action", "subtask")
@@ -34,6 +34,44 @@ def derangement(n: int, rng: np.random.Generator) -> np.ndarray:
         p = rng.permutation(n)
         if not np.any(p == np.arange(n)):
             return p
+
+
+SOURCE_DATASETS = {
+    "action": ("action",),
+    "obj_tokens": ("obj_geom", "obj_extent", "obj_rot", "obj_pos"),
+    "ee_token": ("ee_rot", "ee_pos", "ee_open"),
+    "pose_target": ("obj_rot", "obj_pos", "ee_rot", "ee_pos", "ee_open"),
+    "pixels": ("pixels",),
+}
+"""The shard datasets each batch input is built from (for error messages)."""
+
+
+def nonfinite_input(batch: dict, dataset: Dataset | None = None) -> str | None:
+    """The first non-finite float input of a collated batch, in words, or None.
+
+    Names the batch key, the window, and (when `dataset` is a `WindowDataset`) the corpus
+    episode, its shard file and the shard rows the window was read from.
+    """
+    for key, value in batch.items():
+        if not torch.is_tensor(value) or not value.is_floating_point():
+            continue
+        bad = ~torch.isfinite(value.reshape(len(value), -1)).all(dim=1)
+        if not bool(bad.any()):
+            continue
+        b = int(bad.nonzero()[0, 0])
+        where = f"input {key!r} of window {b} in the batch"
+        if key in SOURCE_DATASETS:
+            where += f" (from shard dataset(s) {', '.join(SOURCE_DATASETS[key])})"
+        if "episode" in batch and "row" in batch:
+            ep, row = int(batch["episode"][b]), int(batch["row"][b])
+            where += f": corpus episode {ep}, row {row}"
+            if isinstance(dataset, WindowDataset):
+                e = dataset.manifest["episodes"][ep]
+                file = dataset.root / dataset.manifest["shards"][e["shard"]]["file"]
+                first = e["offset"] + row
+                where += f" ({file} rows {first}-{first + dataset.T - 1})"
+        return where + " is not finite"
+    return None
 
 
 class WindowDataset(Dataset):
@@ -58,7 +96,7 @@ class WindowDataset(Dataset):
         with_pixels: bool = True,
     ):
         self.root = Path(corpus)
-        self.manifest = read_manifest(self.root)
+        self.manifest = open_corpus(self.root)
         if split not in self.manifest["splits"]:
             raise ValueError(
                 f"unknown split {split!r}; the corpus has {list(self.manifest['splits'])}"
@@ -106,18 +144,17 @@ class WindowDataset(Dataset):
             by_shard.setdefault(e["shard"], []).append(j)
         self.ep = [None] * len(eps)
         for si, js in by_shard.items():
-            path = self.root / shards[si]["file"]
-            info = validate_shard(path)
-            if info["rows"] != shards[si]["rows"]:
-                raise CorpusError(
-                    f"{path}: {info['rows']} rows, the manifest expects {shards[si]['rows']}"
-                )
+            path = self.root / shards[si]["file"]  # checked against the manifest at open
             with h5py.File(path, "r") as h:
                 cols = {c: h[c][:] for c in _PRIV_COLUMNS}
                 geom, ext, mask = h["obj_geom"][:], h["obj_extent"][:], h["slot_mask"][:]
             for j in js:
                 e = eps[j]
                 r = slice(e["offset"], e["offset"] + e["length"])
+                for c in _PRIV_COLUMNS:  # the values this split reads, checked once, here
+                    check_finite(path, c, cols[c][r], e["offset"])
+                check_finite(path, "obj_geom", geom[e["index"]][None], e["index"], "episode")
+                check_finite(path, "obj_extent", ext[e["index"]][None], e["index"], "episode")
                 self.ep[j] = {
                     "shard": si,
                     "offset": e["offset"],

@@ -24,7 +24,7 @@ import numpy as np
 import torch
 
 from jepax.data.batch import ACTION_DIM, CHUNK
-from jepax.data.corpus import read_manifest, write_json_atomic
+from jepax.data.corpus import check_finite, open_corpus, write_json_atomic
 from jepax.envs.tabletop.env import TabletopEnv
 from jepax.envs.tabletop.tasks import get_config
 from jepax.envs.tabletop.tasks.base import Scenario as TaskScenario
@@ -46,6 +46,9 @@ class _ScenarioData:
             self.goal_frame = h["pixels"][o + sc.goal_row]
             self.expert_actions = h["action"][o + sc.start_row : o + sc.goal_row]
             goal = json.loads(h["goal"][e["index"]])
+        path = corpus / manifest["shards"][e["shard"]]["file"]
+        check_finite(path, "sim_state", self.state[None], o + sc.start_row)
+        check_finite(path, "action", np.asarray(self.expert_actions), o + sc.start_row)
         self.task = TaskScenario([], {k: np.asarray(v) for k, v in goal.items()})
 
 
@@ -224,7 +227,7 @@ def evaluate_control(c, log=print) -> dict:
     from jepax.eval.encode import pick_device
 
     corpus = Path(c.data)
-    m = read_manifest(corpus)
+    m = open_corpus(corpus)
     scenarios = sample_scenarios(
         corpus,
         c.scenarios.per_family,

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from jepax.data.corpus import CorpusError, iter_episodes, read_manifest
+from jepax.data.corpus import CorpusError, iter_episodes, open_corpus
 from jepax.eval.latents import save_latents
 from jepax.models.world_model import VisualWorldModel
 from jepax.state.schema import POS_SLICE
@@ -33,16 +33,17 @@ EE_POS = slice(9, 12)  # position columns inside the effector token [R | t | ope
 
 
 def load_deployed(run: str | Path, device: str = "cpu") -> VisualWorldModel:
-    """The deployed visual world model of a run directory or LeWM checkpoint folder."""
+    """The deployed visual world model of a run directory, or of a LeWM checkpoint (its folder
+    or one of its weights files, ``weights_epoch_3.pt``)."""
     from jepax.models.lewm_interop import load_lewm
 
     run = Path(run)
-    folder = run / "deploy" if (run / "deploy" / "weights.pt").exists() else run
-    if not (folder / "weights.pt").exists():
+    target = run / "deploy" if (run / "deploy" / "weights.pt").exists() else run
+    if target.is_dir() and not list(target.glob("*.pt")):
         raise FileNotFoundError(
-            f"{run}: no deploy/weights.pt (a jepax run) and no weights.pt (a LeWM checkpoint)"
+            f"{run}: no deploy/weights.pt (a jepax run) and no weights file (a LeWM checkpoint)"
         )
-    return load_lewm(folder, map_location=device).to(device).eval()
+    return load_lewm(target, map_location=device).to(device).eval()
 
 
 def pick_device(name: str) -> str:
@@ -78,7 +79,7 @@ def encode_corpus(
     device = pick_device(device)
     model = load_deployed(run, device)
     data = Path(data)
-    m = read_manifest(data)
+    m = open_corpus(data)
     size = model.cfg.vision.image_size
     if m["image_size"] != size:
         raise CorpusError(f"{data}: {m['image_size']} px frames, the model expects {size} px")

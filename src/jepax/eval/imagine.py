@@ -35,7 +35,7 @@ import numpy as np
 import torch
 
 from jepax.data.batch import CHUNK
-from jepax.data.corpus import CorpusError, read_manifest
+from jepax.data.corpus import CorpusError, open_corpus
 from jepax.eval.config import ImagineConfig, ResolvedFit
 from jepax.eval.decode import r2_groups
 from jepax.eval.forecast import fit_standardizer
@@ -326,7 +326,7 @@ def imagine_probe(
             raise ValueError(f"imagine.{name} must be >= 1, got {getattr(c, name)}")
     data, out = Path(data), Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    m = read_manifest(data)
+    m = open_corpus(data)
     model = load_deployed(run, device)
     size = model.cfg.vision.image_size
     if m["image_size"] != size:

@@ -34,7 +34,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from jepax.data.corpus import read_manifest, write_json_atomic
+from jepax.data.corpus import open_corpus, write_json_atomic
 from jepax.eval.control import drive, keep_record, outcome
 from jepax.eval.control_config import ControlRunConfig
 from jepax.eval.scenarios import Scenario
@@ -181,7 +181,7 @@ def evaluate_lewm_control(c: LeWMControlConfig, log=print) -> dict:
     from jepax.eval.encode import pick_device
 
     corpus = Path(c.data)
-    m = read_manifest(corpus)
+    m = open_corpus(corpus)
     suite = m.get("suite", "tabletop")
     if c.suite not in (None, suite):
         raise SystemExit(f"{corpus} was collected in {suite!r}, not suite={c.suite!r}")

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from jepax.data.corpus import read_manifest
+from jepax.data.corpus import open_corpus
 from jepax.envs.tabletop.env import TabletopEnv
 from jepax.envs.tabletop.tasks import get_config
 from jepax.eval.control import _ScenarioData, make_planner, run_scenario
@@ -66,7 +66,7 @@ def paired_rollouts(
     import matplotlib.pyplot as plt
 
     corpus = Path(a["protocol"]["data"])
-    m = read_manifest(corpus)
+    m = open_corpus(corpus)
     sb = {s["id"]: s for s in b["scenarios"]}
     picked: dict[str, list[dict]] = {}
     for s in a["scenarios"]:

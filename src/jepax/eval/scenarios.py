@@ -22,7 +22,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from jepax.data.corpus import read_manifest
+from jepax.data.corpus import open_corpus
 from jepax.envs.tabletop.tasks.base import EVALUATED_FAMILIES
 
 BUDGET_FACTOR = 2.0
@@ -79,7 +79,7 @@ def sample_scenarios(
     labels such as "righting" explicitly.
     """
     corpus = Path(corpus)
-    m = read_manifest(corpus)
+    m = open_corpus(corpus)
     pairs: dict[tuple[str, str], list[tuple[int, int, int]]] = {}
     by_shard: dict[int, list[int]] = {}
     for i in m["splits"][split]:

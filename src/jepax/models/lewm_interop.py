@@ -248,25 +248,76 @@ def load_lewm_state(model: VisualWorldModel, state_dict: dict[str, torch.Tensor]
         )
 
 
+def resolve_checkpoint(path: str | os.PathLike) -> tuple[Path, Path]:
+    """(weights file, config.json) of a LeWM checkpoint given as a file or a folder.
+
+    A ``.pt`` path is that file (swm's training script writes ``weights_epoch_{N}.pt``); a
+    folder means its newest weights file (the highest epoch, or by modification time beside a
+    plain ``weights.pt``), said on stderr when there is a choice. ``config.json`` sits beside it.
+
+    Raises:
+        FileNotFoundError: the file, or any weights file in the folder, or config.json is missing.
+    """
+    import re
+    import sys
+
+    path = Path(path)
+    if path.suffix == ".pt":
+        if not path.is_file():
+            raise FileNotFoundError(f"{path}: no such weights file")
+        weights = path
+    else:
+        if not path.is_dir():
+            raise FileNotFoundError(f"{path}: no such LeWM checkpoint folder or .pt file")
+        found = [p for p in path.glob("*.pt") if p.is_file()]
+        if not found:
+            raise FileNotFoundError(f"{path}: no weights file (*.pt) in the folder")
+
+        def epoch(p: Path) -> int:
+            m = re.fullmatch(r"weights_epoch_(\d+)\.pt", p.name)
+            return int(m.group(1)) if m else -1
+
+        if all(epoch(p) >= 0 for p in found):  # swm's training script: the last epoch
+            weights = max(found, key=epoch)
+        else:
+            weights = max(found, key=lambda p: p.stat().st_mtime_ns)
+        if len(found) > 1:
+            print(
+                f"load_lewm: {path} holds {len(found)} weights files; loading {weights.name} "
+                "(the newest; pass the file to choose another)",
+                file=sys.stderr,
+            )
+    config = weights.parent / "config.json"
+    if not config.is_file():
+        raise FileNotFoundError(f"{config}: missing (a LeWM checkpoint is weights + config.json)")
+    return weights, config
+
+
+def lewm_model_section(cfg: dict[str, Any]) -> dict[str, Any]:
+    """The model part of a LeWM ``config.json``: the file itself (le-wm's layout, and swm's
+    ``save_pretrained(config_key="model")``), or its ``"model"`` entry (swm 0.1.1's training
+    script saves the whole training config)."""
+    if "encoder" not in cfg and "jepax" not in cfg and isinstance(cfg.get("model"), dict):
+        return cfg["model"]
+    return cfg
+
+
 def load_lewm(
     path: str | os.PathLike, map_location: str | torch.device = "cpu"
 ) -> VisualWorldModel:
-    """Load a LeWM checkpoint directory (``weights.pt`` + ``config.json``) as a jepax model.
+    """Load a LeWM checkpoint (a weights file + ``config.json``) as a jepax model.
 
     Args:
-        path: the directory holding both files (or the path of ``weights.pt`` itself).
+        path: a weights file (``weights.pt``, ``weights_epoch_3.pt``: that file is loaded) or
+            the folder holding it (its newest weights file; see ``resolve_checkpoint``).
         map_location: where tensors are loaded.
 
     Returns:
         A ``VisualWorldModel`` in eval mode.
     """
-    path = Path(path)
-    folder = path.parent if path.suffix == ".pt" else path
-    weights, config = folder / "weights.pt", folder / "config.json"
-    for f in (weights, config):
-        if not f.is_file():
-            raise FileNotFoundError(f"{f}: missing (a LeWM checkpoint is weights.pt + config.json)")
-    cfg = model_config_from_lewm(json.loads(config.read_text()), where=str(config))
+    weights, config = resolve_checkpoint(path)
+    raw = json.loads(config.read_text())
+    cfg = model_config_from_lewm(lewm_model_section(raw), where=str(config))
     model = VisualWorldModel(cfg)
     obj = torch.load(weights, map_location=map_location, weights_only=True)
     load_lewm_state(model, _unwrap(obj, weights))

@@ -46,7 +46,7 @@ import torch
 from torch import nn
 
 from jepax.data.batch import CHUNK_ACTION_DIM
-from jepax.data.corpus import CorpusError, read_manifest, write_json_atomic
+from jepax.data.corpus import CorpusError, check_finite, open_corpus, write_json_atomic
 from jepax.plan.config import ActionPriorConfig, ActionPriorRunConfig
 
 PRIOR_DIR = "action_prior"
@@ -155,7 +155,7 @@ def load_action_chunks(
         (N, M, A) float32 chunks; N may be 0 when no episode has M + 1 rows.
     """
     root = Path(corpus)
-    m = read_manifest(root)
+    m = open_corpus(root)
     if split not in m["splits"]:
         raise CorpusError(f"{root}: unknown split {split!r}; the corpus has {list(m['splits'])}")
     by_shard: dict[int, list[dict]] = {}
@@ -176,6 +176,7 @@ def load_action_chunks(
         for ep in by_shard[si]:
             o, n = ep["offset"], ep["length"]
             rows = action[o : o + n - 1]  # the last row is zero padding
+            check_finite(path, "action", rows, o)
             if len(rows) < macro_steps:
                 continue
             win = np.lib.stride_tricks.sliding_window_view(rows, macro_steps, axis=0)
