@@ -34,6 +34,43 @@ def test_tolerance_and_window_are_the_rules_parameters():
     assert convergence(_rows(values), ConvergenceConfig(tol=0.10, smooth=0.05))["converged"] is True
 
 
+# Validation curves measured on Two-Room (tiny, Visual, seed 0, 12 points): 228 and 912 steps,
+# and on the tabletop slice (912 steps), all under the cosine schedule.
+TWOROOM_228 = [0.5252, 0.4760, 0.4324, 0.4072, 0.3584, 0.3224, 0.2835, 0.2531, 0.2321, 0.2229,
+               0.2157, 0.2149]  # fmt: skip
+TWOROOM_912 = [0.4585, 0.2489, 0.1143, 0.0785, 0.0626, 0.0526, 0.0543, 0.0465, 0.0437, 0.0411,
+               0.0401, 0.0395]  # fmt: skip
+TABLETOP_912 = [0.2818, 0.2353, 0.2237, 0.2224, 0.2203, 0.2156, 0.2207, 0.2173, 0.2195, 0.2177,
+                0.2181, 0.2179]  # fmt: skip
+
+
+def _measured(values, budget):
+    steps = np.linspace(budget / len(values), budget, len(values)).round().astype(int)
+    return [
+        {"split": "val", "step": int(t), "loss/pred_o2o": v}
+        for t, v in zip(steps, values, strict=True)
+    ]
+
+
+def test_annealing_fools_the_level_test_but_not_the_rule():
+    """Under cosine annealing the tail's relative gain is as large at 912 steps as at 228
+    (level test: both unconverged); the share of the run's learning separates them."""
+    short, long = convergence(_measured(TWOROOM_228, 228)), convergence(_measured(TWOROOM_912, 912))
+    level = ConvergenceConfig(measure="level")
+    assert convergence(_measured(TWOROOM_228, 228), level)["converged"] is False
+    assert convergence(_measured(TWOROOM_912, 912), level)["converged"] is False
+    assert short["converged"] is False and long["converged"] is True
+    assert short["share"] > 0.05 and long["share"] < 0.01
+    plateau = convergence(_measured(TABLETOP_912, 912))  # flat early: the level test decides
+    assert plateau["converged"] is True and plateau["improvement"] < 0.01
+    assert (
+        convergence(_measured(TABLETOP_912, 912), ConvergenceConfig(measure="share"))["converged"]
+        is False
+    )
+    with pytest.raises(ValueError, match="level, share or either"):
+        convergence(_measured(TABLETOP_912, 912), ConvergenceConfig(measure="bogus"))
+
+
 def test_a_loss_that_got_worse_counts_as_converged_with_negative_improvement():
     v = convergence(_rows([0.5] * 15 + [0.6] * 5))
     assert v["converged"] is True and v["improvement"] < 0

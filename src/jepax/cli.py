@@ -19,6 +19,7 @@
     jepax report runs=[runs/visual,runs/jepax] refs=[runs/random] out=runs/report
     jepax sweep data=data/tw arms=[visual,jepax] seeds=[0,1,2] out=runs/sweep  # arms x seeds
     jepax import-lewm src=tworoom.h5 env=tworoom out=data/tworoom   # LeWM's released datasets
+    jepax show run=runs/jepax          # what a run (or corpus=<dir>) is, in a few lines
 
 A token without `=` right after the command names a sub-command and becomes `kind=<token>`
 (`jepax probe forecast` is `jepax probe kind=forecast`; kinds: jepax.eval.probe.PROBES).
@@ -49,6 +50,7 @@ COMMANDS = {
     "probe": ("probe", ("probe",)),
     "train-action-prior": ("action_prior", ("prior",)),
     "import-lewm": ("import_lewm", ()),
+    "show": ("show", ()),
 }
 
 
@@ -142,6 +144,7 @@ def _register_schemas() -> None:
     from jepax.eval.control_config import ControlConfig, DemoConfig, ReportConfig, StatsConfig
     from jepax.eval.lewm_control import LeWMControlConfig
     from jepax.plan.config import register_configs as register_plan_configs
+    from jepax.show import ShowConfig
     from jepax.sweep import SweepConfig
     from jepax.train import register_configs as register_train_configs
 
@@ -157,6 +160,7 @@ def _register_schemas() -> None:
     cs.store(name="demo_schema", node=DemoConfig)
     cs.store(name="sweep_schema", node=SweepConfig)
     cs.store(name="import_lewm_schema", node=ImportLeWMConfig)
+    cs.store(name="show_schema", node=ShowConfig)
     cs.store(name="collect_lewm_schema", node=LeWMCollectConfig)
     cs.store(name="control_lewm_schema", node=LeWMControlConfig)
 
@@ -451,6 +455,13 @@ def cmd_import_lewm(cfg: DictConfig) -> None:
     print(f"corpus written to {out} (manifest: {Path(out) / 'manifest.json'})")
 
 
+def cmd_show(cfg: DictConfig) -> None:
+    from jepax.show import ShowConfig, show
+
+    c = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(ShowConfig), cfg))
+    print("\n".join(show(c)))
+
+
 HANDLERS = {
     "collect": cmd_collect,
     "train": cmd_train,
@@ -463,6 +474,7 @@ HANDLERS = {
     "demo": cmd_demo,
     "sweep": cmd_sweep,
     "import-lewm": cmd_import_lewm,
+    "show": cmd_show,
 }
 
 

@@ -83,6 +83,7 @@ def command_schema(command: str) -> type:
     from jepax.eval.config import ProbeConfig
     from jepax.eval.control_config import ControlConfig, DemoConfig, ReportConfig, StatsConfig
     from jepax.plan.config import ActionPriorRunConfig
+    from jepax.show import ShowConfig
     from jepax.sweep import SweepConfig
     from jepax.train import RunConfig
 
@@ -98,6 +99,7 @@ def command_schema(command: str) -> type:
         "probe": ProbeConfig,
         "train-action-prior": ActionPriorRunConfig,
         "import-lewm": ImportLeWMConfig,
+        "show": ShowConfig,
     }[command]
 
 

@@ -4,22 +4,28 @@ A comparison of arms is only about trained models if every run has stopped impro
 verdict is computed from the run's own validation curve (``metrics.jsonl`` rows with
 ``split == "val"``; see ``jepax.train.Validation``) by one stated rule:
 
-    S(t) = mean of the validation prediction loss over the points with step in (t - w T, t]
-    improvement = (S(T - f T) - S(T)) / S(T - f T)
-    converged  <=>  improvement < tol
+    S(t)        = mean of the validation prediction loss over the points with step in (t - w T, t]
+    improvement = (S(T - f T) - S(T)) / S(T - f T)      the tail's gain relative to the loss
+    share       = (S(T - f T) - S(T)) / (V_1 - S(T))    the tail's part of all the run learned
+    converged  <=>  improvement < tol  or  share < share_tol       (measure = "either")
 
-with T the run's last step, f = ``ConvergenceConfig.window`` (the tail fraction compared),
-w = ``ConvergenceConfig.smooth`` (the smoothing width) and tol ``ConvergenceConfig.tol``. A
-loss that got worse over the tail also counts as converged (training no longer helps it);
-``improvement`` is recorded so a reader can apply a stricter threshold.
+with T the run's last step, V_1 the first validation value, f = ``window`` (20 %), w =
+``smooth`` (10 %), tol = share_tol = 2 %. ``measure="level"`` or ``"share"`` uses one test
+alone; both numbers are always recorded, so a reader can apply a stricter threshold.
 
-The default is f = 20 %, tol = 2 %. It is a weak test under a cosine schedule: over the last
-20 % of steps the learning rate is below 10 % of its peak, so a run still far from converged
-can look flat there, while over a longer tail the annealing itself lowers the loss of any run.
-The stronger evidence is the budget sweep (``jepax sweep steps=[N, 2N, ...]``): ``jepax report``
-shows, beside each run's verdict, how much its arm's loss, drift and R² still change when the
-budget doubles. The report recomputes every run's verdict from its metrics.jsonl with its own
-rule (``report convergence.*``), so runs trained at different times are judged alike.
+Why two tests. Under a cosine schedule the learning rate anneals over the tail, and annealing
+lowers the loss of *any* run by several per cent there, so ``improvement`` alone cannot tell a
+short run from a long one. Measured on Two-Room (tiny, Visual, seed 0): 7.3 % at 228 steps and
+9.0 % at 912, while drift and R² settle only at 912 (the README's budget sweep). ``share``
+separates them (5.4 % vs 0.9 %): a run still on its descent makes a sizeable part of its
+progress in the tail, a trained one only the annealing's last polish. ``share`` in turn is
+noisy when a run's whole improvement is small (a curve flat from early on, as the tabletop
+slice's Visual: improvement 0.7 %, share 2.4 %), which ``improvement`` handles. A run is
+judged unconverged when its tail is both a sizeable gain and a sizeable part of its learning.
+The stronger evidence stays the budget sweep (``jepax sweep steps=[N, 2N, ...]``): ``jepax
+report`` shows how much each arm's loss, drift and R² still change when the budget doubles, and
+recomputes every run's verdict from its metrics.jsonl with its own rule (``report
+convergence.*``), so runs trained at different times are judged alike.
 """
 
 from __future__ import annotations
@@ -46,12 +52,12 @@ class ConvergenceConfig:
     """Relative improvement over the tail below which the run counts as converged."""
     min_points: int = 5
     """Fewer validation points than this give no verdict (converged = None)."""
-    measure: str = "level"
-    """What the tail's improvement is compared with: ``level``, the loss at the tail's start
-    (improvement < tol), or ``share``, the run's whole improvement since its first validation
-    point (share < share_tol). Both numbers are always recorded."""
-    share_tol: float = 0.05
-    """Largest share of the run's improvement the tail may still make (``measure=share``)."""
+    measure: str = "either"
+    """``level``: improvement < tol; ``share``: share < share_tol; ``either``: one of the two
+    (module docstring). Both numbers are always recorded."""
+    share_tol: float = 0.02
+    """Largest share of the run's improvement since its first validation that the tail may
+    still make."""
 
 
 def read_metrics(run_dir: str | Path) -> list[dict]:
@@ -86,21 +92,21 @@ def convergence(rows: list[dict], rule: ConvergenceConfig | None = None) -> dict
         "loss_start", "loss_end" (smoothed, at T - fT and T), "rule": a sentence}.
     """
     rule = rule or ConvergenceConfig()
-    if rule.measure not in ("level", "share"):
-        raise ValueError(f"convergence.measure must be level or share, got {rule.measure!r}")
+    if rule.measure not in ("level", "share", "either"):
+        raise ValueError(
+            f"convergence.measure must be level, share or either, got {rule.measure!r}"
+        )
     steps, values = val_curve(rows)
     term = CURVE_TERM.split("/")[-1]
-    if rule.measure == "level":
-        sentence = (
-            f"smoothed val {term} (mean over the last {rule.smooth:.0%} of steps) improves by "
-            f"< {rule.tol:.0%} over the last {rule.window:.0%} of steps"
-        )
-    else:
-        sentence = (
-            f"the last {rule.window:.0%} of steps make < {rule.share_tol:.0%} of the run's "
-            f"improvement in smoothed val {term} (mean over {rule.smooth:.0%} of steps) since "
-            "its first validation"
-        )
+    level = (
+        f"smoothed val {term} (mean over the last {rule.smooth:.0%} of steps) improves by "
+        f"< {rule.tol:.0%} over the last {rule.window:.0%} of steps"
+    )
+    share = (
+        f"the last {rule.window:.0%} of steps make < {rule.share_tol:.0%} of the run's "
+        f"improvement in smoothed val {term} since its first validation"
+    )
+    sentence = {"level": level, "share": share, "either": f"{level}, or {share}"}[rule.measure]
     out = {
         "converged": None,
         "improvement": None,
@@ -119,7 +125,8 @@ def convergence(rows: list[dict], rule: ConvergenceConfig | None = None) -> dict
     improvement = (start - end) / start if start > 0 else 0.0
     first = float(values[0])
     share = (start - end) / (first - end) if first > end else 0.0
-    verdict = improvement < rule.tol if rule.measure == "level" else share < rule.share_tol
+    flat, small = improvement < rule.tol, share < rule.share_tol
+    verdict = {"level": flat, "share": small, "either": flat or small}[rule.measure]
     out.update(
         converged=bool(verdict),
         improvement=float(improvement),

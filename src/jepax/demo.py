@@ -57,9 +57,10 @@ def _scale_note(c: DemoConfig, corpus: Path, arms: list[str]) -> str:
         "seed: a demonstration of the pipeline and of the direction of the effect, not a "
         "result. It does not show the paper's scale (224 px, ViT-Tiny, 40 epochs on a GPU), "
         "the variation over seeds (`jepax sweep seeds=[0,1,2]`), or the multi-task tabletop "
-        "suite (`jepax demo suite=tabletop`). Convergence: the per-run rule below judges the "
-        "validation loss, which keeps falling through the cosine annealing at every budget; "
-        "the budget itself comes from the README's budget sweep, where doubling it moves "
+        "suite (`jepax demo suite=tabletop`). Convergence: each run's verdict below follows "
+        "the stated rule (`jepax.curves`: the last 20 % of steps gain < 2 % of the loss or "
+        "make < 2 % of the run's whole improvement; annealing alone lowers any run's loss in "
+        "its tail). The budget comes from the README's budget sweep, where doubling it moves "
         "neither arm's drift nor R² materially (`jepax sweep steps=[...]` shows it for your "
         "own corpus)."
     )

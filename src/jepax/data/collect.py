@@ -258,7 +258,7 @@ def check_split(split_fractions) -> np.ndarray:
     """The train / val / test fractions as an array, or ValueError."""
     fr = np.asarray(split_fractions, float)
     if fr.shape != (3,) or np.any(fr < 0) or not np.isclose(fr.sum(), 1.0):
-        raise ValueError(f"split must be 3 non-negative fractions summing to 1, got {list(fr)}")
+        raise ValueError(f"split must be 3 non-negative fractions summing to 1, got {fr.tolist()}")
     return fr
 
 

@@ -161,7 +161,7 @@ def run_lewm_scenario(
     def execute(chunk: np.ndarray) -> np.ndarray:
         nonlocal success
         for a in chunk.reshape(-1, env.action_dim):
-            env.step(a)
+            env.step(np.clip(a, -1.0, 1.0))  # a no-op unless the planner searched unclipped
             success |= env.success()  # LeWM ORs the env's predicate over every step
         return env.frame()
 

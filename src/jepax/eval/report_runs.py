@@ -69,17 +69,18 @@ def training_table(runs: list[dict]) -> tuple[str, list[dict]]:
         t = r.get("training") or {}
         rule = rule or t.get("rule")
         verdict = {True: "yes", False: "**no**", None: "-"}[t.get("converged")]
-        imp = t.get("improvement")
+        imp, share = t.get("improvement"), t.get("share")
         end = t.get("loss_end")
         numbers.append({"dir": r["dir"], "arm": r["arm"], "seed": r["seed"], **t})
         rows.append(
             f"| {_label(r['arm'])} | {r['seed']} | {t.get('steps', '?')}/"
             f"{t.get('budget_steps', '?')} | {'-' if end is None else f'{end:.4f}'} | "
-            f"{'-' if imp is None else f'{100 * imp:+.1f} %'} | {verdict} |"
+            f"{'-' if imp is None else f'{100 * imp:+.1f} %'} | "
+            f"{'-' if share is None else f'{100 * share:.1f} %'} | {verdict} |"
         )
     head = (
-        "| Arm | seed | steps / budget | val pred. loss (smoothed, end) | improvement over the "
-        "tail | converged |\n|---|---|---|---|---|---|"
+        "| Arm | seed | steps / budget | val pred. loss (smoothed, end) | tail's gain (of the "
+        "loss) | tail's share of the run's gain | converged |\n|---|---|---|---|---|---|---|"
     )
     note = f"Convergence rule: {rule}." if rule else "No run has a convergence record."
     return head + "\n" + "\n".join(rows) + "\n\n" + note, numbers

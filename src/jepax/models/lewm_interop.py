@@ -268,7 +268,9 @@ def resolve_checkpoint(path: str | os.PathLike) -> tuple[Path, Path]:
         weights = path
     else:
         if not path.is_dir():
-            raise FileNotFoundError(f"{path}: no such LeWM checkpoint folder or .pt file")
+            raise FileNotFoundError(
+                f"{path}: no such run directory, LeWM checkpoint folder or .pt file"
+            )
         found = [p for p in path.glob("*.pt") if p.is_file()]
         if not found:
             raise FileNotFoundError(f"{path}: no weights file (*.pt) in the folder")

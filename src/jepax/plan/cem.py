@@ -9,7 +9,11 @@
     mean, std = moments of the `elites` lowest-cost candidates (per scenario, per dimension)
 
 Defaults (``SearchConfig``, ``PlannerConfig``): LeWM's 300 samples, 30 iterations, 30 elites,
-horizon 5, action block 5, receding horizon 5. Shape letters: B batch, S samples, T horizon,
+horizon 5, action block 5, receding horizon 5. Two choices differ from stable-worldmodel 0.1.1's
+``CEMSolver`` by default: candidates are clipped to the action bounds during the search
+(``search.clip``) and the best evaluated candidate is returned (``search.select``);
+``planner=cem_lewm`` (``clip=false, select=mean``) is that solver step for step on the same
+seed (tests/plan/test_cem_lewm.py). Shape letters: B batch, S samples, T horizon,
 A action chunk (25), I iterations.
 """
 
@@ -159,7 +163,14 @@ class CEMPlanner(Planner):
             ctx.batch_size, (self.cfg.horizon, self.chunk_dim), s.init_std, init_mean
         )
         chosen, d = cem_search(
-            self.cost, ctx, mean, std, s, self.generator, decode=lambda x: x, project=clip_actions
+            self.cost,
+            ctx,
+            mean,
+            std,
+            s,
+            self.generator,
+            decode=lambda x: x,
+            project=clip_actions if s.clip else None,  # None: swm's CEMSolver, unclipped
         )
         return PlanResult(
             actions=chosen.to(ctx.device),

@@ -33,8 +33,13 @@ class SearchConfig:
     """Initial standard deviation of the search distribution around a zero mean (paper: 1)."""
     select: str = "best"
     """Which plan is returned: ``best``, the lowest-cost candidate evaluated in any iteration,
-    or ``mean``, the final refit mean (what LeWM's released CEM solver returns; it is clipped
-    but never itself evaluated)."""
+    or ``mean``, the final refit mean (what LeWM's released CEM solver returns; it is never
+    itself evaluated)."""
+    clip: bool = True
+    """Action-space CEM: clip candidates to [-1, 1] before they are evaluated and refit (the
+    plan then is feasible as searched). False is stable-worldmodel 0.1.1's ``CEMSolver``:
+    candidates are evaluated unclipped and the executed actions are clipped by the control
+    loop (``planner=cem_lewm`` sets this and ``select=mean``)."""
 
 
 @dataclass

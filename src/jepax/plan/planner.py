@@ -35,7 +35,8 @@ class PlanResult:
     """A plan and its diagnostics.
 
     Attributes:
-        actions: (B, T, A) the selected plan, clipped to [-1, 1]; row t is the chunk of
+        actions: (B, T, A) the selected plan, in [-1, 1] unless ``search.clip`` is false (swm's
+            unclipped mean; the control loop clips what it executes); row t is the chunk of
             action_block env actions (time-major, ACTION_DIM each) for macro-step t.
         cost: (B,) cost J of the best evaluated candidate (the returned plan when
             ``search.select == "best"``); NaN for the random planner, which evaluates nothing.

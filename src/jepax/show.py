@@ -1,0 +1,110 @@
+"""`jepax show run=<dir>` / `jepax show corpus=<dir>`: what a run or a corpus is, in a few lines.
+
+    jepax show run=runs/demo-tworoom/runs/jepax
+    jepax show corpus=runs/demo-tworoom/corpus
+
+A run: arm, preset, seed, how far it trained (steps of the budget), the convergence verdict and
+its two numbers, the corpus it was trained on, the final validation loss, and the evaluation
+results present in ``eval/`` (drift, R², control success). A corpus: suite, configurations,
+episodes per split, rows, image size, fingerprint, the collection plan's seed and shards.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+
+@dataclass
+class ShowConfig:
+    """`jepax show run=<run dir>` or `jepax show corpus=<corpus dir>`."""
+
+    run: str | None = None
+    """A `jepax train` run directory."""
+    corpus: str | None = None
+    """A `jepax collect` corpus directory."""
+
+
+def _json(path: Path) -> dict | None:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def describe_run(run: str | Path) -> list[str]:
+    """The lines `jepax show run=` prints."""
+    from omegaconf import OmegaConf
+
+    from jepax.curves import convergence, read_metrics, val_curve
+
+    run = Path(run)
+    if not (run / "config.yaml").is_file():
+        raise FileNotFoundError(f"{run}: no config.yaml (not a `jepax train` run directory)")
+    cfg = OmegaConf.load(run / "config.yaml")
+    meta = _json(run / "meta.json") or {}
+    t = meta.get("training") or {}
+    rows = read_metrics(run)
+    verdict = convergence(rows) if rows else {}
+    conv = {True: "converged", False: "NOT converged", None: "no verdict"}[verdict.get("converged")]
+    nums = (
+        f" (tail gain {100 * verdict['improvement']:+.1f} % of the loss, "
+        f"{100 * verdict['share']:.1f} % of the run's gain)"
+        if verdict.get("improvement") is not None
+        else ""
+    )
+    steps, values = val_curve(rows)
+    lines = [
+        f"run {run}: arm {cfg.arm}, preset {cfg.preset}, seed {cfg.seed}, "
+        f"{cfg.model.vision.image_size} px",
+        f"  trained {t.get('steps', '?')} of {t.get('budget_steps', '?')} steps "
+        f"({'finished' if t.get('finished') else 'unfinished'}); {conv}{nums}",
+        f"  corpus {cfg.data} (fingerprint {meta.get('corpus_fingerprint', '?')}); "
+        f"git {str(meta.get('git_commit') or '?')[:10]}",
+    ]
+    if len(values):
+        lines.append(f"  val prediction loss at step {steps[-1]}: {values[-1]:.4f}")
+    ev = run / "eval"
+    forecast, decode, control = (_json(ev / f"{k}.json") for k in ("forecast", "decode", "control"))
+    results = []
+    if forecast:
+        results.append(f"drift {forecast['drift_mean']:.3f} (Raw {forecast['raw_mean']:.3f})")
+    if decode:
+        results.append("R² " + ", ".join(f"{g} {v:.3f}" for g, v in decode["r2"].items()))
+    if control:
+        results.append(
+            f"control success {100 * control['success']['overall']:.1f} % "
+            f"of {control.get('n_scenarios', '?')} scenarios"
+        )
+    lines.append(
+        "  eval: " + ("; ".join(results) if results else "none yet (jepax probe / control)")
+    )
+    return lines
+
+
+def describe_corpus(corpus: str | Path) -> list[str]:
+    """The lines `jepax show corpus=` prints."""
+    from jepax.data.corpus import corpus_fingerprint, read_manifest
+    from jepax.data.plan import PLAN_FILE
+
+    corpus = Path(corpus)
+    m = read_manifest(corpus)
+    plan = _json(corpus / PLAN_FILE) or {}
+    split = {k: len(v) for k, v in m["splits"].items()}
+    configs = m["configs"]
+    shown = ", ".join(configs[:5]) + (f" and {len(configs) - 5} more" if len(configs) > 5 else "")
+    return [
+        f"corpus {corpus}: suite {m.get('suite', 'tabletop')}, {len(configs)} configuration(s) "
+        f"({shown}), tiers {', '.join(m.get('tiers', []))}",
+        f"  {m['counts']['episodes']} episodes (splits {split}), {m['counts']['rows']} rows at "
+        f"{m['image_size']} px in {len(m['shards'])} shards",
+        f"  fingerprint {corpus_fingerprint(m)}; collected with seed "
+        f"{plan.get('seed', m.get('seed', '?'))}" + ("" if plan else " (no collect.json)"),
+    ]
+
+
+def show(c: ShowConfig) -> list[str]:
+    if bool(c.run) == bool(c.corpus):
+        raise SystemExit("jepax show needs one of run=<run dir> or corpus=<corpus dir>")
+    return describe_run(c.run) if c.run else describe_corpus(c.corpus)

@@ -1,0 +1,31 @@
+"""`jepax show`: what a run or a corpus is, in a few lines."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from jepax.cli import main
+from jepax.data.corpus import corpus_fingerprint, read_manifest
+
+
+def test_show_run_and_corpus(smoke_run, smoke_corpus, capsys):
+    main(["show", f"run={smoke_run}"])
+    out = capsys.readouterr().out
+    meta = json.loads((smoke_run / "meta.json").read_text())
+    assert "arm visual, preset smoke, seed 0" in out
+    assert meta["corpus_fingerprint"] in out and "finished" in out
+    assert "eval: none yet" in out or "eval: drift" in out
+    main(["show", f"corpus={smoke_corpus}"])
+    out = capsys.readouterr().out
+    m = read_manifest(smoke_corpus)
+    assert corpus_fingerprint(m) in out and f"{m['counts']['episodes']} episodes" in out
+    assert "collected with seed 0" in out and "no collect.json" not in out
+
+
+def test_show_needs_exactly_one_target(tmp_path):
+    with pytest.raises(SystemExit, match="one of run="):
+        main(["show"])
+    with pytest.raises(SystemExit, match="not a `jepax train` run directory"):
+        main(["show", f"run={tmp_path}"])
