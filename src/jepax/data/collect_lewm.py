@@ -21,7 +21,6 @@ on, which keeps episodes long enough for the probes' 20-step rollouts. Shard att
 
 from __future__ import annotations
 
-import json
 import multiprocessing as mp
 import time
 from dataclasses import dataclass, field
@@ -29,7 +28,13 @@ from pathlib import Path
 
 import numpy as np
 
-from jepax.data.corpus import SHARD_SUFFIX, CorpusError, validate_shard, write_shard
+from jepax.data.corpus import (
+    SHARD_SUFFIX,
+    CorpusError,
+    validate_shard,
+    write_json_atomic,
+    write_shard,
+)
 from jepax.data.plan import check_shard_plan, claim
 from jepax.locks import DirLock
 
@@ -211,7 +216,7 @@ def _collect(c: LeWMCollectConfig, out: Path, plan: str, log) -> Path:
     shard_dir.mkdir(parents=True, exist_ok=True)
     for stale in shard_dir.glob("*.tmp"):
         stale.unlink()
-    (out / "collect_config.json").write_text(json.dumps(c.__dict__, indent=1))
+    write_json_atomic(out / "collect_config.json", c.__dict__)
     tier = "expert" if c.policy == "expert" else c.policy
     config = f"lewm-{c.suite}"
     attrs = shard_attrs(
