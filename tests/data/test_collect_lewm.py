@@ -177,3 +177,27 @@ def test_merge_refuses_shards_of_two_environments(corpora, tmp_path):
     with pytest.raises(CorpusError, match="different environments"):
         merge(tmp_path)
     assert not (tmp_path / "manifest.json").exists()
+
+
+def test_collection_console_has_no_library_warnings(tmp_path):
+    """gymnasium warnings raised inside swm's env code are silenced at their source (by
+    message); JEPAX_DEBUG=1 shows them again."""
+    import os
+    import subprocess
+    import sys
+
+    argv = [sys.executable, "-m", "jepax.cli", "collect", "suite=pusht", "preset=smoke"]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    env.pop("JEPAX_DEBUG", None)
+    quiet = subprocess.run(
+        [*argv, f"out={tmp_path / 'a'}", "workers=1"], capture_output=True, text=True, env=env
+    )
+    assert quiet.returncode == 0, quiet.stderr
+    assert "WARN" not in quiet.stderr + quiet.stdout, quiet.stderr
+    loud = subprocess.run(
+        [*argv, f"out={tmp_path / 'b'}", "workers=1"],
+        capture_output=True,
+        text=True,
+        env={**env, "JEPAX_DEBUG": "1"},
+    )
+    assert loud.returncode == 0 and "Casting input x to numpy array" in loud.stderr

@@ -23,6 +23,7 @@ import importlib.metadata
 import importlib.util
 import sys
 import types
+import warnings
 from typing import Any
 
 SWM_VERSION = "0.1.1"
@@ -89,6 +90,23 @@ def _bare_import(spec) -> types.ModuleType:
 
 _SWM: types.ModuleType | None = None
 
+SWM_ENV_NOISE = (
+    r".*Casting input x to numpy array",  # swm's variation spaces check Python lists
+    r".*precision lowered by casting to float32",  # swm's float64 Box bounds
+    r".*render_mode='rgb_array' that is not in the possible render_modes",  # swm's env specs
+)
+"""gymnasium warnings raised inside stable-worldmodel 0.1.1's own env code, which no argument of
+ours avoids; silenced by message (``JEPAX_DEBUG=1`` shows them)."""
+
+
+def _quiet_swm_envs() -> None:
+    import os
+
+    if os.environ.get("JEPAX_DEBUG", "") not in ("", "0"):
+        return
+    for message in SWM_ENV_NOISE:
+        warnings.filterwarnings("ignore", message=message, category=UserWarning)
+
 
 def load_swm() -> types.ModuleType:
     """The `stable_worldmodel` package with its environments registered in gymnasium.
@@ -99,6 +117,7 @@ def load_swm() -> types.ModuleType:
     global _SWM
     if _SWM is not None:
         return _SWM
+    _quiet_swm_envs()
     version = _version()
     if version is None:
         raise SWMUnavailable(f"stable-worldmodel is not installed; {INSTALL_HINT}")
