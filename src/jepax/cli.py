@@ -20,6 +20,7 @@
     jepax sweep data=data/tw arms=[visual,jepax] seeds=[0,1,2] out=runs/sweep  # arms x seeds
     jepax import-lewm src=tworoom.h5 env=tworoom out=data/tworoom   # LeWM's released datasets
     jepax show run=runs/jepax          # what a run (or corpus=<dir>) is, in a few lines
+    jepax export run=runs/jepax out=ckpt/jepax [layout=swm|lewm-repo]  # for swm's load_pretrained
 
 A token without `=` right after the command names a sub-command and becomes `kind=<token>`
 (`jepax probe forecast` is `jepax probe kind=forecast`; kinds: jepax.eval.probe.PROBES).
@@ -51,6 +52,7 @@ COMMANDS = {
     "train-action-prior": ("action_prior", ("prior",)),
     "import-lewm": ("import_lewm", ()),
     "show": ("show", ()),
+    "export": ("export", ()),
 }
 
 
@@ -143,6 +145,7 @@ def _register_schemas() -> None:
     from jepax.eval.config import ProbeConfig
     from jepax.eval.control_config import ControlConfig, DemoConfig, ReportConfig, StatsConfig
     from jepax.eval.lewm_control import LeWMControlConfig
+    from jepax.models.lewm_interop import ExportConfig
     from jepax.plan.config import register_configs as register_plan_configs
     from jepax.show import ShowConfig
     from jepax.sweep import SweepConfig
@@ -161,6 +164,7 @@ def _register_schemas() -> None:
     cs.store(name="sweep_schema", node=SweepConfig)
     cs.store(name="import_lewm_schema", node=ImportLeWMConfig)
     cs.store(name="show_schema", node=ShowConfig)
+    cs.store(name="export_schema", node=ExportConfig)
     cs.store(name="collect_lewm_schema", node=LeWMCollectConfig)
     cs.store(name="control_lewm_schema", node=LeWMControlConfig)
 
@@ -462,6 +466,22 @@ def cmd_show(cfg: DictConfig) -> None:
     print("\n".join(show(c)))
 
 
+def cmd_export(cfg: DictConfig) -> None:
+    from jepax.models.lewm_interop import ExportConfig, export_checkpoint
+
+    c = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(ExportConfig), cfg))
+    if not c.run or not c.out:
+        raise SystemExit(
+            "jepax export needs run=<jepax run dir or LeWM checkpoint> out=<folder> "
+            "[layout=swm|lewm-repo]"
+        )
+    try:
+        out = export_checkpoint(c)
+    except (ValueError, FileNotFoundError) as e:
+        raise SystemExit(f"jepax export: {e}") from None
+    print(f"jepax export: {c.run} -> {out} (layout={c.layout}: weights.pt + config.json)")
+
+
 HANDLERS = {
     "collect": cmd_collect,
     "train": cmd_train,
@@ -475,6 +495,7 @@ HANDLERS = {
     "sweep": cmd_sweep,
     "import-lewm": cmd_import_lewm,
     "show": cmd_show,
+    "export": cmd_export,
 }
 
 

@@ -82,6 +82,7 @@ def command_schema(command: str) -> type:
     from jepax.data.lewm_import import ImportLeWMConfig
     from jepax.eval.config import ProbeConfig
     from jepax.eval.control_config import ControlConfig, DemoConfig, ReportConfig, StatsConfig
+    from jepax.models.lewm_interop import ExportConfig
     from jepax.plan.config import ActionPriorRunConfig
     from jepax.show import ShowConfig
     from jepax.sweep import SweepConfig
@@ -100,6 +101,7 @@ def command_schema(command: str) -> type:
         "train-action-prior": ActionPriorRunConfig,
         "import-lewm": ImportLeWMConfig,
         "show": ShowConfig,
+        "export": ExportConfig,
     }[command]
 
 

@@ -256,14 +256,17 @@ def test_installed_transformers_naming_also_loads(tmp_path, smoke_cfg, batch):
     _compare(ref, load_lewm(tmp_path), batch)
 
 
-def test_export_round_trips_and_uses_the_released_layout(tmp_path, smoke_cfg, batch):
+@pytest.mark.parametrize("layout", ["lewm-repo", "swm"])
+def test_export_round_trips_in_both_layouts(tmp_path, smoke_cfg, batch, layout):
+    """lewm-repo: the released checkpoints' transformers-4.x keys; swm: the installed names."""
     ref = _reference(smoke_cfg)
     wm = VisualWorldModel(smoke_cfg.model)
     wm.load_state_dict(ref.state_dict())
     wm.eval()
-    export_lewm(wm, tmp_path / "deploy", extra={"arm": "visual"})
+    export_lewm(wm, tmp_path / "deploy", extra={"arm": "visual"}, layout=layout)
     sd = torch.load(tmp_path / "deploy" / "weights.pt", weights_only=True)
-    assert sd.keys() == _as_released(ref.state_dict()).keys()
+    want = _as_released(ref.state_dict()) if layout == "lewm-repo" else wm.state_dict()
+    assert sd.keys() == want.keys()
     cfg = json.loads((tmp_path / "deploy" / "config.json").read_text())
     for key in ("encoder", "predictor", "action_encoder", "projector", "pred_proj"):
         assert key in cfg

@@ -1,28 +1,38 @@
 """Read and write LeWM checkpoints: a ``weights.pt`` state dict plus a ``config.json``.
 
-LeWM publishes a model as two files: ``weights.pt``, the state dict of its ``JEPA`` module
+LeWM publishes a model as two files: ``weights.pt``, the state dict of its world-model module
 (``encoder.*``, ``predictor.*``, ``action_encoder.*``, ``projector.*``, ``pred_proj.*``), and
-``config.json``, the resolved Hydra model config::
+``config.json``, the resolved Hydra model config, which a loader instantiates::
 
-    {"embed_dim": 192, "history_size": 3,
-     "encoder": {"size": "tiny", "patch_size": 14, "image_size": 224, ...},
-     "predictor": {"num_frames": 3, "depth": 6, "heads": 16, "mlp_dim": 2048, "dim_head": 64,
-                   "input_dim": 192, "hidden_dim": 192, "output_dim": 192,
-                   "dropout": 0.1, "emb_dropout": 0.0},
-     "action_encoder": {"input_dim": 10, "emb_dim": 192},
-     "projector": {"input_dim": 192, "hidden_dim": 2048, "output_dim": 192},
-     "pred_proj": {"input_dim": 192, "hidden_dim": 2048, "output_dim": 192}}
+    {"_target_": "stable_worldmodel.wm.lewm.LeWM", "embed_dim": 192, "history_size": 3,
+     "encoder": {"_target_": ..., "patch_size": 14, "image_size": 224, ...},
+     "predictor": {"_target_": "stable_worldmodel.wm.lewm.module.Predictor", "num_frames": 3,
+                   "depth": 6, "heads": 16, "mlp_dim": 2048, "dim_head": 64, "input_dim": 192,
+                   "hidden_dim": 192, "output_dim": 192, "dropout": 0.1, "emb_dropout": 0.0},
+     "action_encoder": {"_target_": "...module.Embedder", "input_dim": 10, "emb_dim": 192},
+     "projector": {"_target_": "...module.MLP", "input_dim": 192, "hidden_dim": 2048, ...},
+     "pred_proj": {"_target_": "...module.MLP", "input_dim": 192, "hidden_dim": 2048, ...}}
 
-(``_target_`` and ``norm_fn`` entries may be present and are ignored). ``VisualWorldModel`` has the
-same five parts under the same names, so loading is a key-for-key copy, except for one thing: the
-released ``weights.pt`` files were written with transformers 4.x, whose ViT names its blocks
-``encoder.layer.<i>.attention.attention.query`` ..., while transformers >= 5 names them
-``layers.<i>.attention.q_proj`` ... (LeWM's own ``load_weights.py`` does this same translation).
-We translate in whichever direction the installed transformers needs, and we always *write* the
-4.x names, the layout of the released checkpoints, so that our exports load wherever theirs do.
+Two layouts exist, and ``export_lewm(layout=...)`` writes either (``LAYOUTS``):
 
-``deploy/config.json`` written by jepax is LeWM's layout plus a ``"jepax"`` block (the full
-``ModelConfig``, image normalization and action conventions) that LeWM ignores.
+- ``"swm"`` (the default): stable-worldmodel 0.1.1's classes (``stable_worldmodel.wm.lewm.LeWM``
+  and ``...module.{Predictor, Embedder, MLP}``), the encoder as ``transformers.ViTModel`` built
+  from a ``transformers.ViTConfig`` (what ``vit_hf`` builds, without needing
+  stable-pretraining), and the ViT weights under the *installed* transformers' names. This is
+  what ``stable_worldmodel.wm.utils.load_pretrained`` instantiates and loads strictly with what
+  ``scripts/setup.sh`` installs.
+- ``"lewm-repo"``: the le-wm repository's names (``jepa.JEPA``, ``module.ARPredictor``,
+  ``stable_pretraining.backbone.utils.vit_hf``) and transformers-4.x ViT key names, the layout of
+  LeWM's released ``weights.pt`` files.
+
+Reading accepts both, plus swm's training-script ``config.json`` (the whole training config with
+the model under ``"model"``). transformers 4.x names the ViT blocks
+``encoder.layer.<i>.attention.attention.query`` ..., transformers >= 5 ``layers.<i>.attention.
+q_proj`` ...; weights are translated to whichever the installed version needs (LeWM's own
+``load_weights.py`` does this same translation).
+
+``deploy/config.json`` written by jepax adds a ``"jepax"`` block (the full ``ModelConfig``, the
+layout, image normalization and action conventions) that LeWM's loaders pass on and ignore.
 """
 
 from __future__ import annotations
@@ -30,14 +40,14 @@ from __future__ import annotations
 import json
 import os
 import re
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
 import torch
 from omegaconf import OmegaConf
 
-from jepax.models.config import ModelConfig
+from jepax.models.config import ModelConfig, VisionConfig
 from jepax.models.vit import IMAGENET_MEAN, IMAGENET_STD, VIT_SIZES
 from jepax.models.world_model import VisualWorldModel
 
@@ -133,6 +143,8 @@ def model_config_from_lewm(cfg: dict[str, Any], where: str = "config.json") -> M
     pred = _need(cfg, "predictor", where)
     act = _need(cfg, "action_encoder", where)
     proj = _need(cfg, "projector", where)
+    if isinstance(enc.get("config"), dict):  # transformers.ViTModel(config=ViTConfig(...))
+        enc = enc["config"]
     size = enc.get("size", "tiny")
     if size not in VIT_SIZES:
         raise ValueError(f"{where}: encoder.size={size!r}, expected one of {sorted(VIT_SIZES)}")
@@ -165,9 +177,46 @@ def model_config_from_lewm(cfg: dict[str, Any], where: str = "config.json") -> M
     return OmegaConf.to_object(m)
 
 
-def lewm_config(cfg: ModelConfig, extra: dict[str, Any] | None = None) -> dict[str, Any]:
-    """The LeWM ``config.json`` dict of a jepax model, plus the ``"jepax"`` block."""
-    v = cfg.vision
+LAYOUTS = ("swm", "lewm-repo")
+"""Checkpoint layouts ``export_lewm`` writes (module docstring); the first is the default."""
+
+_TARGETS = {
+    "swm": {
+        "model": "stable_worldmodel.wm.lewm.LeWM",
+        "predictor": "stable_worldmodel.wm.lewm.module.Predictor",
+        "action_encoder": "stable_worldmodel.wm.lewm.module.Embedder",
+        "mlp": "stable_worldmodel.wm.lewm.module.MLP",
+    },
+    "lewm-repo": {
+        "model": "jepa.JEPA",
+        "predictor": "module.ARPredictor",
+        "action_encoder": "module.Embedder",
+        "mlp": "module.MLP",
+    },
+}
+
+
+def _check_layout(layout: str) -> None:
+    if layout not in LAYOUTS:
+        raise ValueError(f"layout must be one of {', '.join(LAYOUTS)}, got {layout!r}")
+
+
+def _encoder_config(v: VisionConfig, layout: str) -> dict[str, Any]:
+    if layout == "swm":  # plain transformers: instantiable wherever swm's loader runs
+        return {
+            "_target_": "transformers.ViTModel",
+            "config": {
+                "_target_": "transformers.ViTConfig",
+                "hidden_size": v.hidden_size,
+                "num_hidden_layers": v.num_layers,
+                "num_attention_heads": v.num_heads,
+                "intermediate_size": v.mlp_ratio * v.hidden_size,
+                "image_size": v.image_size,
+                "patch_size": v.patch_size,
+            },
+            "add_pooling_layer": False,
+            "use_mask_token": False,
+        }
     size = next(
         (n for n, s in VIT_SIZES.items() if s == (v.hidden_size, v.num_layers, v.num_heads)),
         None,
@@ -188,22 +237,34 @@ def lewm_config(cfg: ModelConfig, extra: dict[str, Any] | None = None) -> dict[s
             num_attention_heads=v.num_heads,
             intermediate_size=v.mlp_ratio * v.hidden_size,
         )
+    return encoder
+
+
+def lewm_config(
+    cfg: ModelConfig, extra: dict[str, Any] | None = None, layout: str = "swm"
+) -> dict[str, Any]:
+    """The LeWM ``config.json`` dict of a jepax model in ``layout``, plus the ``"jepax"`` block."""
+    _check_layout(layout)
+    import transformers
+
+    targets = _TARGETS[layout]
+    v = cfg.vision
     p = cfg.predictor
     D = cfg.embed_dim
     mlp = {
-        "_target_": "module.MLP",
+        "_target_": targets["mlp"],
         "input_dim": D,
         "hidden_dim": cfg.projector_hidden,
         "output_dim": D,
         "norm_fn": {"_target_": "torch.nn.BatchNorm1d", "_partial_": True},
     }
-    out = {
-        "_target_": "jepa.JEPA",
+    return {
+        "_target_": targets["model"],
         "embed_dim": D,
         "history_size": cfg.history,
-        "encoder": encoder,
+        "encoder": _encoder_config(v, layout),
         "predictor": {
-            "_target_": "module.ARPredictor",
+            "_target_": targets["predictor"],
             "num_frames": cfg.history,
             "input_dim": D,
             "hidden_dim": D,
@@ -216,7 +277,7 @@ def lewm_config(cfg: ModelConfig, extra: dict[str, Any] | None = None) -> dict[s
             "emb_dropout": p.emb_dropout,
         },
         "action_encoder": {
-            "_target_": "module.Embedder",
+            "_target_": targets["action_encoder"],
             "input_dim": cfg.action_dim,
             "emb_dim": D,
             "smoothed_dim": cfg.action_encoder.smoothed_dim,
@@ -226,6 +287,12 @@ def lewm_config(cfg: ModelConfig, extra: dict[str, Any] | None = None) -> dict[s
         "pred_proj": dict(mlp),
         "jepax": {
             "model": asdict(cfg),
+            "layout": layout,
+            "vit_key_names": (
+                "transformers 4.x"
+                if layout == "lewm-repo"
+                else f"transformers {transformers.__version__} (as installed at export)"
+            ),
             "pixels": "uint8 (B, T, S, S, 3) RGB; the model divides by 255 and normalizes",
             "image_mean": list(IMAGENET_MEAN),
             "image_std": list(IMAGENET_STD),
@@ -233,7 +300,6 @@ def lewm_config(cfg: ModelConfig, extra: dict[str, Any] | None = None) -> dict[s
             **(extra or {}),
         },
     }
-    return out
 
 
 def load_lewm_state(model: VisualWorldModel, state_dict: dict[str, torch.Tensor]) -> None:
@@ -327,9 +393,12 @@ def load_lewm(
 
 
 def export_lewm(
-    model: VisualWorldModel, folder: str | os.PathLike, extra: dict[str, Any] | None = None
+    model: VisualWorldModel,
+    folder: str | os.PathLike,
+    extra: dict[str, Any] | None = None,
+    layout: str = "swm",
 ) -> Path:
-    """Write ``folder/weights.pt`` + ``folder/config.json`` in LeWM's layout.
+    """Write ``folder/weights.pt`` + ``folder/config.json`` in one of LeWM's layouts.
 
     Files are written under temporary names and renamed, so a reader never sees half a file.
 
@@ -337,16 +406,79 @@ def export_lewm(
         model: the deployed model.
         folder: output directory (created).
         extra: entries added to the ``"jepax"`` block of ``config.json`` (arm, run, step...).
+        layout: ``"swm"`` (stable-worldmodel's ``load_pretrained`` with the installed
+            transformers) or ``"lewm-repo"`` (le-wm's class names, transformers-4.x keys).
 
     Returns:
         The folder.
     """
+    _check_layout(layout)
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     sd = {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}
+    if layout == "lewm-repo":
+        sd = to_legacy_layout(sd)
     tmp_w, tmp_c = folder / "weights.pt.tmp", folder / "config.json.tmp"
-    torch.save(to_legacy_layout(sd), tmp_w)
-    tmp_c.write_text(json.dumps(lewm_config(model.cfg, extra), indent=2))
+    torch.save(sd, tmp_w)
+    tmp_c.write_text(json.dumps(lewm_config(model.cfg, extra, layout), indent=2))
     os.replace(tmp_w, folder / "weights.pt")
     os.replace(tmp_c, folder / "config.json")
     return folder
+
+
+@dataclass
+class ExportConfig:
+    """`jepax export run=<dir> out=<folder> [layout=swm|lewm-repo]`."""
+
+    run: str = ""
+    """A jepax run directory (its ``deploy/``), or a LeWM checkpoint folder / weights file."""
+    out: str = ""
+    """Folder written: ``weights.pt`` + ``config.json``, nothing else (swm's ``load_pretrained``
+    wants exactly one ``.pt`` file in a folder)."""
+    layout: str = "swm"
+    """``swm`` (loads with stable-worldmodel 0.1.1's ``load_pretrained`` and the installed
+    transformers) or ``lewm-repo`` (the le-wm repository's names, transformers-4.x keys)."""
+
+
+_RUN_FIELDS = ("arm", "epoch", "step", "budget_steps", "finished", "run", "seed")
+"""Entries of a deployed model's ``"jepax"`` block that an export carries over."""
+
+
+def _replaceable(folder: Path) -> bool:
+    """An empty folder, or a previous export (weights.pt + config.json with a "jepax" block)."""
+    present = {p.name for p in folder.iterdir()}
+    if not present:
+        return True
+    if present != {"weights.pt", "config.json"}:
+        return False
+    try:
+        return "jepax" in json.loads((folder / "config.json").read_text())
+    except ValueError:
+        return False
+
+
+def export_checkpoint(c: ExportConfig) -> Path:
+    """Re-write the model of ``c.run`` as a LeWM checkpoint folder in ``c.layout``.
+
+    Raises:
+        ValueError: bad layout, or ``c.out`` holds files that are not a previous export.
+        FileNotFoundError: ``c.run`` holds no model.
+    """
+    _check_layout(c.layout)
+    src = Path(c.run)
+    if (src / "deploy" / "weights.pt").is_file():
+        src = src / "deploy"
+    out = Path(c.out)
+    if out.is_file():
+        raise ValueError(f"out={out} is a file; expected a folder for weights.pt + config.json")
+    if out.is_dir() and not _replaceable(out):
+        present = ", ".join(sorted(p.name for p in out.iterdir()))
+        raise ValueError(
+            f"out={out} already holds {present}, not a jepax export; use an empty or new folder"
+        )
+    weights, config = resolve_checkpoint(src)
+    model = load_lewm(weights)
+    block = lewm_model_section(json.loads(config.read_text())).get("jepax", {})
+    extra = {k: block[k] for k in _RUN_FIELDS if k in block}
+    extra["exported_from"] = str(weights)
+    return export_lewm(model, out, extra=extra, layout=c.layout)

@@ -24,6 +24,7 @@ import importlib.util
 import sys
 import types
 import warnings
+from pathlib import Path
 from typing import Any
 
 SWM_VERSION = "0.1.1"
@@ -158,3 +159,59 @@ def require_module(name: str, env: str) -> None:
     """Raise SWMUnavailable naming `name` when environment `env`'s dependency is missing."""
     if importlib.util.find_spec(name) is None:
         raise SWMUnavailable(f"the {env} environment needs the module {name!r}; {INSTALL_HINT}")
+
+
+def _bare_package(name: str, origin: str | None = None) -> types.ModuleType:
+    """`name` registered as a package of swm's files without running its `__init__`."""
+    if name in sys.modules:
+        return sys.modules[name]
+    parent, _, leaf = name.rpartition(".")
+    base = sys.modules["stable_worldmodel"].__path__[0]
+    pkg = types.ModuleType(name)
+    pkg.__path__ = [str(Path(base, *name.split(".")[1:]))]
+    sys.modules[name] = pkg
+    setattr(sys.modules[parent], leaf, pkg)
+    return pkg
+
+
+_HALF_IMPORTED = ("stable_worldmodel.wm", "stable_worldmodel.data")
+
+
+def load_swm_models() -> tuple[Any, Any]:
+    """stable-worldmodel 0.1.1's own checkpoint functions: `(load_pretrained, save_pretrained)`
+    of `stable_worldmodel.wm.utils`, with `stable_worldmodel.wm.lewm.LeWM` and
+    `stable_worldmodel.wm.lewm.module.{Predictor, Embedder, MLP}` importable by Hydra.
+
+    With a full install (torchvision, lancedb) this is the ordinary import. Otherwise the
+    `wm`, `wm.lewm` and `data` packages are registered bare (their `__init__` imports the
+    dataset formats, lancedb among them) and only the files a checkpoint needs are imported:
+    `data/utils.py` (the cache directory), `wm/utils.py`, `wm/lewm/lewm.py`, `wm/lewm/module.py`.
+
+    Raises:
+        SWMUnavailable: stable-worldmodel 0.1.1 (or loguru / hydra) is not installed.
+    """
+    load_swm()
+    try:
+        from stable_worldmodel.wm.utils import load_pretrained, save_pretrained  # full install
+
+        return load_pretrained, save_pretrained
+    except Exception:  # a bare `stable_worldmodel`, or a package init that cannot import
+        pass
+    try:
+        for key in [k for k in sys.modules if k.startswith(_HALF_IMPORTED)]:
+            del sys.modules[key]  # what the failed ordinary import left behind
+        data = _bare_package("stable_worldmodel.data")
+        data_utils = importlib.import_module("stable_worldmodel.data.utils")
+        data.get_cache_dir = data_utils.get_cache_dir
+        data.ensure_dir_exists = data_utils.ensure_dir_exists
+        _bare_package("stable_worldmodel.wm")
+        lewm = _bare_package("stable_worldmodel.wm.lewm")
+        lewm.module = importlib.import_module("stable_worldmodel.wm.lewm.module")
+        lewm.LeWM = importlib.import_module("stable_worldmodel.wm.lewm.lewm").LeWM
+        wm_utils = importlib.import_module("stable_worldmodel.wm.utils")
+    except ModuleNotFoundError as e:
+        raise SWMUnavailable(
+            f"stable-worldmodel's checkpoint code needs the missing module {e.name!r}; "
+            f"{INSTALL_HINT}"
+        ) from e
+    return wm_utils.load_pretrained, wm_utils.save_pretrained
