@@ -12,7 +12,7 @@ import pytest
 import torch
 from torch.utils.data import Dataset, default_collate
 
-from jepax.models.lewm_interop import load_lewm, to_legacy_layout
+from jepax.models.lewm_interop import load_lewm
 from jepax.models.world_model import VisualWorldModel
 from jepax.objectives import (
     ARMS,
@@ -104,7 +104,7 @@ def test_resume_equals_an_uninterrupted_run(tmp_path):
     w_part = torch.load(part / "deploy" / "weights.pt", weights_only=True)
     assert all(torch.equal(w_full[k], w_part[k]) for k in w_full)
     restored = JepaxModule.load_from_checkpoint(part / "ckpt" / "last.ckpt", map_location="cpu")
-    sd = to_legacy_layout(restored.system.deployed().state_dict())
+    sd = restored.system.deployed().state_dict()  # deploy/ is the swm layout: installed names
     assert all(torch.equal(sd[k], w_full[k]) for k in w_full)
     assert [s["resume"] for s in json.loads((part / "meta.json").read_text())["started"]] == [
         False,
