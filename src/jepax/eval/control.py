@@ -17,6 +17,8 @@ from __future__ import annotations
 import json
 import statistics
 import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import h5py
@@ -52,57 +54,76 @@ class _ScenarioData:
         self.task = TaskScenario([], {k: np.asarray(v) for k, v in goal.items()})
 
 
-def mpc_loop(
-    planner,
-    seed: int,
-    goal_frame: np.ndarray,
-    frames: list[np.ndarray],
-    actions: list[np.ndarray],
-    history: int,
-    receding: int,
-    budget_rows: int,
-    execute,
-) -> list[float]:
-    """Receding-horizon MPC, shared by the tabletop and the LeWM-environment harnesses.
+@dataclass
+class MPCRun:
+    """One scenario's controller in a (batched) MPC loop.
 
-    Plans from the last `history` frames (and the chunks between them) towards `goal_frame`,
-    executes the plan's first `receding` chunks through `execute(chunk) -> frame`, and replans
-    until `budget_rows` chunks ran. `frames` (S, S, 3) and `actions` (A,) are extended in place.
-
-    Returns:
-        the wall time of each plan (s).
+    Attributes:
+        seed: the planner's seed for this scenario (its id).
+        goal_frame: (S, S, 3) uint8 goal image.
+        frames: observed (S, S, 3) frames so far, extended in place.
+        actions: (A,) chunks taken between them, extended in place.
+        budget_rows: chunks this scenario may execute.
+        execute: runs one (A,) chunk in this scenario's simulator, returns the next frame.
+        plan_times: wall time of each of its plans (s; a batched plan's time is shared equally
+            by the scenarios planned in it).
+        done: chunks executed so far.
     """
-    planner.reset(seed=seed)
-    goal = torch.from_numpy(goal_frame)[None]
-    plan_times: list[float] = []
-    done = 0
-    while done < budget_rows:
-        obs = torch.from_numpy(np.stack(frames[-history:]))[None]
-        n_hist = obs.shape[1] - 1
-        hist = torch.from_numpy(np.stack(actions[-n_hist:]))[None] if n_hist else None
-        t0 = time.perf_counter()
-        result = planner.plan(obs, goal, hist)
-        plan_times.append(time.perf_counter() - t0)
-        for chunk in result.actions[0, :receding].cpu().numpy():
-            if done >= budget_rows:
-                break
-            frames.append(execute(chunk))
-            actions.append(chunk.astype(np.float32))
-            done += 1
-    return plan_times
+
+    seed: int
+    goal_frame: np.ndarray
+    frames: list[np.ndarray]
+    actions: list[np.ndarray]
+    budget_rows: int
+    execute: Callable[[np.ndarray], np.ndarray]
+    plan_times: list[float] = field(default_factory=list)
+    done: int = 0
 
 
-def drive(
-    planner, sc: Scenario, goal_frame, frames, actions, recorded, history, receding, execute
-) -> list[float]:
-    """One scenario's controller: replay the `recorded` chunks (planner "expert") or run
-    `mpc_loop`. Extends `frames` / `actions` in place; returns the plan times."""
-    if planner == "expert":
-        frames += [execute(chunk) for chunk in recorded]
-        return []
-    return mpc_loop(
-        planner, sc.id, goal_frame, frames, actions, history, receding, sc.budget_rows, execute
-    )
+def mpc_batch(planner, runs: list[MPCRun], history: int, receding: int) -> None:
+    """Receding-horizon MPC of several scenarios at once, shared by the tabletop and the
+    LeWM-environment harnesses.
+
+    Every round plans all unfinished scenarios in one batched call (B scenarios x S candidates
+    through the world model together), then steps each scenario's own simulator through the
+    plan's first `receding` chunks. Each scenario draws its candidates from its own generator
+    (``Planner.reset`` with one seed per scenario), so with a batch-invariant cost a batch gives
+    exactly the plans a batch of one gives (tests/eval/test_control_batch.py); a world
+    model's batched matrix products round differently in the last bits (measured in the
+    README). Scenarios whose observed history is shorter (a start near an episode's first row)
+    are planned in their own group, since a batch shares one history length.
+    """
+    planner.reset(seed=[r.seed for r in runs])
+    generators = list(planner.row_generators)
+    while True:
+        active = [i for i, r in enumerate(runs) if r.done < r.budget_rows]
+        if not active:
+            return
+        groups: dict[int, list[int]] = {}
+        for i in active:
+            groups.setdefault(min(history, len(runs[i].frames)), []).append(i)
+        for h0, idx in groups.items():
+            obs = torch.from_numpy(np.stack([np.stack(runs[i].frames[-h0:]) for i in idx]))
+            goal = torch.from_numpy(np.stack([runs[i].goal_frame for i in idx]))
+            hist = None
+            if h0 > 1:
+                hist = torch.from_numpy(
+                    np.stack([np.stack(runs[i].actions[-(h0 - 1) :]) for i in idx])
+                )
+            planner.row_generators = [generators[i] for i in idx]
+            t0 = time.perf_counter()
+            result = planner.plan(obs, goal, hist)
+            dt = (time.perf_counter() - t0) / len(idx)
+            plans = result.actions[:, :receding].cpu().numpy()
+            for k, i in enumerate(idx):
+                r = runs[i]
+                r.plan_times.append(dt)
+                for chunk in plans[k]:
+                    if r.done >= r.budget_rows:
+                        break
+                    r.frames.append(r.execute(chunk))
+                    r.actions.append(chunk.astype(np.float32))
+                    r.done += 1
 
 
 def outcome(
@@ -151,29 +172,59 @@ def run_scenario(
     record: bool = False,
 ) -> dict:
     """Run one scenario; returns its outcome record (and frames when `record`)."""
-    cfg = get_config(sc.config)
-    env.set_state(data.state)
-    frames, actions = list(data.frames), list(data.actions)
+    return run_scenarios([sc], [data], [env], planner, history, receding, [record])[0]
 
+
+def run_scenarios(
+    scs: list[Scenario],
+    datas: list[_ScenarioData],
+    envs: list[TabletopEnv],
+    planner,
+    history: int,
+    receding: int,
+    record: list[bool],
+) -> list[dict]:
+    """Run scenarios side by side, scenario i in `envs[i]` (distinct simulators), planned
+    together by `mpc_batch`; returns their outcome records in order."""
+    for data, env in zip(datas, envs, strict=True):
+        env.set_state(data.state)
+    runs = [
+        MPCRun(
+            sc.id,
+            data.goal_frame,
+            list(data.frames),
+            list(data.actions),
+            sc.budget_rows,
+            _executor(env),
+        )
+        for sc, data, env in zip(scs, datas, envs, strict=True)
+    ]
+    if planner == "expert":
+        # Replays the expert's own segment exactly; it ends where the goal frame was taken
+        # (holding on for the rest of the budget would test creep, not the expert).
+        for run, data in zip(runs, datas, strict=True):
+            run.frames += [run.execute(chunk) for chunk in data.expert_actions]
+    else:
+        mpc_batch(planner, runs, history, receding)
+    return [
+        outcome(
+            sc,
+            get_config(sc.config).success(env.log.arrays(), data.task, sc.family),
+            run.frames,
+            len(data.frames),
+            run.plan_times,
+            rec,
+        )
+        for sc, data, env, run, rec in zip(scs, datas, envs, runs, record, strict=True)
+    ]
+
+
+def _executor(env: TabletopEnv) -> Callable[[np.ndarray], np.ndarray]:
     def execute(chunk: np.ndarray) -> np.ndarray:
         env.step_chunk(chunk.reshape(CHUNK, ACTION_DIM))
         return env.render()
 
-    # Planner "expert" replays the expert's own segment exactly; it ends where the goal frame
-    # was taken (holding on for the rest of the budget would test creep, not the expert).
-    plan_times = drive(
-        planner,
-        sc,
-        data.goal_frame,
-        frames,
-        actions,
-        data.expert_actions,
-        history,
-        receding,
-        execute,
-    )
-    success = cfg.success(env.log.arrays(), data.task, sc.family)
-    return outcome(sc, success, frames, len(data.frames), plan_times, record)
+    return execute
 
 
 def write_video(path: Path, frames: list[np.ndarray], goal: np.ndarray, fps: int = 4) -> Path:
@@ -258,21 +309,42 @@ def evaluate_control(c, log=print) -> dict:
     }
     if c.run:
         protocol["run"] = str(Path(c.run).resolve())
-    envs: dict[str, TabletopEnv] = {}
+    batch = 1 if planner == "expert" else c.batch
+    protocol["plan_batch"] = batch
+    envs: dict[tuple[str, int], TabletopEnv] = {}  # (configuration, slot in the batch)
     records = []
     video_dir = Path(c.out) / "videos"
     t_start = time.time()
-    for i, sc in enumerate(scenarios):
-        if sc.config not in envs:
-            envs[sc.config] = TabletopEnv(get_config(sc.config).asset_names, m["image_size"])
-        data = _ScenarioData(corpus, m, sc, history)
-        rec = run_scenario(
-            sc, data, envs[sc.config], planner, history, receding, record=i < c.videos
-        )
-        video = video_dir / f"scenario{sc.id:03d}-{sc.family}.gif"
-        keep_record(rec, records, data.goal_frame, video, len(scenarios), name, t_start, log)
-    for env in envs.values():
-        env.close()
+    try:
+        for first in range(0, len(scenarios), batch):
+            group = scenarios[first : first + batch]
+            slots = []
+            for slot, sc in enumerate(group):
+                key = (sc.config, slot)
+                if key not in envs:
+                    envs[key] = TabletopEnv(get_config(sc.config).asset_names, m["image_size"])
+                slots.append(envs[key])
+            datas = [_ScenarioData(corpus, m, sc, history) for sc in group]
+            recs = run_scenarios(
+                group,
+                datas,
+                slots,
+                planner,
+                history,
+                receding,
+                [first + k < c.videos for k in range(len(group))],
+            )
+            for sc, data, rec in zip(group, datas, recs, strict=True):
+                video = video_dir / f"scenario{sc.id:03d}-{sc.family}.gif"
+                keep_record(
+                    rec, records, data.goal_frame, video, len(scenarios), name, t_start, log
+                )
+            later = {sc.config for sc in scenarios[first + batch :]}
+            for key in [k for k in envs if k[0] not in later]:  # a configuration done with
+                envs.pop(key).close()
+    finally:
+        for env in envs.values():
+            env.close()
     families = sorted({r["family"] for r in records})
     per_family = {
         f: float(np.mean([r["success"] for r in records if r["family"] == f])) for f in families

@@ -41,6 +41,11 @@ class ControlRunConfig:
     """Observed frames given to the planner (capped at the model's history H)."""
     videos: int = 0
     """Write GIFs (executed frames beside the goal) of the first this-many scenarios."""
+    batch: int = 1
+    """Scenarios planned together: one batched CEM solve (batch x samples candidates through
+    the world model at once) per round, each scenario stepping its own simulator. 1 plans them
+    one by one. Each scenario keeps its own sampling stream, so only the last bits of the
+    batched matrix products differ (README: batched control)."""
     planner: PlannerConfig = field(default_factory=PlannerConfig)
 
 

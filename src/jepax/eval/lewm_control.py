@@ -35,7 +35,7 @@ import h5py
 import numpy as np
 
 from jepax.data.corpus import open_corpus, write_json_atomic
-from jepax.eval.control import drive, keep_record, outcome
+from jepax.eval.control import MPCRun, keep_record, mpc_batch, outcome
 from jepax.eval.control_config import ControlRunConfig
 from jepax.eval.scenarios import Scenario
 from jepax.identity import check_evaluable
@@ -151,26 +151,56 @@ def run_lewm_scenario(
 ) -> dict:
     """One scenario in `env` (a LeWMEnv) with `planner` (a Planner, or "expert" to replay the
     recorded actions); returns its outcome record (with the executed frames when `record`)."""
-    env.restore(rows.state)
-    env.set_goal(rows.goal_state)
-    frames, actions = list(rows.frames), list(rows.actions)
-    # A start already within the goal's tolerance counts, as in LeWM; recorded, since on slow
-    # data (Cube: the cube rests while the arm approaches) many 25-step goals are met at start.
-    success = solved_at_start = env.success()
+    return run_lewm_scenarios([sc], [rows], [env], planner, history, receding, [record])[0]
 
-    def execute(chunk: np.ndarray) -> np.ndarray:
-        nonlocal success
-        for a in chunk.reshape(-1, env.action_dim):
-            env.step(np.clip(a, -1.0, 1.0))  # a no-op unless the planner searched unclipped
-            success |= env.success()  # LeWM ORs the env's predicate over every step
-        return env.frame()
 
-    plan_times = drive(
-        planner, sc, rows.goal_frame, frames, actions, rows.recorded, history, receding, execute
-    )
-    return outcome(
-        sc, success, frames, len(rows.frames), plan_times, record, solved_at_start=solved_at_start
-    )
+def run_lewm_scenarios(
+    scs: list[Scenario],
+    rows: list[_ScenarioRows],
+    envs: list,
+    planner,
+    history: int,
+    receding: int,
+    record: list[bool],
+) -> list[dict]:
+    """Scenarios side by side, scenario i in `envs[i]` (distinct LeWMEnvs), planned together by
+    `mpc_batch`; returns their outcome records in order."""
+    success, at_start, runs = [], [], []
+    for i, (sc, r, env) in enumerate(zip(scs, rows, envs, strict=True)):
+        env.restore(r.state)
+        env.set_goal(r.goal_state)
+        # A start already within the goal's tolerance counts, as in LeWM; recorded, since on
+        # slow data (Cube: the cube rests while the arm approaches) many 25-step goals are met
+        # at the start.
+        at_start.append(env.success())
+        success.append(at_start[-1])
+
+        def execute(chunk: np.ndarray, i: int = i, env=env) -> np.ndarray:
+            for a in chunk.reshape(-1, env.action_dim):
+                env.step(np.clip(a, -1.0, 1.0))  # a no-op unless the planner searched unclipped
+                success[i] |= env.success()  # LeWM ORs the env's predicate over every step
+            return env.frame()
+
+        runs.append(
+            MPCRun(sc.id, r.goal_frame, list(r.frames), list(r.actions), sc.budget_rows, execute)
+        )
+    if planner == "expert":
+        for run, r in zip(runs, rows, strict=True):
+            run.frames += [run.execute(chunk) for chunk in r.recorded]
+    else:
+        mpc_batch(planner, runs, history, receding)
+    return [
+        outcome(
+            sc,
+            success[i],
+            run.frames,
+            len(r.frames),
+            run.plan_times,
+            rec,
+            solved_at_start=at_start[i],
+        )
+        for i, (sc, r, run, rec) in enumerate(zip(scs, rows, runs, record, strict=True))
+    ]
 
 
 def evaluate_lewm_control(c: LeWMControlConfig, log=print) -> dict:
@@ -193,8 +223,9 @@ def evaluate_lewm_control(c: LeWMControlConfig, log=print) -> dict:
         )
     c.planner.action_block, c.planner.action_dim = layout["frameskip"], layout["dim"]
     env = make_env(suite, image_size=m["image_size"], seed=c.scenarios.seed)
+    envs = [env]  # one per scenario of a batch, made as the batch needs them
 
-    try:  # the env is closed however this ends (its EGL context must not outlive it)
+    try:  # the envs are closed however this ends (an EGL context must not outlive its env)
 
         def unsolved(sc: Scenario) -> bool:
             start, goal = _start_and_goal_states(corpus, m, sc)  # no frames: a cheap check
@@ -217,15 +248,29 @@ def evaluate_lewm_control(c: LeWMControlConfig, log=print) -> dict:
                 f"the model's action encoder takes {model.cfg.action_dim}-wide chunks, the "
                 f"corpus's are {layout['chunk_dim']} ({layout['frameskip']} x {layout['dim']})"
             )
+        batch = 1 if planner == "expert" else c.batch
         records, video_dir, t0 = [], Path(c.out) / "videos", time.time()
-        for i, sc in enumerate(scenarios):
-            rows = _ScenarioRows(corpus, m, sc, history)
-            rec = run_lewm_scenario(sc, rows, env, planner, history, receding, i < c.videos)
-            video = video_dir / f"scenario{sc.id:03d}.gif"
-            label = f"{c.planner.name} ({suite})"
-            keep_record(rec, records, rows.goal_frame, video, len(scenarios), label, t0, log)
+        label = f"{c.planner.name} ({suite})"
+        for first in range(0, len(scenarios), batch):
+            group = scenarios[first : first + batch]
+            while len(envs) < len(group):
+                envs.append(make_env(suite, image_size=m["image_size"], seed=c.scenarios.seed))
+            rows = [_ScenarioRows(corpus, m, sc, history) for sc in group]
+            recs = run_lewm_scenarios(
+                group,
+                rows,
+                envs[: len(group)],
+                planner,
+                history,
+                receding,
+                [first + k < c.videos for k in range(len(group))],
+            )
+            for sc, r, rec in zip(group, rows, recs, strict=True):
+                video = video_dir / f"scenario{sc.id:03d}.gif"
+                keep_record(rec, records, r.goal_frame, video, len(scenarios), label, t0, log)
     finally:
-        env.close()
+        for e in envs:
+            e.close()
     rate = float(np.mean([r["success"] for r in records]))
     at_start = float(np.mean([r["solved_at_start"] for r in records]))
     if at_start > 0:
@@ -242,6 +287,7 @@ def evaluate_lewm_control(c: LeWMControlConfig, log=print) -> dict:
         "device": device,
         "history": history,
         "planner_settings": settings,
+        "plan_batch": batch,
     }
     if c.run:
         protocol["run"] = str(Path(c.run).resolve())

@@ -20,13 +20,13 @@ A action chunk (25), I iterations.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import torch
 
 from jepax.plan.config import PlannerConfig, SearchConfig
 from jepax.plan.cost import PlanContext, TerminalLatentCost
-from jepax.plan.planner import Planner, PlanResult
+from jepax.plan.planner import Planner, PlanResult, draw_rows
 
 ACTION_LOW, ACTION_HIGH = -1.0, 1.0
 """Bounds of every action dimension (the corpus stores raw actions in [-1, 1])."""
@@ -70,7 +70,7 @@ def cem_search(
     mean: torch.Tensor,
     std: torch.Tensor,
     search: SearchConfig,
-    generator: torch.Generator,
+    generator: torch.Generator | Sequence[torch.Generator],
     decode: Callable[[torch.Tensor], torch.Tensor],
     project: Callable[[torch.Tensor], torch.Tensor] | None = None,
 ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
@@ -85,7 +85,7 @@ def cem_search(
         mean: (B, *V) initial mean of the search variable (V: its shape).
         std: (B, *V) initial standard deviation.
         search: samples, iterations, elites, select.
-        generator: the planner's CPU generator.
+        generator: the planner's CPU generator, or one per scenario (``Planner.noise``).
         decode: (B, S, *V) search variables -> (B, S, T, A) clipped candidate plans.
         project: optional map onto the feasible search set, applied to samples before they are
             evaluated and refit (action-space CEM: clip to the bounds).
@@ -101,7 +101,7 @@ def cem_search(
     best_cost = torch.full((B,), float("inf"))
     rows: dict[str, list[torch.Tensor]] = {"best_costs": [], "mean_costs": [], "elite_costs": []}
     for _ in range(search.iterations):
-        eps = torch.randn(B, S, *V, generator=generator)
+        eps = draw_rows(torch.randn, B, (S, *V), generator)
         x = mean[:, None] + std[:, None] * eps
         x[:, 0] = mean  # the current mean is always one of the candidates
         if project is not None:
@@ -168,7 +168,7 @@ class CEMPlanner(Planner):
             mean,
             std,
             s,
-            self.generator,
+            self.noise,
             decode=lambda x: x,
             project=clip_actions if s.clip else None,  # None: swm's CEMSolver, unclipped
         )

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import time
 from abc import ABC, abstractmethod
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
 import torch
@@ -83,6 +83,22 @@ class PlanResult:
         return self.mean[:, rows:]
 
 
+def draw_rows(
+    fn: Callable[..., torch.Tensor],
+    B: int,
+    shape: tuple[int, ...],
+    generator: torch.Generator | Sequence[torch.Generator],
+) -> torch.Tensor:
+    """(B, *shape) from ``fn`` (``torch.randn`` / ``torch.rand``): one draw from one generator,
+    or row b from ``generator[b]`` (the same numbers a B = 1 draw from that generator gives).
+    """
+    if isinstance(generator, torch.Generator):
+        return fn(B, *shape, generator=generator)
+    if len(generator) != B:
+        raise ValueError(f"{len(generator)} row generators for a batch of {B} scenarios")
+    return torch.stack([fn(1, *shape, generator=g)[0] for g in generator])
+
+
 class Planner(ABC):
     """A seeded planner. Subclasses implement ``plan``.
 
@@ -94,15 +110,30 @@ class Planner(ABC):
         check_planner_config(cfg)
         self.cfg = cfg
         self.generator = torch.Generator().manual_seed(cfg.seed)
+        self.row_generators: list[torch.Generator] | None = None
 
     @property
     def chunk_dim(self) -> int:
         """A: width of one macro-step's chunk (action_block x action_dim)."""
         return self.cfg.action_block * self.cfg.action_dim
 
-    def reset(self, seed: int | None = None) -> None:
-        """Reseed the generator (``cfg.seed`` by default), e.g. at the start of a scenario."""
+    def reset(self, seed: int | Sequence[int] | None = None) -> None:
+        """Reseed (``cfg.seed`` by default), e.g. at the start of a scenario.
+
+        A sequence of B seeds gives every row of the following B-scenario plans its own
+        generator: row b then draws exactly what a one-scenario plan reset with ``seed[b]``
+        draws, so a batched evaluation samples the sequential one's candidates.
+        """
+        if seed is not None and not isinstance(seed, int):
+            self.row_generators = [torch.Generator().manual_seed(int(s)) for s in seed]
+            return
+        self.row_generators = None
         self.generator.manual_seed(self.cfg.seed if seed is None else seed)
+
+    @property
+    def noise(self) -> torch.Generator | list[torch.Generator]:
+        """The generator(s) a plan draws from: one, or one per batch row (``reset``)."""
+        return self.generator if self.row_generators is None else self.row_generators
 
     @abstractmethod
     def plan(
@@ -147,7 +178,7 @@ class RandomPlanner(Planner):
     ) -> PlanResult:
         t0 = time.perf_counter()
         B = obs.shape[0]
-        u = torch.rand(B, self.cfg.horizon, self.chunk_dim, generator=self.generator)
+        u = draw_rows(torch.rand, B, (self.cfg.horizon, self.chunk_dim), self.noise)
         empty = torch.zeros(0, B)
         return PlanResult(
             actions=(u * 2 - 1).to(obs.device),

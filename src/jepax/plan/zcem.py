@@ -84,7 +84,7 @@ class ZCEMPlanner(Planner):
         mean, std = init_distribution(
             ctx.batch_size, (self.latents, self.prior.latent_dim), s.init_std, init_mean
         )
-        chosen, d = cem_search(self.cost, ctx, mean, std, s, self.generator, decode=self.decode)
+        chosen, d = cem_search(self.cost, ctx, mean, std, s, self.noise, decode=self.decode)
         return PlanResult(
             actions=self.decode(chosen[:, None])[:, 0].to(ctx.device),
             cost=d["cost"],
