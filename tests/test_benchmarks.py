@@ -93,3 +93,10 @@ def test_collect_lewm_throughput(tmp_path):
     rows = json.loads((tmp_path / "out.json").read_text())
     assert [r["env"] for r in rows] == ["tworoom"]
     assert rows[0]["episodes_per_hour"] > 0 and rows[0]["ratio_vs_first_size"] == 1.0
+
+
+def test_control_batch(tmp_path):
+    run_bench("control_batch.py", "--out", "out.json", cwd=tmp_path)
+    res = json.loads((tmp_path / "out.json").read_text())
+    assert res["batch"] == 2 and set(res["plans_per_s"]) == {"sequential", "batched"}
+    assert res["ratio_batched_vs_sequential"] > 0 and 0 <= res["same_plan"] <= 2
