@@ -268,3 +268,46 @@ def test_budget_and_seed_errors_are_clear(tmp_path):
     ):
         with pytest.raises(ValueError, match=match):
             resolve_config(_cfg(tmp_path, bad))
+
+
+def _tensorboard_scalars(run_dir: Path, tag: str) -> list[tuple[int, float]]:
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    acc = EventAccumulator(str(run_dir / "tensorboard"), size_guidance={"scalars": 0})
+    acc.Reload()
+    return [(e.step, e.value) for e in acc.Scalars(tag)]
+
+
+def test_tensorboard_and_csv_mirror_metrics_jsonl_across_a_resume(tmp_path):
+    """The Lightning loggers show exactly metrics.jsonl's rows, also after a resume (rows past
+    the last checkpoint dropped, none duplicated)."""
+    import csv
+
+    pytest.importorskip("tensorboard")
+    ds, val = SyntheticWindows(24, 32, 3, seed=0), SyntheticWindows(8, 32, 3, seed=1)
+    run = tmp_path / "run"
+    train(_cfg(run, "arm=jepax", "train.epochs=2", "train.stop_after_epochs=1"), ds, val)
+    train(_cfg(run, "arm=jepax", "train.epochs=2"), ds, val)
+    rows, vals = _rows(run), _rows(run, "val")
+    with open(run / "csv" / "metrics.csv") as f:
+        table = list(csv.DictReader(f))
+    train_csv = [r for r in table if r["train/loss"]]
+    assert [int(r["step"]) for r in train_csv] == [r["step"] for r in rows]
+    assert [float(r["train/pred_o2o"]) for r in train_csv] == pytest.approx(
+        [r["loss/pred_o2o"] for r in rows]
+    )
+    tb = _tensorboard_scalars(run, "val/loss")
+    assert [s for s, _ in tb] == [r["step"] for r in vals]
+    assert [v for _, v in tb] == pytest.approx([r["loss"] for r in vals], rel=1e-6)
+    assert [s for s, _ in _tensorboard_scalars(run, "lr")] == [r["step"] for r in rows]
+
+
+def test_logger_none_writes_only_metrics_jsonl(tmp_path):
+    run = train(
+        _cfg(tmp_path / "run", "train.epochs=1", "train.logger=none"),
+        SyntheticWindows(8, 32, 3, seed=0),
+    )
+    assert not (run / "tensorboard").exists() and not (run / "csv").exists()
+    assert _rows(run)
+    with pytest.raises(ValueError, match="train.logger must be one of tensorboard, wandb"):
+        train(_cfg(tmp_path / "x", "train.logger=mlflow"), SyntheticWindows(8, 32, 3, seed=0))

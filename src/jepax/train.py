@@ -18,8 +18,11 @@ The run directory::
     config.yaml       the resolved RunConfig
     meta.json         seed, git commit, arm, world size, start time, resume history
     metrics.jsonl     one row per optimizer step (every loss term, total, lr) and per validation
+    tensorboard/      the same rows for `tensorboard --logdir runs/` (train/<term>, val/<term>, lr)
+    csv/metrics.csv   the same rows as a table (Lightning's CSVLogger); both rebuilt on resume
+    loss_curve.png    the validation prediction loss with the convergence verdict
     ckpt/last.ckpt    model + optimizer + scheduler + loop state, rewritten atomically each epoch
-    deploy/           weights.pt + config.json: the visual-only model in LeWM's layout
+    deploy/           weights.pt + config.json: the visual-only model, swm's LeWM layout
 
 Reproducibility: the run is seeded once here; the data order is a function of (seed, epoch)
 (``DistributedSampler``), the SIGReg directions of (seed, call index) and the dropout masks of
@@ -30,8 +33,10 @@ uninterrupted one would.
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import os
+import shutil
 import time
 from collections.abc import Sequence
 from contextlib import contextmanager
@@ -126,6 +131,11 @@ class TrainConfig:
     """Resume from <out>/ckpt/last.ckpt when it exists."""
     progress: bool = True
     """Show the progress bar."""
+    logger: str = "tensorboard"
+    """Where the curves go besides metrics.jsonl (the record every jepax tool reads, from which
+    these are rebuilt on resume): ``tensorboard`` (<run>/tensorboard/, for ``tensorboard
+    --logdir runs/``, and <run>/csv/metrics.csv), ``wandb`` (opt-in, needs ``pip install
+    wandb``; and the CSV), ``csv``, or ``none``. Tags: train/<term>, val/<term>, lr."""
     optim: OptimConfig = field(default_factory=OptimConfig)
     """Optimizer and schedule."""
     loss: LossConfig = field(default_factory=LossConfig)
@@ -206,6 +216,7 @@ def resolve_config(cfg: RunConfig | DictConfig | dict) -> DictConfig:
         raise ValueError(f"train.steps must be >= 1 (or null for an epoch budget), got {t.steps}")
     if merged.seed < 0:
         raise ValueError(f"seed must be >= 0, got {merged.seed}")
+    check_logger(t.logger)
     return merged
 
 
@@ -356,6 +367,62 @@ class AtomicCheckpointIO(TorchCheckpointIO):
         os.replace(tmp, path)
 
 
+LOGGERS = ("tensorboard", "wandb", "csv", "none")
+"""Values of ``train.logger``."""
+LOGGER_DIRS = ("tensorboard", "csv", "wandb")
+"""Run subdirectories the loggers write (rebuilt from metrics.jsonl at every start)."""
+
+
+def logger_metrics(row: dict) -> dict[str, float]:
+    """A metrics.jsonl row as logger scalars: ``<split>/loss``, ``<split>/<term>``, ``lr``."""
+    split, out = row["split"], {}
+    for k, v in row.items():
+        if k == "loss":
+            out[f"{split}/loss"] = v
+        elif k.startswith("loss/"):
+            out[f"{split}/{k[len('loss/') :]}"] = v
+        elif k == "lr":
+            out["lr"] = v
+    return out
+
+
+def check_logger(name: str) -> None:
+    """Raise ``ValueError`` (one line, what to do) for an unknown ``train.logger`` or one whose
+    package is missing; before anything runs."""
+    if name not in LOGGERS:
+        raise ValueError(f"train.logger must be one of {', '.join(LOGGERS)}, got {name!r}")
+    need = {"tensorboard": "tensorboard", "wandb": "wandb"}.get(name)
+    if need is not None and importlib.util.find_spec(need) is None:
+        hint = "a jepax install has it" if name == "tensorboard" else "optional"
+        raise ValueError(
+            f"train.logger={name} needs the {need} package (`pip install {need}`; {hint}), "
+            "or use train.logger=csv"
+        )
+
+
+def build_loggers(name: str, run_dir: Path) -> list:
+    """Lightning's loggers for ``train.logger``, writing into ``run_dir``; their directories
+    are emptied first on rank 0 (``MetricsLog`` refills them from metrics.jsonl)."""
+    check_logger(name)
+    if name == "none":
+        return []
+    if _env_rank() == 0:
+        for sub in LOGGER_DIRS:
+            shutil.rmtree(run_dir / sub, ignore_errors=True)
+    from lightning.pytorch.loggers import CSVLogger, TensorBoardLogger, WandbLogger
+
+    loggers = [CSVLogger(save_dir=str(run_dir), name="csv", version="")]
+    if name == "tensorboard":
+        loggers.append(
+            TensorBoardLogger(
+                save_dir=str(run_dir), name="tensorboard", version="", default_hp_metric=False
+            )
+        )
+    elif name == "wandb":
+        loggers.append(WandbLogger(save_dir=str(run_dir / "wandb"), name=run_dir.name))
+    return loggers
+
+
 class MetricsLog(L.Callback):
     """Append one JSON row per optimizer step (and per validation, for ``Validation``) to
     metrics.jsonl.
@@ -372,9 +439,16 @@ class MetricsLog(L.Callback):
         if trainer.is_global_zero:
             with self.path.open("a") as f:
                 f.write(json.dumps(row) + "\n")
+            for logger in trainer.loggers:
+                logger.log_metrics(logger_metrics(row), step=row["step"])
+                if row["split"] == "val":
+                    logger.save()
 
     def on_train_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
-        if trainer.is_global_zero and self.path.exists():
+        if not trainer.is_global_zero:
+            return
+        keep = []
+        if self.path.exists():
             keep = [
                 line
                 for line in self.path.read_text().splitlines()
@@ -383,6 +457,19 @@ class MetricsLog(L.Callback):
             tmp = self.path.with_name(self.path.name + ".tmp")
             tmp.write_text("".join(f"{line}\n" for line in keep))
             os.replace(tmp, self.path)
+        # The Lightning loggers mirror metrics.jsonl: started empty (build_loggers), they get
+        # the rows kept from earlier invocations first, so a resumed run's curves have no gap
+        # and no duplicate steps.
+        for logger in trainer.loggers:
+            logger.log_hyperparams(OmegaConf.to_container(pl_module.cfg, resolve=True))
+            for line in keep:
+                row = json.loads(line)
+                logger.log_metrics(logger_metrics(row), step=row["step"])
+            logger.save()
+
+    def on_train_epoch_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        for logger in trainer.loggers:
+            logger.save()
 
     def _row(self, pl_module, split: str, loss: torch.Tensor, terms: dict, step: int) -> dict:
         names = list(terms)
@@ -620,6 +707,7 @@ def _run_dir(cfg: DictConfig) -> Path:
 
 HARDWARE_KEYS = (
     "num_workers",
+    "logger",
     "accelerator",
     "devices",
     "num_nodes",
@@ -761,10 +849,11 @@ def _train(cfg, run_dir: Path, train_dataset, val_dataset, corpus_fingerprint) -
             StopOnSignal(),
         ],
         plugins=[AtomicCheckpointIO()],
-        logger=False,
+        logger=build_loggers(t.logger, run_dir) or False,
         enable_checkpointing=False,
         enable_model_summary=False,
         enable_progress_bar=t.progress,
+        log_every_n_steps=1,  # only MetricsLog writes to the loggers; this silences a notice
         num_sanity_val_steps=0,
         limit_val_batches=0,  # validation is the Validation callback's, at fixed steps
         use_distributed_sampler=False,  # WindowDataModule builds rank-aware samplers itself
