@@ -60,7 +60,7 @@ def test_report_rejects_a_directory_that_is_not_a_run(tmp_path):
         main(["report", f"runs=[{tmp_path}]", f"out={tmp_path / 'r'}"])
 
 
-def test_lewm_demo_end_to_end(tmp_path):
+def test_lewm_demo_end_to_end(tmp_path, capfd, monkeypatch):
     """`jepax demo` (Two-Room, the default): probes, LeWM control, Tables 1-2; the corpus and
     the training runs have their own seeds; the report opens with the demo's scale."""
     from jepax.envs.lewm.swm import swm_available
@@ -68,6 +68,7 @@ def test_lewm_demo_end_to_end(tmp_path):
     ok, why = swm_available()
     if not ok:
         pytest.skip(why)
+    monkeypatch.delenv("JEPAX_DEBUG", raising=False)
     main(
         [
             "demo",
@@ -98,6 +99,29 @@ def test_lewm_demo_end_to_end(tmp_path):
     assert "Table 5 layout" not in md  # no tabletop runs, no tabletop tables
     assert "**Scale.**" in md and "training seed 1" in md and "data seed 3" in md
     assert "## Training: budget and convergence of every run" in md
+    # The console: one line per stage and the headline tables; what the stages' commands
+    # print is in logs/, one file per stage.
+    out, err = capfd.readouterr()
+    stage_lines = [ln for ln in out.splitlines() if ln.startswith("[demo")]
+    stages = 1 + 3 * 5 + 2 + 1  # collect; per arm train, 3 probes, control; refs; report
+    assert len(stage_lines) == stages + 1, stage_lines  # and the "done" line
+    assert any("train jepax ..." in ln and "3/3 steps" in ln for ln in stage_lines)
+    assert "jepax train:" not in out and "collect tworoom" not in out and not err.strip()
+    assert "Table 1 layout" in out and "Table 2 layout" in out
+    logs = {p.stem for p in (tmp_path / "logs").iterdir()}
+    assert {"collect", "train-visual", "control-jepax", "report"} <= logs
+    assert "jepax train:" in (tmp_path / "logs" / "train-jepax.log").read_text()
+
+
+def test_a_failing_stage_shows_the_end_of_its_log(tmp_path, capsys, monkeypatch):
+    from jepax.stages import Stages
+
+    monkeypatch.delenv("JEPAX_DEBUG", raising=False)
+    with Stages.start(tmp_path, fresh=False) as s, pytest.raises(SystemExit, match="data="):
+        s.run("train visual", None, ["train", "arm=visual", "preset=smoke"])
+    out = capsys.readouterr().out
+    assert "train visual ... failed after" in out and "logs/train-visual.log" in out
+    assert "$ jepax train arm=visual preset=smoke" in out  # the log's tail, indented
 
 
 def test_unknown_demo_suite(tmp_path):

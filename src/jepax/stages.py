@@ -5,12 +5,22 @@ A stage is skipped when its output exists (and is newer than what it depends on)
 skipped when the run's meta.json says it finished its budget, and otherwise resumes from
 ``ckpt/last.ckpt``. So a second invocation, or one after an interruption, redoes only what is
 missing.
+
+The console gets one line per stage (its time, and for training the steps, the final
+validation loss and the convergence verdict; on a terminal a live step count with an ETA);
+what each stage's command prints goes to ``<out>/logs/<stage>.log`` (its tail is shown if the
+stage fails). ``-v`` / ``JEPAX_DEBUG=1`` shows everything on the console instead.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
+import os
+import re
 import shutil
+import sys
+import threading
 import time
 from pathlib import Path
 
@@ -38,19 +48,49 @@ class Stages:
         self.fresh = fresh
         self.timings: dict[str, float] = {}
 
-    def run(self, name: str, done: Path | None, argv: list[str], after: Path | None = None):
-        """Run `jepax <argv>` unless `done` exists (and is newer than `after`, when given)."""
+    def run(
+        self,
+        name: str,
+        done: Path | None,
+        argv: list[str],
+        after: Path | None = None,
+        run_dir: Path | None = None,
+    ):
+        """Run `jepax <argv>` unless `done` exists (and is newer than `after`, when given);
+        `run_dir`: the training run this stage writes (for its progress and result line)."""
         stamp = f"[{self.label} {time.time() - self.t0:6.0f}s]"
         if (
             done is not None
             and done.exists()
             and (after is None or done.stat().st_mtime >= after.stat().st_mtime)
         ):
-            print(f"{stamp} {name}: reusing {done}")
+            print(f"{stamp} {name}: reusing {done}", flush=True)
             return
-        print(f"{stamp} {name}: jepax {' '.join(argv)}", flush=True)
         t = time.time()
-        jepax(argv)
+        if _verbose():
+            print(f"{stamp} {name}: jepax {' '.join(argv)}", flush=True)
+            jepax(argv)
+        else:
+            log = self.out / "logs" / f"{re.sub(r'[^A-Za-z0-9_.-]+', '-', name)}.log"
+            log.parent.mkdir(parents=True, exist_ok=True)
+            print(f"{stamp} {name} ...", end="", flush=True)
+            ticker = _Progress(f"{stamp} {name}", run_dir, argv) if run_dir else None
+            try:
+                with _captured(log, f"jepax {' '.join(argv)}"):
+                    if ticker:
+                        ticker.start()
+                    jepax(argv)
+            except BaseException:
+                if ticker:
+                    ticker.stop()
+                print(f" failed after {time.time() - t:.0f}s; the end of {log}:", flush=True)
+                lines = log.read_text(errors="replace").splitlines()
+                print("\n".join("    " + ln for ln in lines[-15:]), flush=True)
+                raise
+            if ticker:
+                ticker.stop()
+            result = _train_result(run_dir) if run_dir else ""
+            print(f" {time.time() - t:.0f}s{result}", flush=True)
         signals.check()  # never start the next stage after a stop signal
         self.timings[name] = time.time() - t
 
@@ -78,6 +118,8 @@ class Stages:
                     shutil.rmtree(p)
                 elif p != self.lock.file:
                     p.unlink()
+        where = "" if _verbose() else f"; each stage's output in {self.out / 'logs'}/"
+        print(f"jepax {self.label}: {self.out}{where}", flush=True)
         return self
 
     def __exit__(self, *exc) -> None:
@@ -115,7 +157,12 @@ class Stages:
             "train.progress=false",
             *train_overrides,
         ]
-        self.run(f"train {run.name}", run / "meta.json" if run_finished(run) else None, argv)
+        self.run(
+            f"train {run.name}",
+            run / "meta.json" if run_finished(run) else None,
+            argv,
+            run_dir=run,
+        )
         self.run(
             f"latents {run.name}",
             ev / "latents.npz",
@@ -184,6 +231,113 @@ class Stages:
             f"[{self.label} {total:6.0f}s] done. Stage times (s): "
             + ", ".join(f"{k} {v:.0f}" for k, v in self.timings.items())
         )
+        md = (report / "report.md").read_text()
+        print(md if _verbose() else headline(md))
         print(f"report: {report / 'report.md'}\ncorpus: {corpus}\nruns: {self.out / 'runs'}")
-        print((report / "report.md").read_text())
         return report / "report.md"
+
+
+def _verbose() -> bool:
+    return os.environ.get("JEPAX_DEBUG", "") not in ("", "0")
+
+
+@contextlib.contextmanager
+def _captured(log: Path, header: str):
+    """Send everything a stage prints into `log`: Python's sys.stdout / sys.stderr and file
+    descriptors 1 and 2 (worker processes, C libraries)."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    with log.open("a") as f:
+        f.write(f"\n$ {header}\n")
+        f.flush()
+        saved = []
+        for fd in (1, 2):
+            try:
+                saved.append((fd, os.dup(fd)))
+                os.dup2(f.fileno(), fd)
+            except OSError:  # no such descriptor (an embedding host): Python-level only
+                pass
+        try:
+            with contextlib.redirect_stdout(f), contextlib.redirect_stderr(f):
+                yield
+        finally:
+            f.flush()
+            for fd, copy in saved:
+                os.dup2(copy, fd)
+                os.close(copy)
+
+
+class _Progress:
+    """On a terminal, the live step count of a training stage with an ETA (from the run's
+    metrics.jsonl, every few seconds), rewritten in place; nothing in a log file."""
+
+    def __init__(self, label: str, run_dir: Path, argv: list[str]) -> None:
+        self.label, self.run_dir = label, run_dir
+        steps = [a.split("=", 1)[1] for a in argv if a.startswith("train.steps=")]
+        self.budget = int(steps[-1]) if steps and steps[-1] not in ("null", "None") else None
+        self.console = os.fdopen(os.dup(1), "w")  # the terminal, before stage capture
+        self.live = self.console.isatty()
+        self.done = threading.Event()
+        self.thread = threading.Thread(target=self._loop, daemon=True)
+
+    def start(self) -> None:
+        if self.live:
+            self.thread.start()
+
+    def stop(self) -> None:
+        self.done.set()
+        if self.live:
+            self.thread.join()
+            self.console.write("\r\033[K" + self.label + " ...")
+            self.console.flush()
+        self.console.close()
+
+    def _loop(self) -> None:
+        t0, first = time.time(), None
+        while not self.done.wait(3.0):
+            step = _last_step(self.run_dir / "metrics.jsonl")
+            if step is None:
+                continue
+            first = step if first is None else first
+            text = f"step {step}" + (f"/{self.budget}" if self.budget else "")
+            rate = (step - first) / max(time.time() - t0, 1e-9)
+            if self.budget and rate > 0:
+                text += f", ETA {(self.budget - step) / rate / 60:.1f} min"
+            self.console.write(f"\r\033[K{self.label}: {text}")
+            self.console.flush()
+
+
+def _last_step(metrics: Path) -> int | None:
+    try:
+        with metrics.open("rb") as f:
+            f.seek(max(0, metrics.stat().st_size - 4096))
+            lines = f.read().decode(errors="replace").splitlines()
+        return int(json.loads(lines[-1])["step"]) if lines else None
+    except (OSError, ValueError, KeyError, IndexError):
+        return None
+
+
+def _train_result(run_dir: Path) -> str:
+    """`` — 912/912 steps, val loss 0.0398, converged`` from a run's meta.json."""
+    try:
+        t = json.loads((run_dir / "meta.json").read_text())["training"]
+    except (OSError, ValueError, KeyError):
+        return ""
+    verdict = {True: "converged", False: "NOT converged", None: "no verdict"}[t.get("converged")]
+    loss = f", val loss {t['loss_end']:.4f}" if t.get("loss_end") is not None else ""
+    return f" - {t['steps']}/{t['budget_steps']} steps{loss}, {verdict}"
+
+
+def headline(md: str) -> str:
+    """The title, scale note and the paper-layout tables (``(Table N layout)`` sections and the
+    convergence table) of a report.md: what the console shows at the end."""
+    keep, out = False, []
+    for line in md.splitlines():
+        if line.startswith("## "):
+            keep = "layout)" in line or "convergence" in line
+        elif line.startswith("# ") or line.startswith("**Scale.**"):
+            out += [line, ""]
+            continue
+        if keep and not line.startswith("!["):
+            out.append(line)
+    return "\n".join(out).strip() + "\n"
