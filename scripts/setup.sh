@@ -12,6 +12,13 @@ if command -v apt-get >/dev/null 2>&1 && [ "$(id -u)" = 0 ]; then
   if [ -n "$missing" ]; then
     apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $missing
   fi
+  # The report.html test opens the page in a headless Chromium (Debian's package). Optional:
+  # where it cannot be installed (Ubuntu ships it as a snap) that one test skips with a reason.
+  if ! command -v chromium >/dev/null 2>&1; then
+    { apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq \
+        --no-install-recommends chromium; } >/dev/null 2>&1 \
+      || echo "setup: chromium not installed; the report.html browser test will skip"
+  fi
 fi
 
 PY=${PYTHON:-python3}

@@ -127,3 +127,79 @@ def test_a_failing_stage_shows_the_end_of_its_log(tmp_path, capsys, monkeypatch)
 def test_unknown_demo_suite(tmp_path):
     with pytest.raises(SystemExit, match="unknown suite"):
         main(["demo", "suite=atari", f"out={tmp_path}"])
+
+
+# ------------------------------------------------------------------- report.html in a browser
+
+
+def _chromium() -> str | None:
+    import shutil
+
+    return next(
+        (c for c in ("chromium", "chromium-browser", "google-chrome") if shutil.which(c)), None
+    )
+
+
+_CHECK = """<script>
+window.addEventListener('load', () => {
+  const imgs = [...document.images];
+  const bad = imgs.filter(i => !(i.complete && i.naturalWidth > 0)).length;
+  document.body.setAttribute('data-images', imgs.length + ' ' + bad);
+});
+</script>"""
+
+
+def _open_in_browser(page, tmp_path, screenshot=None) -> tuple[list[int], list[str]]:
+    """Load `page` in headless Chromium: ([images, broken images], console messages)."""
+    import re
+    import subprocess
+
+    browser = _chromium()
+    probe = tmp_path / f"probe-{page.stem}.html"
+    probe.write_text(page.read_text().replace("</body>", _CHECK + "</body>"))
+    flags = [browser, "--headless", "--no-sandbox", "--disable-gpu", "--enable-logging=stderr"]
+    flags += ["--v=0", "--virtual-time-budget=5000"]
+    r = subprocess.run(
+        [*flags, "--dump-dom", probe.as_uri()], capture_output=True, text=True, timeout=120
+    )
+    counts = re.search(r'data-images="(\d+) (\d+)"', r.stdout)
+    console = [ln for ln in r.stderr.splitlines() if ":CONSOLE" in ln]
+    if screenshot is not None:
+        subprocess.run(
+            [*flags, f"--screenshot={screenshot}", "--window-size=1200,3000", page.as_uri()],
+            capture_output=True,
+            timeout=120,
+        )
+    return ([int(counts[1]), int(counts[2])] if counts else []), console
+
+
+def test_report_html_is_self_contained_and_shows_report_json(demo):
+    import re
+
+    page = demo / "report" / "report.html"
+    text = page.read_text()
+    srcs = re.findall(r'<img [^>]*src="([^"]+)"', text)
+    assert srcs and all(s.startswith("data:image/") for s in srcs), "every image inlined"
+    assert "<script" not in text and "Control rollouts, paired" in text and "Provenance" in text
+    numbers = json.loads((demo / "report" / "report.json").read_text())
+    for arm, n in numbers["forecast_decode"].items():
+        for v in n["drift"]:
+            assert f"{v:.3f}" in text, (arm, v)  # Table 5's drift cells, as report.json has them
+    assert "Table 5 layout" in text and "Table 4 layout" in text
+
+
+def test_report_html_opens_in_a_headless_browser(demo, tmp_path):
+    if _chromium() is None:
+        pytest.skip("no Chromium (scripts/setup.sh installs Debian's chromium where apt works)")
+    # The harness detects what it must: a broken image and a console error.
+    bad = tmp_path / "bad.html"
+    bad.write_text(
+        "<html><body><img src='missing.png'><script>console.error('boom')</script></body></html>"
+    )
+    (n, broken), console = _open_in_browser(bad, tmp_path)
+    assert (n, broken) == (1, 1) and any("boom" in c for c in console)
+    shot = demo / "report" / "report_screenshot.png"
+    (n, broken), console = _open_in_browser(demo / "report" / "report.html", tmp_path, shot)
+    assert n >= 4 and broken == 0, (n, broken)
+    assert console == []
+    assert shot.is_file() and shot.stat().st_size > 10_000

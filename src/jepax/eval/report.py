@@ -14,7 +14,8 @@ directory is read as:
 `refs` are control directories of the reference planners (random, expert) on the same
 scenarios. Runs of one arm with several seeds are aggregated as mean +- sample SD over seeds;
 paired comparisons (each arm vs `visual`, same seed) use the episode-clustered sign-flip test.
-Writes `report.md`, `report.json` (every number) and `figures/*.png`.
+Writes `report.md`, `report.json` (every number), `figures/*.png` and `report.html` (the same,
+self-contained, with the paired control rollouts: `jepax.eval.report_html`).
 
 A run's environment is the `suite` of the corpus its config.yaml's `data` names (its
 `manifest.json`), else its control.json's `protocol.suite`, else the tabletop suite. Tabletop
@@ -39,6 +40,7 @@ from jepax.curves import ConvergenceConfig, convergence, read_metrics, val_curve
 from jepax.data.corpus import write_json_atomic
 from jepax.envs.tabletop.tasks.base import EVALUATED_FAMILIES
 from jepax.eval import report_runs
+from jepax.eval.report_html import write_html
 from jepax.eval.report_runs import converged_text
 from jepax.eval.stats import compare_control, mean_sd
 
@@ -747,4 +749,5 @@ def build_report(
         md += [f"![{name}]({path})", ""]
     (out / "report.md").write_text("\n".join(md))
     write_json_atomic(out / "report.json", numbers)
+    write_html(out, "\n".join(md), numbers, every)
     return out / "report.md"
