@@ -125,7 +125,8 @@ def validate_shard(path: Path) -> dict:
     """Open a shard and check schema, columns and row counts.
 
     Returns:
-        dict with the shard's attributes, `rows` and `episodes`.
+        dict with the shard's attributes, `rows`, `episodes`, the `ep_len` / `ep_offset`
+        arrays, and `pixels_layout` / `action_layout`: (dtype, shape after the row axis).
     Raises:
         CorpusError naming the file and what was expected.
     """
@@ -164,7 +165,8 @@ def validate_shard(path: Path) -> dict:
             _ = f["pixels"][n - 1]
         except OSError as e:
             raise CorpusError(f"{path}: truncated: cannot read the last frame ({e})") from e
-        attrs.update(rows=n, episodes=len(lens))
+        attrs.update(rows=n, episodes=len(lens), ep_len=lens, ep_offset=offs)
+        attrs.update({f"{c}_layout": (f[c].dtype, f[c].shape[1:]) for c in ("pixels", "action")})
     return attrs
 
 
@@ -208,7 +210,6 @@ def open_corpus(corpus: str | Path) -> dict:
     Raises:
         CorpusError: naming the file, the dataset, the episode or row, and what was expected.
     """
-    import h5py
 
     root = Path(corpus)
     manifest = read_manifest(root)
@@ -242,19 +243,18 @@ def open_corpus(corpus: str | Path) -> dict:
                 f"expects {entry['rows']} / {entry['episodes']} (re-run `jepax collect "
                 f"out={root} stage=merge`)"
             )
-        with h5py.File(path, "r") as h:
-            px, act = h["pixels"], h["action"]
-            if px.dtype != np.uint8 or px.shape[1:] != (size, size, 3):
-                raise CorpusError(
-                    f"{path}: dataset 'pixels' is {px.dtype} {px.shape[1:]}, expected uint8 "
-                    f"({size}, {size}, 3) (the manifest's image_size)"
-                )
-            if act.dtype.kind != "f" or act.shape[1:] != (chunk,):
-                raise CorpusError(
-                    f"{path}: dataset 'action' is {act.dtype} {act.shape[1:]}, expected float "
-                    f"({chunk},) (the manifest's action chunk width)"
-                )
-            lens, offs = h["ep_len"][:], h["ep_offset"][:]
+        (px_dtype, px_shape), (act_dtype, act_shape) = info["pixels_layout"], info["action_layout"]
+        if px_dtype != np.uint8 or px_shape != (size, size, 3):
+            raise CorpusError(
+                f"{path}: dataset 'pixels' is {px_dtype} {px_shape}, expected uint8 "
+                f"({size}, {size}, 3) (the manifest's image_size)"
+            )
+        if act_dtype.kind != "f" or act_shape != (chunk,):
+            raise CorpusError(
+                f"{path}: dataset 'action' is {act_dtype} {act_shape}, expected float "
+                f"({chunk},) (the manifest's action chunk width)"
+            )
+        lens, offs = info["ep_len"], info["ep_offset"]
         for i, e in by_shard.get(si, []):
             j = e.get("index", -1)
             if not 0 <= j < len(lens) or (offs[j], lens[j]) != (e["offset"], e["length"]):
