@@ -190,37 +190,37 @@ def _collect(cfg, out: Path, plan: str, log) -> Path:
     groups: dict[str, list[str]] = {}
     for name in cfg.configs:
         groups.setdefault(get_config(name).group, []).append(name)
-    if cfg.stage in ("all", "calibrate", "collect"):
-        noisy = [t for t, n in cfg.episodes.items() if n > 0 and TIERS[t] is not None]
-        cal_path = Path(cfg.calibration.file) if cfg.calibration.file else out / "calibration.json"
-        cals = load_or_calibrate(
-            cal_path,
-            groups,
-            noisy,
-            cfg.calibration.episodes,
-            cfg.calibration.max_iters,
-            cfg.seed,
-            (cfg.calibration.k_min, cfg.calibration.k_max),
-            log=log,
-            workers=cfg.workers,
-        )
-        if cfg.stage == "calibrate":
-            log(f"calibration written to {cal_path}")
-            return out
-        jobs = make_jobs(cfg, cals)
-        mine = jobs[cfg.shard_index :: cfg.shard_count]
-        done = [j for j in mine if (shard_dir / j.filename).exists()]
-        for j in done:  # reuse only shards of this plan (resume stays exact)
-            check_shard_plan(shard_dir / j.filename, plan)
-        todo = [j for j in mine if j not in done]
-        for stale in shard_dir.glob("*.tmp"):
-            stale.unlink()  # a half-written shard of an interrupted run
-        log(
-            f"collect: {len(todo)} of {len(mine)} jobs to run ({len(mine) - len(todo)} done), "
-            f"{sum(j.count for j in todo)} episodes, {cfg.workers} worker(s) -> {shard_dir}"
-        )
-        _run_jobs(todo, shard_dir, cfg.workers, log, plan)
-    if cfg.stage in ("all", "merge"):
+    # stage is all | calibrate | collect here (merge alone never gets this far)
+    noisy = [t for t, n in cfg.episodes.items() if n > 0 and TIERS[t] is not None]
+    cal_path = Path(cfg.calibration.file) if cfg.calibration.file else out / "calibration.json"
+    cals = load_or_calibrate(
+        cal_path,
+        groups,
+        noisy,
+        cfg.calibration.episodes,
+        cfg.calibration.max_iters,
+        cfg.seed,
+        (cfg.calibration.k_min, cfg.calibration.k_max),
+        log=log,
+        workers=cfg.workers,
+    )
+    if cfg.stage == "calibrate":
+        log(f"calibration written to {cal_path}")
+        return out
+    jobs = make_jobs(cfg, cals)
+    mine = jobs[cfg.shard_index :: cfg.shard_count]
+    done = [j for j in mine if (shard_dir / j.filename).exists()]
+    for j in done:  # reuse only shards of this plan (resume stays exact)
+        check_shard_plan(shard_dir / j.filename, plan)
+    todo = [j for j in mine if j not in done]
+    for stale in shard_dir.glob("*.tmp"):
+        stale.unlink()  # a half-written shard of an interrupted run
+    log(
+        f"collect: {len(todo)} of {len(mine)} jobs to run ({len(mine) - len(todo)} done), "
+        f"{sum(j.count for j in todo)} episodes, {cfg.workers} worker(s) -> {shard_dir}"
+    )
+    _run_jobs(todo, shard_dir, cfg.workers, log, plan)
+    if cfg.stage == "all":
         merge(out, split_fractions=tuple(cfg.split), seed=cfg.seed, log=log)
     return out
 
