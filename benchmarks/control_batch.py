@@ -25,7 +25,7 @@ import torch
 
 from jepax.models.world_model import VisualWorldModel
 from jepax.plan.config import PlannerConfig
-from jepax.plan.planner import build_planner
+from jepax.plan.factory import build_planner
 from jepax.train import compose_config
 
 try:

@@ -57,7 +57,7 @@ from jepax.plan.action_vae import ActionVAE
 from jepax.plan.cem import clip_actions
 from jepax.plan.config import PlannerConfig, SearchConfig
 from jepax.plan.cost import TerminalLatentCost
-from jepax.plan.planner import build_planner
+from jepax.plan.factory import build_planner
 from jepax.train import compose_config
 
 SWM_VERSION = "0.1.1"

@@ -9,7 +9,7 @@ from plan_toys import LinearDecoder, ToyWorldModel, planner_cfg
 from jepax.models.world_model import VisualWorldModel
 from jepax.plan.config import SearchConfig
 from jepax.plan.cost import TerminalLatentCost
-from jepax.plan.planner import build_planner
+from jepax.plan.factory import build_planner
 from jepax.train import compose_config
 
 

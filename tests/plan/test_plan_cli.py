@@ -14,7 +14,7 @@ from plan_toys import ToyWorldModel
 from jepax.cli import main
 from jepax.plan.action_vae import load_action_prior
 from jepax.plan.config import PlannerConfig, register_configs
-from jepax.plan.planner import build_planner
+from jepax.plan.factory import build_planner
 from jepax.plan.zcem import ZCEMPlanner
 
 

@@ -249,7 +249,7 @@ def make_planner(planner_cfg, run: str | None, device: str, history: int, image_
 
     from jepax.eval.encode import load_deployed
     from jepax.plan.config import PlannerConfig
-    from jepax.plan.planner import build_planner
+    from jepax.plan.factory import build_planner
 
     cfg = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(PlannerConfig), planner_cfg))
     settings = OmegaConf.to_container(OmegaConf.structured(cfg))

@@ -13,7 +13,8 @@ from jepax.plan.action_vae import ActionVAE, load_action_prior, train_action_pri
 from jepax.plan.cem import CEMPlanner, cem_search
 from jepax.plan.config import ActionPriorConfig, ActionPriorRunConfig, PlannerConfig, SearchConfig
 from jepax.plan.cost import PlanContext, TerminalLatentCost
-from jepax.plan.planner import Planner, PlanResult, RandomPlanner, build_planner
+from jepax.plan.factory import build_planner
+from jepax.plan.planner import Planner, PlanResult, RandomPlanner
 from jepax.plan.protocols import ActionDecoder, PlanningWorldModel
 from jepax.plan.zcem import ZCEMPlanner
 

@@ -1,9 +1,9 @@
-"""The planner interface that the MPC loop calls, its result, the random reference planner and
-the factory.
+"""The planner interface that the MPC loop calls, its result, the random reference planner
+(the factory, ``build_planner``, is ``jepax.plan.factory``).
 
 One MPC replan step::
 
-    planner = build_planner(cfg, model)                      # cfg: PlannerConfig
+    planner = build_planner(cfg, model)    # jepax.plan.factory; cfg: PlannerConfig
     planner.reset()                                           # at the start of each scenario
     result = planner.plan(obs, goal, action_hist)             # obs (B, H0, S_px, S_px, 3) uint8
     env_actions = result.env_actions()                        # (B, T * 5, 5): execute
@@ -20,14 +20,13 @@ from __future__ import annotations
 
 import time
 from abc import ABC, abstractmethod
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import torch
 
 from jepax.data.batch import ACTION_DIM
 from jepax.plan.config import PlannerConfig, check_planner_config
-from jepax.plan.protocols import ActionDecoder, PlanningWorldModel
 
 
 @dataclass
@@ -191,48 +190,3 @@ class RandomPlanner(Planner):
             evaluations=0,
             wall_s=time.perf_counter() - t0,
         )
-
-
-def build_planner(
-    cfg: PlannerConfig | Mapping,
-    model: PlanningWorldModel | None = None,
-    prior: ActionDecoder | None = None,
-) -> Planner:
-    """Build the planner ``cfg.name`` names.
-
-    Args:
-        cfg: the planner config: a ``PlannerConfig``, or a DictConfig / dict merged onto it
-            (unknown keys and wrong types raise).
-        model: the world model (cem, zcem); must be in eval mode.
-        prior: the action prior (zcem); loaded from ``cfg.prior`` when None.
-
-    Returns:
-        A ``CEMPlanner``, ``ZCEMPlanner`` or ``RandomPlanner``.
-    """
-    if not isinstance(cfg, PlannerConfig):
-        from omegaconf import OmegaConf
-
-        cfg = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(PlannerConfig), cfg))
-    check_planner_config(cfg)
-    if cfg.name == "random":
-        return RandomPlanner(cfg)
-    if model is None:
-        raise ValueError(f"planner {cfg.name!r} needs a world model")
-    from jepax.plan.cost import TerminalLatentCost
-
-    cost = TerminalLatentCost(model, bf16=cfg.bf16)
-    if cfg.name == "cem":
-        from jepax.plan.cem import CEMPlanner
-
-        return CEMPlanner(cfg, cost)
-    from jepax.plan.action_vae import load_action_prior
-    from jepax.plan.zcem import ZCEMPlanner
-
-    if prior is None:
-        if cfg.prior is None:
-            raise ValueError(
-                "planner zcem needs an action prior: set planner.prior=<dir written by "
-                "`jepax train-action-prior`>"
-            )
-        prior = load_action_prior(cfg.prior)
-    return ZCEMPlanner(cfg, cost, prior)
