@@ -40,42 +40,16 @@ from jepax.curves import ConvergenceConfig, convergence, read_metrics, val_curve
 from jepax.data.corpus import write_json_atomic
 from jepax.envs.tabletop.tasks.base import EVALUATED_FAMILIES
 from jepax.eval import report_runs
+from jepax.eval.labels import ARM_LABEL, ARM_ORDER, ENV_LABEL, LEWM_ORDER
 from jepax.eval.report_html import write_html
 from jepax.eval.report_runs import converged_text
 from jepax.eval.stats import compare_control, mean_sd
 
-ARM_ORDER = (
-    "jepax",
-    "visual",
-    "regress",
-    "distill",
-    "shuffle",
-    "cross_only",
-    "share_only",
-    "align_only",
-    "fut_abs",
-    "fut_delta",
-)
-ARM_LABEL = {
-    "jepax": "JEPA-x",
-    "visual": "Visual",
-    "regress": "Regress",
-    "distill": "Distill",
-    "shuffle": "Shuffle",
-    "cross_only": "Cross-only",
-    "share_only": "Share-only",
-    "align_only": "Align-only",
-    "fut_abs": "Fut-abs",
-    "fut_delta": "Fut-delta",
-}
 FAMILY_ORDER = ("insertion", "grasping", "stacking", "placement", "tossing", "pushing")
 """The evaluated families (`EVALUATED_FAMILIES`) in the column order of the paper's Table 4; a
 non-evaluated family (only in a control run that asked for it) is listed after them."""
 assert sorted(FAMILY_ORDER) == sorted(EVALUATED_FAMILIES)
 TABLETOP = "tabletop"
-LEWM_ORDER = ("tworoom", "cube", "pusht", "reacher")
-"""LeWM's single-task environments in the order of the paper's Tables 1 and 2."""
-ENV_LABEL = {"tworoom": "Two-Room", "cube": "OGBench-Cube", "pusht": "Push-T", "reacher": "Reacher"}
 AGENT_NOTE = "†"
 """Footnote mark of an R^2 cell that decodes the agent's position (no object in the scene)."""
 

@@ -18,6 +18,8 @@ import time
 from collections import defaultdict
 from pathlib import Path
 
+from jepax.eval.labels import ARM_LABEL
+
 CSS = """
 body { font: 15px/1.45 system-ui, sans-serif; max-width: 1100px; margin: 2em auto; padding: 0 1em;
        color: #1d1d1f; }
@@ -54,11 +56,10 @@ def _inline_images(body: str, root: Path) -> str:
 
 def rollouts_section(runs: list[dict]) -> str:
     """Rollout GIFs of the scenarios more than one run recorded, one row per scenario."""
-    label = {"visual": "Visual", "jepax": "JEPA-x"}
     by_scenario: dict[str, list[tuple[str, Path]]] = defaultdict(list)
     for r in runs:
         videos = Path(r["dir"]) / "eval" / "videos"
-        name = f"{label.get(r['arm'], r['arm'])} (seed {r['seed']})"
+        name = f"{ARM_LABEL.get(r['arm'], r['arm'])} (seed {r['seed']})"
         for gif in sorted(videos.glob("*.gif")) if videos.is_dir() else []:
             by_scenario[gif.stem].append((name, gif))
     shared = {k: v for k, v in sorted(by_scenario.items()) if len(v) > 1}

@@ -15,26 +15,21 @@ from pathlib import Path
 import numpy as np
 
 from jepax.curves import CURVE_TERM
+from jepax.eval.labels import ARM_LABEL, ARM_ORDER, ENV_LABEL
 from jepax.eval.stats import compare_control_pooled, mean_sd
 
 AXES = ("x", "y", "z")
 
 
 def _label(arm: str) -> str:
-    from jepax.eval.report import ARM_LABEL
-
     return ARM_LABEL.get(arm, arm)
 
 
 def _env(env: str) -> str:
-    from jepax.eval.report import ENV_LABEL
-
     return ENV_LABEL.get(env, env)
 
 
 def _rank(arm: str) -> tuple[int, str]:
-    from jepax.eval.report import ARM_ORDER
-
     return (ARM_ORDER.index(arm) if arm in ARM_ORDER else 99, arm)
 
 
