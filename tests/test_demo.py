@@ -117,7 +117,7 @@ def test_a_failing_stage_shows_the_end_of_its_log(tmp_path, capsys, monkeypatch)
     from jepax.stages import Stages
 
     monkeypatch.delenv("JEPAX_DEBUG", raising=False)
-    with Stages.start(tmp_path, fresh=False) as s, pytest.raises(SystemExit, match="data="):
+    with Stages.start(tmp_path, False, main) as s, pytest.raises(SystemExit, match="data="):
         s.run("train visual", None, ["train", "arm=visual", "preset=smoke"])
     out = capsys.readouterr().out
     assert "train visual ... failed after" in out and "logs/train-visual.log" in out

@@ -423,14 +423,14 @@ def cmd_demo(cfg: DictConfig) -> None:
         raise SystemExit(f"jepax demo: steps must be >= 1 (or null), got {c.steps}")
     if c.suite == "tabletop":
         c.out = c.out or "runs/demo-tabletop"
-        run_demo(c)
+        run_demo(c, main)
         return
     from jepax.envs.lewm import SUITES
 
     if c.suite not in SUITES:
         raise SystemExit(f"unknown suite {c.suite!r}; suites: tabletop, {', '.join(SUITES)}")
     c.out = c.out or f"runs/demo-{c.suite}"
-    run_lewm_demo(c)
+    run_lewm_demo(c, main)
 
 
 def cmd_sweep(cfg: DictConfig) -> None:
@@ -439,7 +439,7 @@ def cmd_sweep(cfg: DictConfig) -> None:
     c = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(SweepConfig), cfg))
     c.out = c.out or default_out("sweep")
     print(f"jepax sweep: arms={c.arms} seeds={c.seeds} steps={c.steps} data={c.data} -> {c.out}")
-    run_sweep(c)
+    run_sweep(c, main)
 
 
 def cmd_import_lewm(cfg: DictConfig) -> None:

@@ -24,7 +24,7 @@ from pathlib import Path
 
 from jepax.data.corpus import read_manifest
 from jepax.eval.control_config import DemoConfig
-from jepax.stages import Stages
+from jepax.stages import Command, Stages
 
 TABLETOP_ARMS = ["visual", "jepax", "regress", "shuffle"]
 """Arms of `jepax demo suite=tabletop` unless `arms=` is given."""
@@ -66,11 +66,11 @@ def _scale_note(c: DemoConfig, corpus: Path, arms: list[str]) -> str:
     )
 
 
-def run_lewm_demo(c: DemoConfig) -> Path:
+def run_lewm_demo(c: DemoConfig, command: Command) -> Path:
     """`jepax demo suite=<pusht|tworoom|cube|reacher>`: collect -> train each arm -> latents,
     forecast (single-task residual protocol), decode -> control with LeWM's protocol (CEM) and
     the random / expert references -> report (Tables 1-2 layout)."""
-    with Stages.start(c.out, c.fresh) as s:
+    with Stages.start(c.out, c.fresh, command) as s:
         return _lewm_demo(c, s, c.arms or LEWM_ARMS)
 
 
@@ -96,10 +96,10 @@ def _lewm_demo(c: DemoConfig, s: Stages, arms: list[str]) -> Path:
     return s.report(runs, refs, corpus, note=_scale_note(c, corpus, arms))
 
 
-def run_demo(c: DemoConfig) -> Path:
+def run_demo(c: DemoConfig, command: Command) -> Path:
     """`jepax demo suite=tabletop`: the multi-task suite's whole pipeline (22 configurations at
     the tiny preset), z-CEM control with an action prior, imagination (Figure 9)."""
-    with Stages.start(c.out, c.fresh) as s:
+    with Stages.start(c.out, c.fresh, command) as s:
         return _tabletop_demo(c, s, c.arms or TABLETOP_ARMS)
 
 

@@ -22,11 +22,14 @@ import shutil
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 from jepax import signals
-from jepax.cli import main as jepax
 from jepax.locks import DirLock
+
+Command = Callable[[list[str]], None]
+"""Runs one `jepax` command from its argv (the CLI's ``jepax.cli.main``, handed in by it)."""
 
 
 def run_finished(run: Path) -> bool:
@@ -41,9 +44,10 @@ def run_finished(run: Path) -> bool:
 class Stages:
     """The stages of one experiment directory, timed, with one console line per stage."""
 
-    def __init__(self, out: Path, label: str = "demo", fresh: bool = False):
+    def __init__(self, out: Path, command: Command, label: str = "demo", fresh: bool = False):
         self.t0 = time.time()
         self.out = out
+        self.command = command
         self.label = label
         self.fresh = fresh
         self.timings: dict[str, float] = {}
@@ -69,7 +73,7 @@ class Stages:
         t = time.time()
         if _verbose():
             print(f"{stamp} {name}: jepax {' '.join(argv)}", flush=True)
-            jepax(argv)
+            self.command(argv)
         else:
             log = self.out / "logs" / f"{re.sub(r'[^A-Za-z0-9_.-]+', '-', name)}.log"
             log.parent.mkdir(parents=True, exist_ok=True)
@@ -79,7 +83,7 @@ class Stages:
                 with _captured(log, f"jepax {' '.join(argv)}"):
                     if ticker:
                         ticker.start()
-                    jepax(argv)
+                    self.command(argv)
             except BaseException:
                 if ticker:
                     ticker.stop()
@@ -95,16 +99,18 @@ class Stages:
         self.timings[name] = time.time() - t
 
     @staticmethod
-    def start(out: str | Path, fresh: bool, label: str = "demo") -> Stages:
+    def start(out: str | Path, fresh: bool, command: Command, label: str = "demo") -> Stages:
         """A fresh or reused directory, at most 2 torch threads (the CPU default).
 
-        Use as ``with Stages.start(out, fresh) as s:``: the directory is locked for the block
-        (a second demo or sweep on it refuses at once), and ``fresh`` empties it only once
-        the lock is held, so it never deletes what another live process is writing.
+        Use as ``with Stages.start(out, fresh, jepax.cli.main) as s:``: the directory is
+        locked for the block (a second demo or sweep on it refuses at once), and ``fresh``
+        empties it only once the lock is held, so it never deletes what another live process
+        is writing. ``command`` runs each stage's argv (the CLI hands in its own ``main``, so
+        this module does not import the CLI).
         """
         import torch
 
-        s = Stages(Path(out), label, fresh)
+        s = Stages(Path(out), command, label, fresh)
         if torch.get_num_threads() > 2:
             torch.set_num_threads(2)
         return s

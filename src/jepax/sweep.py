@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from jepax.data.corpus import read_manifest, write_json_atomic
-from jepax.stages import Stages
+from jepax.stages import Command, Stages
 
 
 @dataclass
@@ -97,13 +97,13 @@ def _check_plan(c: SweepConfig, out: Path) -> None:
     write_json_atomic(path, plan)
 
 
-def run_sweep(c: SweepConfig) -> Path:
+def run_sweep(c: SweepConfig, command: Command) -> Path:
     """Train, probe, evaluate and report every (arm, seed, budget); returns report.md."""
     if not c.data:
         raise SystemExit("jepax sweep needs data=<corpus dir> (made by `jepax collect`)")
     manifest = read_manifest(Path(c.data))
     corpus = Path(c.data).resolve()
-    with Stages.start(c.out, c.fresh, label="sweep") as s:
+    with Stages.start(c.out, c.fresh, command, label="sweep") as s:
         _check_plan(c, s.out)
         return _sweep(c, s, manifest, corpus)
 
