@@ -80,6 +80,16 @@ class MPCRun:
     done: int = 0
 
 
+def drive(planner, runs: list[MPCRun], recorded: list, history: int, receding: int) -> None:
+    """The controllers of `runs`: planner "expert" replays each run's `recorded` chunks, any
+    other planner runs `mpc_batch`. Extends every run's frames in place."""
+    if planner == "expert":
+        for run, chunks in zip(runs, recorded, strict=True):
+            run.frames += [run.execute(chunk) for chunk in chunks]
+    else:
+        mpc_batch(planner, runs, history, receding)
+
+
 def mpc_batch(planner, runs: list[MPCRun], history: int, receding: int) -> None:
     """Receding-horizon MPC of several scenarios at once, shared by the tabletop and the
     LeWM-environment harnesses.
@@ -199,13 +209,9 @@ def run_scenarios(
         )
         for sc, data, env in zip(scs, datas, envs, strict=True)
     ]
-    if planner == "expert":
-        # Replays the expert's own segment exactly; it ends where the goal frame was taken
-        # (holding on for the rest of the budget would test creep, not the expert).
-        for run, data in zip(runs, datas, strict=True):
-            run.frames += [run.execute(chunk) for chunk in data.expert_actions]
-    else:
-        mpc_batch(planner, runs, history, receding)
+    # Expert: its own segment exactly; it ends where the goal frame was taken (holding on for
+    # the rest of the budget would test creep, not the expert).
+    drive(planner, runs, [d.expert_actions for d in datas], history, receding)
     return [
         outcome(
             sc,

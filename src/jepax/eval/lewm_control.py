@@ -35,7 +35,7 @@ import h5py
 import numpy as np
 
 from jepax.data.corpus import open_corpus, write_json_atomic
-from jepax.eval.control import MPCRun, keep_record, mpc_batch, outcome
+from jepax.eval.control import MPCRun, drive, keep_record, outcome
 from jepax.eval.control_config import ControlRunConfig
 from jepax.eval.scenarios import Scenario
 from jepax.identity import check_evaluable
@@ -184,11 +184,7 @@ def run_lewm_scenarios(
         runs.append(
             MPCRun(sc.id, r.goal_frame, list(r.frames), list(r.actions), sc.budget_rows, execute)
         )
-    if planner == "expert":
-        for run, r in zip(runs, rows, strict=True):
-            run.frames += [run.execute(chunk) for chunk in r.recorded]
-    else:
-        mpc_batch(planner, runs, history, receding)
+    drive(planner, runs, [r.recorded for r in rows], history, receding)
     return [
         outcome(
             sc,
