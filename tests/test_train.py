@@ -311,3 +311,46 @@ def test_logger_none_writes_only_metrics_jsonl(tmp_path):
     assert _rows(run)
     with pytest.raises(ValueError, match="train.logger must be one of tensorboard, wandb"):
         train(_cfg(tmp_path / "x", "train.logger=mlflow"), SyntheticWindows(8, 32, 3, seed=0))
+
+
+def test_compile_and_fused_adamw_follow_the_eager_trajectory(tmp_path):
+    """`train.compile=true` (aot_eager here: the same graph capture as inductor, no code
+    generation) and `train.optimizer_kernel=fused` train what the eager foreach run trains, to
+    float tolerance, and the compiled run's checkpoint and deploy/ keep the eager names."""
+    data = SyntheticWindows(16, 32, 3, seed=0), SyntheticWindows(8, 32, 3, seed=1)
+    base = ["arm=jepax", "train.steps=3", "train.val_points=1"]
+    eager = train(_cfg(tmp_path / "eager", *base, "train.optimizer_kernel=foreach"), *data)
+    fast = train(
+        _cfg(
+            tmp_path / "fast",
+            *base,
+            "train.compile=true",
+            "train.compile_backend=aot_eager",
+            "train.optimizer_kernel=fused",
+        ),
+        *data,
+    )
+    a, b = _rows(eager), _rows(fast)
+    assert [r["step"] for r in a] == [r["step"] for r in b] == [1, 2, 3]
+    for ra, rb in zip(a, b, strict=True):
+        for k in ra:
+            if k.startswith("loss"):
+                assert rb[k] == pytest.approx(ra[k], rel=1e-4, abs=1e-5), k
+    wa = torch.load(eager / "deploy" / "weights.pt", weights_only=True)
+    wb = torch.load(fast / "deploy" / "weights.pt", weights_only=True)
+    assert list(wa) == list(wb)
+    # Adam normalises each update to ~lr: where a gradient is ~0, rounding can flip an
+    # update's sign, so a weight may differ by up to a few lr (1e-3 here) after 3 steps.
+    for k in wa:
+        torch.testing.assert_close(wb[k], wa[k], rtol=0, atol=3e-3)
+    ka = torch.load(eager / "ckpt" / "last.ckpt", weights_only=False)["state_dict"]
+    kb = torch.load(fast / "ckpt" / "last.ckpt", weights_only=False)["state_dict"]
+    assert list(ka) == list(kb)
+
+
+def test_unknown_optimizer_kernel_is_refused(tmp_path):
+    with pytest.raises(ValueError, match="train.optimizer_kernel must be one of auto, fused"):
+        train(
+            _cfg(tmp_path / "k", "train.steps=1", "train.optimizer_kernel=turbo"),
+            SyntheticWindows(16, 32, 3, seed=0),
+        )

@@ -37,6 +37,7 @@ Equation 3 holds for the means exactly as for the sums.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Literal
@@ -397,7 +398,10 @@ def compute_terms(
 
 
 def combine(
-    terms: Mapping[str, torch.Tensor], weights: Mapping[str, float], where: str = ""
+    terms: Mapping[str, torch.Tensor],
+    weights: Mapping[str, float],
+    where: str = "",
+    check_finite: bool = True,
 ) -> torch.Tensor:
     """sum_k weights[k] * terms[k], after checking the key sets match and every term is finite.
 
@@ -405,6 +409,8 @@ def combine(
         terms: named scalar terms.
         weights: the weight of every term (same keys).
         where: context for error messages (e.g. "arm=jepax step=12").
+        check_finite: False skips the finiteness check (one host sync): for a caller that
+            checks the values itself later without blocking (``jepax.train.MetricsLog``).
 
     Raises:
         KeyError: the key sets differ.
@@ -417,20 +423,24 @@ def combine(
             f"weights without a term: {sorted(set(weights) - set(terms))})"
         )
     names = list(terms)
-    values = torch.stack([terms[k].float() for k in names])
-    if not bool(torch.isfinite(values).all()):  # one host sync for all terms
-        bad = {
-            k: float(v)
-            for k, v in zip(names, values.detach().cpu(), strict=True)
-            if not torch.isfinite(v)
-        }
-        raise NonFiniteLossError(
-            f"non-finite loss term(s) {bad}"
-            + (f" at {where}" if where else "")
-            + "; stopping. Check the inputs of these terms (corpus normalization, NaN in the "
-            "batch) and the learning rate."
-        )
+    if check_finite:
+        values = torch.stack([terms[k].float() for k in names])
+        if not bool(torch.isfinite(values).all()):  # one host sync for all terms
+            raise nonfinite_error(
+                dict(zip(names, values.detach().cpu().tolist(), strict=True)), where
+            )
     return sum(weights[k] * terms[k] for k in names)
+
+
+def nonfinite_error(values: Mapping[str, float], where: str = "") -> NonFiniteLossError:
+    """The error for loss terms of which some are NaN or inf (``values``: every term's value)."""
+    bad = {k: v for k, v in values.items() if not math.isfinite(v)}
+    return NonFiniteLossError(
+        f"non-finite loss term(s) {bad}"
+        + (f" at {where}" if where else "")
+        + "; stopping. Check the inputs of these terms (corpus normalization, NaN in the "
+        "batch) and the learning rate."
+    )
 
 
 def count_parameters(module: nn.Module) -> int:

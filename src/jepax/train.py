@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import math
 import os
 import shutil
 import time
@@ -47,6 +48,7 @@ from typing import Any
 import lightning as L
 import torch
 from lightning.fabric.utilities.cloud_io import get_filesystem
+from lightning.pytorch.callbacks import TQDMProgressBar
 from lightning.pytorch.plugins.io import TorchCheckpointIO
 from omegaconf import DictConfig, OmegaConf
 from torch.utils.data import DataLoader, Dataset, DistributedSampler
@@ -67,6 +69,7 @@ from jepax.objectives import (
     compute_terms,
     get_arm,
     loss_weights,
+    nonfinite_error,
 )
 
 CONF_DIR = Path(__file__).parent / "conf"
@@ -136,6 +139,15 @@ class TrainConfig:
     these are rebuilt on resume): ``tensorboard`` (<run>/tensorboard/, for ``tensorboard
     --logdir runs/``, and <run>/csv/metrics.csv), ``wandb`` (opt-in, needs ``pip install
     wandb``; and the CSV), ``csv``, or ``none``. Tags: train/<term>, val/<term>, lr."""
+    compile: bool = False
+    """``torch.compile`` the encoder, the predictor(s) and the physical encoder (in place: the
+    state dict, checkpoints and deploy/ keep their names). For GPUs; on a CPU at the tiny
+    preset it was measured slower (benchmarks/train_throughput.py) after ~2 min of compiling."""
+    compile_backend: str = "inductor"
+    """``torch.compile`` backend (``aot_eager`` checks the plumbing without code generation)."""
+    optimizer_kernel: str = "auto"
+    """AdamW implementation: ``fused`` (one kernel for all parameters), ``foreach``, or
+    ``auto`` (fused on CUDA, foreach elsewhere). Same update up to float rounding."""
     optim: OptimConfig = field(default_factory=OptimConfig)
     """Optimizer and schedule."""
     loss: LossConfig = field(default_factory=LossConfig)
@@ -235,6 +247,27 @@ def _lr_lambda(total: int, warmup: int, min_frac: float):
     return f
 
 
+OPTIMIZER_KERNELS = ("auto", "fused", "foreach")
+"""Values of ``train.optimizer_kernel``."""
+
+
+def optimizer_kernel(name: str, device: torch.device) -> str:
+    """The AdamW flag (``fused`` or ``foreach``) for ``train.optimizer_kernel`` on ``device``."""
+    if name not in OPTIMIZER_KERNELS:
+        raise ValueError(
+            f"train.optimizer_kernel must be one of {', '.join(OPTIMIZER_KERNELS)}, got {name!r}"
+        )
+    if name == "auto":
+        return "fused" if device.type == "cuda" else "foreach"
+    return name
+
+
+def compiled_modules(system: TrainingSystem) -> list[torch.nn.Module]:
+    """The modules ``train.compile`` compiles: where the step's FLOPs are."""
+    mods = [system.wm.encoder, system.wm.predictor, system.physical, system.phys_predictor]
+    return [m for m in mods if m is not None]
+
+
 class JepaxModule(L.LightningModule):
     """The training system of one arm wrapped for Lightning (one code path for every arm).
 
@@ -254,25 +287,36 @@ class JepaxModule(L.LightningModule):
         loss_cfg = OmegaConf.to_object(cfg.train.loss)
         self.system = TrainingSystem(cfg.model, loss_cfg, self.arm, seed=cfg.seed)
         self.weights = loss_weights(self.arm, loss_cfg)
+        self.defer_finite_check = False
+        """Set by ``MetricsLog``, which checks every step's terms when it reads them."""
+        if cfg.train.compile:
+            for m in compiled_modules(self.system):
+                m.compile(backend=cfg.train.compile_backend)
 
-    def _terms(self, batch: dict, split: str) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    def _terms(
+        self, batch: dict, split: str, check_finite: bool = True
+    ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         terms = compute_terms(self.system, batch)
         where = f"arm={self.arm.name} {split} step={self.global_step}"
         try:
-            return combine(terms, self.weights, where=where), terms
-        except NonFiniteLossError as e:  # name the data when the data is the cause
-            dm = self.trainer.datamodule if self._trainer is not None else None
-            ds = getattr(dm, f"{split}_dataset", None)
-            cause = nonfinite_input(batch, ds)
-            if cause is None:
-                raise
-            raise NonFiniteLossError(f"{cause}, so: {e}") from None
+            return combine(terms, self.weights, where=where, check_finite=check_finite), terms
+        except NonFiniteLossError as e:
+            raise self.explain_nonfinite(e, batch, split) from None
+
+    def explain_nonfinite(
+        self, error: NonFiniteLossError, batch: dict, split: str
+    ) -> NonFiniteLossError:
+        """``error``, prefixed with the non-finite input of ``batch`` when the data is the cause."""
+        dm = self.trainer.datamodule if self._trainer is not None else None
+        cause = nonfinite_input(batch, getattr(dm, f"{split}_dataset", None))
+        return error if cause is None else NonFiniteLossError(f"{cause}, so: {error}")
 
     def training_step(self, batch: dict, batch_idx: int) -> dict:
         # Dropout masks as a pure function of (seed, step, rank): exact resume, any world size.
         torch.manual_seed((self.cfg.seed * 1_000_003 + self.global_step) * 1009 + self.global_rank)
-        loss, terms = self._terms(batch, "train")
-        self.log("loss", loss.detach(), prog_bar=True, logger=False)
+        # With MetricsLog attached the finiteness check happens there, one step later and
+        # without blocking the host (``defer_finite_check``); standalone, here.
+        loss, terms = self._terms(batch, "train", check_finite=not self.defer_finite_check)
         return {"loss": loss, "terms": {k: v.detach() for k, v in terms.items()}}
 
     def validation_step(self, batch: dict, batch_idx: int) -> dict:
@@ -281,8 +325,13 @@ class JepaxModule(L.LightningModule):
 
     def configure_optimizers(self):
         o = self.cfg.train.optim
+        kernel = optimizer_kernel(self.cfg.train.optimizer_kernel, self.device)
         opt = torch.optim.AdamW(
-            self.system.parameters(), lr=o.lr, weight_decay=o.weight_decay, betas=tuple(o.betas)
+            self.system.parameters(),
+            lr=o.lr,
+            weight_decay=o.weight_decay,
+            betas=tuple(o.betas),
+            **{kernel: True},
         )
         total = max(1, int(self.trainer.estimated_stepping_batches))
         warmup = max(1, round(o.warmup_frac * total))
@@ -434,8 +483,17 @@ class MetricsLog(L.Callback):
 
     def __init__(self, path: Path) -> None:
         self.path = path
+        self._pending: tuple | None = None  # the last training step's values, still in flight
+        self.last_loss: float | None = None  # the newest training loss written (progress bar)
+
+    def setup(self, trainer: L.Trainer, pl_module: L.LightningModule, stage: str) -> None:
+        pl_module.defer_finite_check = True
 
     def _write(self, trainer: L.Trainer, row: dict) -> None:
+        self.flush(trainer)  # rows stay in step order: the pending training row goes first
+        self._append(trainer, row)
+
+    def _append(self, trainer: L.Trainer, row: dict) -> None:
         if trainer.is_global_zero:
             with self.path.open("a") as f:
                 f.write(json.dumps(row) + "\n")
@@ -468,26 +526,73 @@ class MetricsLog(L.Callback):
             logger.save()
 
     def on_train_epoch_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        self.flush(trainer)  # before EpochArtifacts checkpoints: a NaN step is never saved
         for logger in trainer.loggers:
             logger.save()
 
-    def _row(self, pl_module, split: str, loss: torch.Tensor, terms: dict, step: int) -> dict:
-        names = list(terms)
-        vec = torch.stack([loss.float()] + [terms[k].float() for k in names])
+    def on_save_checkpoint(self, trainer, pl_module, checkpoint) -> None:
+        self.flush(trainer)
+
+    def on_train_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        self.flush(trainer)
+
+    @staticmethod
+    def _gather(pl_module, loss: torch.Tensor, terms: dict) -> torch.Tensor:
+        vec = torch.stack([loss.float()] + [terms[k].float() for k in terms])
         vec = pl_module.all_gather(vec)
-        if vec.ndim == 2:
-            vec = vec.mean(0)
-        vals = vec.cpu().tolist()
-        row = {"split": split, "step": step, "epoch": pl_module.current_epoch, "loss": vals[0]}
+        return vec.mean(0) if vec.ndim == 2 else vec
+
+    @staticmethod
+    def _as_row(split: str, step: int, epoch: int, names: list[str], vals: list[float]) -> dict:
+        row = {"split": split, "step": step, "epoch": epoch, "loss": vals[0]}
         row.update({f"loss/{k}": v for k, v in zip(names, vals[1:], strict=True)})
         return row
 
+    def _row(self, pl_module, split: str, loss: torch.Tensor, terms: dict, step: int) -> dict:
+        vals = self._gather(pl_module, loss, terms).cpu().tolist()
+        return self._as_row(split, step, pl_module.current_epoch, list(terms), vals)
+
     def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
-        row = self._row(
-            pl_module, "train", outputs["loss"].detach(), outputs["terms"], trainer.global_step
-        )
-        row["lr"] = trainer.optimizers[0].param_groups[0]["lr"]
-        self._write(trainer, row)
+        # No host sync in the step: this step's values are copied to the host without
+        # blocking and read (and checked for NaN) at the next step, when the copy is long done.
+        vec = self._gather(pl_module, outputs["loss"].detach(), outputs["terms"])
+        event = None
+        if vec.device.type == "cuda":
+            host = torch.empty(vec.shape, dtype=vec.dtype, pin_memory=True)
+            host.copy_(vec, non_blocking=True)
+            event = torch.cuda.Event()
+            event.record()
+            vec = host
+        meta = {
+            "step": trainer.global_step,
+            "epoch": pl_module.current_epoch,
+            "lr": trainer.optimizers[0].param_groups[0]["lr"],
+            "names": list(outputs["terms"]),
+        }
+        previous, self._pending = self._pending, (vec, event, meta, batch, pl_module)
+        if previous is not None:
+            self._emit(trainer, previous)
+
+    def flush(self, trainer: L.Trainer) -> None:
+        """Write the pending training row (checking it is finite) now."""
+        pending, self._pending = self._pending, None
+        if pending is not None:
+            self._emit(trainer, pending)
+
+    def _emit(self, trainer: L.Trainer, pending: tuple) -> None:
+        vec, event, meta, batch, pl_module = pending
+        if event is not None:
+            event.synchronize()
+        vals = vec.tolist()
+        names = meta["names"]
+        if not all(math.isfinite(v) for v in vals[1:]):
+            where = f"arm={pl_module.arm.name} train step={meta['step'] - 1}"
+            error = nonfinite_error(dict(zip(names, vals[1:], strict=True)), where)
+            raise pl_module.explain_nonfinite(error, batch, "train")
+        row = self._as_row("train", meta["step"], meta["epoch"], names, vals)
+        row["lr"] = meta["lr"]
+        self.last_loss = vals[0]
+        self._append(trainer, row)
 
 
 @contextmanager
@@ -504,7 +609,7 @@ def _validation_mode(system: torch.nn.Module):
     """
     was_training = system.training
     norms = [m for m in system.modules() if isinstance(m, torch.nn.modules.batchnorm._BatchNorm)]
-    counters = [(m, m.calls.clone()) for m in system.modules() if isinstance(m, SIGReg)]
+    counters = [(m, m.call_number()) for m in system.modules() if isinstance(m, SIGReg)]
     system.eval()
     for m in norms:  # batch statistics, no running-statistics update
         m.train()
@@ -516,13 +621,29 @@ def _validation_mode(system: torch.nn.Module):
         for m in norms:
             m.track_running_stats = True
         for m, calls in counters:
-            m.calls.copy_(calls)
+            m.set_call_number(calls)
         system.train(was_training)
 
 
 def validation_steps(total: int, points: int) -> list[int]:
     """The optimizer steps after which to validate: ``points`` evenly spread, the last = total."""
     return sorted({max(1, round(total * k / points)) for k in range(1, points + 1)})
+
+
+class LossProgressBar(TQDMProgressBar):
+    """Lightning's bar with the newest training loss MetricsLog wrote: a loss logged through
+    ``self.log(prog_bar=True)`` would be read on the host every step, a sync per step."""
+
+    def __init__(self, log: MetricsLog) -> None:
+        super().__init__()
+        self.metrics_log = log
+
+    def get_metrics(self, trainer: L.Trainer, pl_module: L.LightningModule) -> dict:
+        metrics = super().get_metrics(trainer, pl_module)
+        metrics.pop("v_num", None)
+        if self.metrics_log.last_loss is not None:
+            metrics["loss"] = f"{self.metrics_log.last_loss:.4g}"
+        return metrics
 
 
 class Validation(L.Callback):
@@ -708,6 +829,9 @@ def _run_dir(cfg: DictConfig) -> Path:
 HARDWARE_KEYS = (
     "num_workers",
     "logger",
+    "compile",
+    "compile_backend",
+    "optimizer_kernel",
     "accelerator",
     "devices",
     "num_nodes",
@@ -847,6 +971,7 @@ def _train(cfg, run_dir: Path, train_dataset, val_dataset, corpus_fingerprint) -
             Validation(log, t.val_points),
             EpochArtifacts(run_dir, cfg),
             StopOnSignal(),
+            *([LossProgressBar(log)] if t.progress else []),
         ],
         plugins=[AtomicCheckpointIO()],
         logger=build_loggers(t.logger, run_dir) or False,

@@ -21,6 +21,10 @@ gradient. The directions must be the same on every rank: they are drawn on the C
 ``torch.Generator`` seeded with (seed, call counter); the counter is a buffer advanced once per
 call, identical on all ranks (every rank makes the same calls) and saved in checkpoints, so a
 resumed run draws the same directions an uninterrupted one would.
+
+No host synchronisation per call: the counter is mirrored in a Python int (read from the buffer
+once, after construction or a state load), the directions are copied to the device from pinned
+memory without blocking, and the sample count is filled on the device.
 """
 
 from __future__ import annotations
@@ -69,6 +73,22 @@ class SIGReg(nn.Module):
         self.register_buffer("weights", (trapezoid * phi).float(), persistent=False)
         # Number of calls so far: selects the directions of the next call (see module docstring).
         self.register_buffer("calls", torch.zeros((), dtype=torch.long))
+        self._calls_host: int | None = 0  # mirror of ``calls``; None: read the buffer once
+
+    def call_number(self) -> int:
+        """The number of calls so far (the index of the next call's directions)."""
+        if self._calls_host is None:
+            self._calls_host = int(self.calls.item())  # once, after a state load
+        return self._calls_host
+
+    def set_call_number(self, n: int) -> None:
+        """Set the call counter (buffer and host mirror), e.g. to undo validation calls."""
+        self.calls.fill_(n)
+        self._calls_host = int(n)
+
+    def _load_from_state_dict(self, *args, **kwargs) -> None:
+        super()._load_from_state_dict(*args, **kwargs)
+        self._calls_host = None  # the loaded buffer is the truth; read it at the next call
 
     def directions(self, dim: int, call: int) -> torch.Tensor:
         """The (dim, num_proj) unit directions of call number ``call`` (same on every rank)."""
@@ -90,16 +110,20 @@ class SIGReg(nn.Module):
             linearly with the global batch size.
         """
         assert z.ndim == 3, f"SIGReg expects (T, N, D) latents, got {tuple(z.shape)}"
-        call = int(self.calls.item())
+        call = self.call_number()
         self.calls += 1
-        a = self.directions(z.shape[-1], call).to(z.device)
+        self._calls_host = call + 1
+        a = self.directions(z.shape[-1], call)
+        if z.device.type == "cuda":  # pinned host memory: the copy does not block the host
+            a = a.pin_memory()
+        a = a.to(z.device, non_blocking=True)
         # cos/sin of large arguments are meaningless in bf16: always compute in float32.
         with torch.autocast(device_type=z.device.type, enabled=False):
             x = z.float() @ a  # (T, N, P)
             xt = x.unsqueeze(-1) * self.t  # (T, N, P, K)
             cos_sum = xt.cos().sum(dim=1)  # (T, P, K)
             sin_sum = xt.sin().sum(dim=1)
-            n = torch.tensor(float(z.shape[1]), device=z.device)
+            n = x.new_full((), float(z.shape[1]))  # a fill on the device, not a host copy
             stacked = _all_reduce_sum(torch.stack([cos_sum, sin_sum]))
             n = _all_reduce_sum(n)
             cos_mean, sin_mean = stacked[0] / n, stacked[1] / n
