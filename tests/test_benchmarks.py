@@ -100,3 +100,17 @@ def test_control_batch(tmp_path):
     res = json.loads((tmp_path / "out.json").read_text())
     assert res["batch"] == 2 and set(res["plans_per_s"]) == {"sequential", "batched"}
     assert res["ratio_batched_vs_sequential"] > 0 and 0 <= res["same_plan"] <= 2
+
+
+def test_train_throughput(tmp_path):
+    run_bench("train_throughput.py", "--threads", "1", "--out", "out.json", cwd=tmp_path)
+    res = json.loads((tmp_path / "out.json").read_text())
+    rows = res["rows"]
+    for arm in ("visual", "jepax"):
+        assert rows[f"{arm}/memory"]["windows_per_s"] > 0
+        assert 0 < rows[f"{arm}/loader"]["efficiency"]
+    swm = rows["swm_visual"]
+    if importlib.util.find_spec("stable_worldmodel") is not None:
+        assert swm["ratio_vs_swm"] > 0
+    else:
+        assert "skipped" in swm

@@ -1,0 +1,287 @@
+"""Training throughput (windows/s): compute-bound, end to end through the loader, and vs swm.
+
+Usage:
+    python benchmarks/train_throughput.py --preset tiny --corpus runs/demo-tworoom/corpus
+    python benchmarks/train_throughput.py --preset paper --corpus /data/c224 --workers 16 \\
+        --compile both                        # a GPU: compile off and on
+    python benchmarks/train_throughput.py --smoke  # makes a smoke corpus in a temp dir
+
+Rows, per arm (``--arms``, default visual and jepax), every one a full optimizer step
+(forward, backward, gradient clipping, AdamW; bf16 autocast on GPUs, fused AdamW on CUDA,
+as ``jepax train`` runs them):
+
+    <arm>/memory[/compiled]   one batch of real windows kept on the device, reused every step:
+                              the compute-bound rate.
+    <arm>/loader[/compiled]   batches drawn from ``WindowDataset`` through the DataLoader
+                              ``jepax train`` builds (``--workers``, pinned memory, persistent
+                              workers), copied to the device every step: end to end.
+    efficiency                loader / memory windows/s of the same arm: the part of the
+                              compute-bound rate the input side delivers (target >= 0.9).
+    swm_visual                stable-worldmodel 0.1.1's own ``LeWM`` (loaded by swm's
+                              ``load_pretrained`` from the visual model exported in swm's layout,
+                              so the same sizes and weights) trained with swm's ``SIGReg`` on
+                              the memory batch (pixels pre-normalised, as swm's loader hands them
+                              over); ``ratio_vs_swm`` = jepax visual step time / swm step time.
+                              Skipped with a line when stable-worldmodel is absent.
+
+Steps run after ``--warmup`` untimed ones (compilation happens there); each row reports the
+median step time. The machine is shared: read the ratios, not the absolute numbers. Writes JSON
+(``--out``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import io
+import itertools
+import json
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import torch
+from omegaconf import OmegaConf
+from torch.utils.data import DataLoader, RandomSampler
+
+from jepax.data.windows import WindowDataset
+from jepax.objectives import TrainingSystem, combine, compute_terms, loss_weights
+from jepax.train import compiled_modules, compose_config, optimizer_kernel
+
+
+def _sync(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize()
+
+
+class Stepper:
+    """One arm's training system, optimizer and step, as ``jepax train`` runs them."""
+
+    def __init__(self, cfg, arm: str, device: torch.device, compile_: bool) -> None:
+        loss_cfg = OmegaConf.to_object(cfg.train.loss)
+        torch.manual_seed(0)
+        self.system = TrainingSystem(cfg.model, loss_cfg, arm).train().to(device)
+        if compile_:
+            for m in compiled_modules(self.system):
+                m.compile()
+        self.weights = loss_weights(arm, loss_cfg)
+        o = cfg.train.optim
+        self.opt = torch.optim.AdamW(
+            self.system.parameters(),
+            lr=o.lr,
+            weight_decay=o.weight_decay,
+            **{optimizer_kernel("auto", device): True},
+        )
+        self.clip = cfg.train.grad_clip
+        self.device = device
+        self.bf16 = device.type == "cuda" and torch.cuda.is_bf16_supported()
+
+    def __call__(self, batch: dict) -> None:
+        with torch.autocast(device_type=self.device.type, dtype=torch.bfloat16, enabled=self.bf16):
+            loss = combine(compute_terms(self.system, batch), self.weights, check_finite=False)
+        self.opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(self.system.parameters(), self.clip)
+        self.opt.step()
+
+
+def timed(step, batches, steps: int, warmup: int, device: torch.device) -> float:
+    """Median seconds per step of ``step(next(batches))`` over ``steps`` after ``warmup``."""
+    times = []
+    for i in range(warmup + steps):
+        t0 = time.perf_counter()
+        step(next(batches))
+        _sync(device)
+        if i >= warmup:
+            times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def to_device(batch: dict, device: torch.device) -> dict:
+    return {k: v.to(device, non_blocking=True) for k, v in batch.items()}
+
+
+def loader_batches(ds: WindowDataset, batch: int, workers: int, device: torch.device):
+    """Endless device batches through the DataLoader ``jepax train`` builds."""
+    loader = DataLoader(
+        ds,
+        batch_size=batch,
+        sampler=RandomSampler(ds, replacement=True, generator=torch.Generator().manual_seed(0)),
+        drop_last=True,
+        num_workers=workers,
+        persistent_workers=workers > 0,
+        pin_memory=device.type == "cuda",
+    )
+    while True:  # an endless stream: the sampler draws with replacement
+        for cpu_batch in loader:
+            yield to_device(cpu_batch, device)
+
+
+def swm_stepper(cfg, device: torch.device):
+    """swm 0.1.1's LeWM and SIGReg at the preset's sizes, or (None, reason)."""
+    try:
+        from jepax.envs.lewm.swm import SWMUnavailable, load_swm_models
+        from jepax.models.lewm_interop import export_lewm
+        from jepax.models.world_model import VisualWorldModel
+
+        load_pretrained, _ = load_swm_models()
+        from loguru import logger
+        from stable_worldmodel.wm.loss import SIGReg as SwmSIGReg
+
+        logger.disable("stable_worldmodel")  # its "Loading checkpoint from folder" line
+    except (ImportError, SWMUnavailable) as e:
+        return None, f"stable-worldmodel not usable ({e})"
+    torch.manual_seed(0)
+    ours = VisualWorldModel(cfg.model)
+    with tempfile.TemporaryDirectory() as d, contextlib.redirect_stdout(io.StringIO()):
+        export_lewm(ours, Path(d) / "m")
+        model = load_pretrained(str(Path(d) / "m")).to(device).train()
+    sigreg = SwmSIGReg(cfg.train.loss.sigreg_knots, cfg.train.loss.sigreg_num_proj).to(device)
+    lam = cfg.train.loss.beta
+    H = cfg.model.history
+    opt = torch.optim.AdamW(
+        model.parameters(),
+        lr=cfg.train.optim.lr,
+        weight_decay=cfg.train.optim.weight_decay,
+        **{optimizer_kernel("auto", device): True},
+    )
+    bf16 = device.type == "cuda" and torch.cuda.is_bf16_supported()
+
+    def step(info: dict) -> None:
+        with torch.autocast(device_type=device.type, dtype=torch.bfloat16, enabled=bf16):
+            info = model.encode(dict(info))
+            emb, act = info["emb"], info["act_emb"]
+            pred = model.predict(emb[:, :H], act[:, :H])
+            loss = (pred - emb[:, 1:]).square().mean() + lam * sigreg(emb.transpose(0, 1))
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.train.grad_clip)
+        opt.step()
+
+    return step, None
+
+
+def swm_batch(batch: dict, cfg) -> dict:
+    """The memory batch as swm's training loop receives it: float pixels (B, T, C, H, W)
+    normalised with ImageNet statistics, actions (B, H, A)."""
+    px = batch["pixels"].permute(0, 1, 4, 2, 3).float().div(255.0)
+    mean = torch.tensor([0.485, 0.456, 0.406], device=px.device).view(1, 1, 3, 1, 1)
+    std = torch.tensor([0.229, 0.224, 0.225], device=px.device).view(1, 1, 3, 1, 1)
+    return {"pixels": (px - mean) / std, "action": batch["action"]}
+
+
+def smoke_corpus(root: Path) -> Path:
+    """``jepax collect preset=smoke`` into ``root/corpus`` (~15 s)."""
+    from jepax.cli import main
+
+    out = root / "corpus"
+    with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+        main(["collect", "preset=smoke", f"out={out}"])
+    return out
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--preset", default="tiny")
+    p.add_argument("--corpus", default=None, help="corpus at the preset's image size")
+    p.add_argument("--arms", nargs="*", default=["visual", "jepax"])
+    p.add_argument("--batch", type=int, default=None, help="override the preset's batch")
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--steps", type=int, default=10)
+    p.add_argument("--warmup", type=int, default=3)
+    p.add_argument("--threads", type=int, default=torch.get_num_threads())
+    p.add_argument("--compile", choices=["off", "on", "both"], default="off")
+    p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
+    p.add_argument("--no-swm", action="store_true", help="skip the swm_visual row")
+    p.add_argument("--out", default="train_throughput.json")
+    p.add_argument("--smoke", action="store_true", help="smoke preset and corpus, 2 steps")
+    args = p.parse_args()
+    tmp = tempfile.TemporaryDirectory()
+    if args.smoke:
+        args.preset, args.steps, args.warmup, args.workers = "smoke", 2, 1, 0
+        args.corpus = str(smoke_corpus(Path(tmp.name)))
+    if args.corpus is None:
+        sys.exit("--corpus is required (a corpus at the preset's image size), or --smoke")
+    torch.set_num_threads(args.threads)
+    device = torch.device(args.device)
+    cfg = compose_config(args.preset, [f"train.batch_size={args.batch}"] if args.batch else [])
+    B, S = cfg.train.batch_size, cfg.model.vision.image_size
+    ds = WindowDataset(args.corpus, "train", history=cfg.model.history)
+    frame = ds[0]["pixels"].shape[-2]
+    if frame != S:
+        sys.exit(f"--corpus has {frame}-px frames; preset {args.preset} trains on {S} px")
+    memory = to_device(
+        next(iter(DataLoader(ds, batch_size=B, shuffle=True, drop_last=True))), device
+    )
+    compiles = {"off": [False], "on": [True], "both": [False, True]}[args.compile]
+
+    rows: dict[str, dict] = {}
+    for arm, comp in itertools.product(args.arms, compiles):
+        tag = "/compiled" if comp else ""
+        step = Stepper(cfg, arm, device, comp)
+        t_mem = timed(step, itertools.repeat(memory), args.steps, args.warmup, device)
+        t_load = timed(
+            step, loader_batches(ds, B, args.workers, device), args.steps, args.warmup, device
+        )
+        rows[f"{arm}/memory{tag}"] = {"s_per_step": t_mem, "windows_per_s": B / t_mem}
+        rows[f"{arm}/loader{tag}"] = {
+            "s_per_step": t_load,
+            "windows_per_s": B / t_load,
+            "efficiency": t_mem / t_load,
+        }
+    if not args.no_swm and "visual" in args.arms:
+        swm_step, why = swm_stepper(cfg, device)
+        if swm_step is None:
+            rows["swm_visual"] = {"skipped": why}
+        else:
+            t_swm = timed(
+                swm_step, itertools.repeat(swm_batch(memory, cfg)), args.steps, args.warmup, device
+            )
+            ours = rows["visual/memory"]["s_per_step"]
+            rows["swm_visual"] = {
+                "s_per_step": t_swm,
+                "windows_per_s": B / t_swm,
+                "ratio_vs_swm": ours / t_swm,
+            }
+            if "visual/memory/compiled" in rows:
+                rows["swm_visual"]["ratio_vs_swm_compiled"] = (
+                    rows["visual/memory/compiled"]["s_per_step"] / t_swm
+                )
+
+    name = torch.cuda.get_device_name(device) if device.type == "cuda" else "cpu"
+    print(
+        f"preset={args.preset} batch={B} image={S}px device={name} threads={args.threads} "
+        f"workers={args.workers} corpus={args.corpus}"
+    )
+    for key, r in rows.items():
+        if "skipped" in r:
+            print(f"  {key:24s} skipped: {r['skipped']}")
+            continue
+        extra = ""
+        if "efficiency" in r:
+            extra = f"  efficiency {r['efficiency']:.2f}"
+        if "ratio_vs_swm" in r:
+            extra = f"  jepax/swm time {r['ratio_vs_swm']:.2f}"
+            if "ratio_vs_swm_compiled" in r:
+                extra += f" (compiled {r['ratio_vs_swm_compiled']:.2f})"
+        print(
+            f"  {key:24s} {1e3 * r['s_per_step']:9.1f} ms/step {r['windows_per_s']:9.1f} "
+            f"windows/s{extra}"
+        )
+    meta = {
+        "preset": args.preset,
+        "batch": B,
+        "image_size": S,
+        "device": name,
+        "threads": args.threads,
+        "workers": args.workers,
+        "torch": torch.__version__,
+    }
+    Path(args.out).write_text(json.dumps({**meta, "rows": rows}, indent=2))
+    tmp.cleanup()
+
+
+if __name__ == "__main__":
+    main()
