@@ -55,7 +55,8 @@ from torch.utils.data import DataLoader, Dataset, DistributedSampler
 
 from jepax import signals
 from jepax.curves import ConvergenceConfig, convergence, plot_loss_curve, read_metrics
-from jepax.data.windows import nonfinite_input
+from jepax.data.segments import EpochPlan, GroupBatchSampler, SegmentBatches, cache_groups
+from jepax.data.windows import WindowDataset, nonfinite_input
 from jepax.identity import RunMismatchError
 from jepax.locks import DirLock
 from jepax.models.config import ModelConfig
@@ -139,6 +140,17 @@ class TrainConfig:
     these are rebuilt on resume): ``tensorboard`` (<run>/tensorboard/, for ``tensorboard
     --logdir runs/``, and <run>/csv/metrics.csv), ``wandb`` (opt-in, needs ``pip install
     wandb``; and the CSV), ``csv``, or ``none``. Tags: train/<term>, val/<term>, lr."""
+    loader: str = "windows"
+    """Training batches: ``windows`` (each window read on its own, fully shuffled) or
+    ``segments`` (contiguous episode segments, every frame inflated once per epoch; batches mix
+    ~segment_group_batches x batch / segment_windows segments: ``jepax.data.segments``)."""
+    segment_windows: int = 16
+    """``loader=segments``: most windows per segment."""
+    segment_group_batches: int = 8
+    """``loader=segments``: batches cut from one shuffled group of segments."""
+    segment_lanes: int = 16
+    """``loader=segments``: groups whose batches are interleaved; each frame is inflated once
+    per epoch when ``num_workers`` divides it (any value gives the same batches)."""
     compile: bool = False
     """``torch.compile`` the encoder, the predictor(s) and the physical encoder (in place: the
     state dict, checkpoints and deploy/ keep their names). For GPUs; on a CPU at the tiny
@@ -229,6 +241,12 @@ def resolve_config(cfg: RunConfig | DictConfig | dict) -> DictConfig:
     if merged.seed < 0:
         raise ValueError(f"seed must be >= 0, got {merged.seed}")
     check_logger(t.logger)
+    if t.loader not in LOADERS:
+        raise ValueError(f"train.loader must be one of {', '.join(LOADERS)}, got {t.loader!r}")
+    for key in ("segment_windows", "segment_group_batches", "segment_lanes"):
+        if t[key] < 1:
+            raise ValueError(f"train.{key} must be >= 1, got {t[key]}")
+    optimizer_kernel(t.optimizer_kernel, torch.device("cpu"))  # an unknown name, before any write
     return merged
 
 
@@ -247,6 +265,8 @@ def _lr_lambda(total: int, warmup: int, min_frac: float):
     return f
 
 
+LOADERS = ("windows", "segments")
+"""Values of ``train.loader``."""
 OPTIMIZER_KERNELS = ("auto", "fused", "foreach")
 """Values of ``train.optimizer_kernel``."""
 
@@ -394,7 +414,32 @@ class WindowDataModule(L.LightningDataModule):
             generator=torch.Generator().manual_seed(self.cfg.seed),
         )
 
+    def _segment_loader(self, ds: Dataset) -> DataLoader:
+        t = self.cfg.train
+        if not isinstance(ds, WindowDataset):
+            raise ValueError(
+                "train.loader=segments reads a corpus (a WindowDataset); this training set is "
+                f"a {type(ds).__name__}: use train.loader=windows"
+            )
+        plan = EpochPlan(
+            ds, self._per_device_batch(), t.segment_group_batches, t.segment_windows, self.cfg.seed
+        )
+        sampler = GroupBatchSampler(
+            plan, self.trainer.global_rank, self.trainer.world_size, t.segment_lanes
+        )
+        return DataLoader(
+            SegmentBatches(ds, plan, cache_groups(t.segment_lanes, t.num_workers)),
+            batch_size=None,  # the dataset's items are whole batches
+            sampler=sampler,
+            num_workers=t.num_workers,
+            persistent_workers=t.num_workers > 0,
+            pin_memory=torch.cuda.is_available(),
+            generator=torch.Generator().manual_seed(self.cfg.seed),
+        )
+
     def train_dataloader(self) -> DataLoader:
+        if self.cfg.train.loader == "segments":
+            return self._segment_loader(self.train_dataset)
         return self._loader(self.train_dataset, train=True)
 
     def val_dataloader(self) -> DataLoader | list:

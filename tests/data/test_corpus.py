@@ -153,3 +153,22 @@ def test_missing_manifest_is_a_clear_error(tmp_path):
 def test_unknown_configuration_is_rejected(tmp_path):
     with pytest.raises(SystemExit, match="unknown configurations"):
         main(["collect", "preset=smoke", f"out={tmp_path}", "configs=[push-piano]"])
+
+
+def test_a_tier_of_zero_episodes_is_left_out_not_looked_up():
+    """`episodes={clean:8,band:0,...}`: the zero tiers are not calibrated, so no job may ask
+    for their calibration (it raised KeyError ('pushing', 'band'))."""
+    from types import SimpleNamespace
+
+    from jepax.data.collect import make_jobs
+
+    cfg = SimpleNamespace(
+        configs=["push-block"],
+        episodes={"clean": 3, "band": 0, "s50": 0},
+        episodes_per_shard=2,
+        seed=0,
+        image_size=32,
+        camera="front",
+    )
+    jobs = make_jobs(cfg, {})
+    assert [(j.tier, j.count) for j in jobs] == [("clean", 2), ("clean", 1)]

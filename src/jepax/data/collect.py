@@ -67,6 +67,8 @@ def make_jobs(cfg, calibrations: dict[tuple[str, str], Calibration]) -> list[Job
     for name in cfg.configs:
         group = get_config(name).group
         for tier, n in cfg.episodes.items():
+            if n == 0:  # a tier left out (e.g. episodes={clean:8,band:0,...}): not calibrated
+                continue
             k = calibrations[(group, tier)].k if TIERS[tier] is not None else 0.0
             for part, first in enumerate(range(0, n, cfg.episodes_per_shard)):
                 jobs.append(

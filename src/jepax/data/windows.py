@@ -166,6 +166,12 @@ class WindowDataset(Dataset):
                     **{c: cols[c][r] for c in _PRIV_COLUMNS},
                 }
 
+    def episode_frames(self, j: int, start: int, stop: int) -> np.ndarray:
+        """Rows [start, stop) of the ``j``-th episode of this split: (stop - start, S, S, 3)
+        uint8, read (and inflated) in one HDF5 read."""
+        ep = self.ep[j]
+        return self._frames(ep["shard"], ep["offset"] + start, ep["offset"] + stop)
+
     def _frames(self, shard: int, start: int, stop: int) -> np.ndarray:
         if self._pid != os.getpid():  # fresh handles after a DataLoader fork
             self._files, self._pid = {}, os.getpid()
@@ -211,6 +217,11 @@ class WindowDataset(Dataset):
         }
 
     def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
+        return self.window(i)
+
+    def window(self, i: int, frames: np.ndarray | None = None) -> dict[str, torch.Tensor]:
+        """Window ``i`` of ``index``; ``frames``: its (T, S, S, 3) pixels when the caller has
+        decoded them already (``jepax.data.segments``), else they are read from the shard."""
         j, r = self.index[i]
         ep = self.ep[j]
         rows = slice(int(r), int(r) + self.T)
@@ -220,7 +231,9 @@ class WindowDataset(Dataset):
             "config": np.int64(ep["config"]),
             "row": np.int64(r),
         }
-        if self.with_pixels:
+        if frames is not None:
+            item["pixels"] = frames
+        elif self.with_pixels:
             item["pixels"] = self._frames(
                 ep["shard"], ep["offset"] + rows.start, ep["offset"] + rows.stop
             )
