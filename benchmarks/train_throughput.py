@@ -89,6 +89,8 @@ class Stepper:
 
 def timed(step, batches, steps: int, warmup: int, device: torch.device) -> float:
     """Median seconds per step of ``step(next(batches))`` over ``steps`` after ``warmup``."""
+    if device.type == "cuda":
+        torch.cuda.reset_peak_memory_stats(device)
     times = []
     for i in range(warmup + steps):
         t0 = time.perf_counter()
@@ -231,6 +233,8 @@ def main() -> None:
             "windows_per_s": B / t_load,
             "efficiency": t_mem / t_load,
         }
+        if device.type == "cuda":  # peak of the loader row (same model, same batch size)
+            rows[f"{arm}/loader{tag}"]["peak_gib"] = torch.cuda.max_memory_allocated() / 2**30
     if not args.no_swm and "visual" in args.arms:
         swm_step, why = swm_stepper(cfg, device)
         if swm_step is None:
@@ -262,6 +266,8 @@ def main() -> None:
         extra = ""
         if "efficiency" in r:
             extra = f"  efficiency {r['efficiency']:.2f}"
+            if "peak_gib" in r:
+                extra += f"  peak {r['peak_gib']:.1f} GiB"
         if "ratio_vs_swm" in r:
             extra = f"  jepax/swm time {r['ratio_vs_swm']:.2f}"
             if "ratio_vs_swm_compiled" in r:

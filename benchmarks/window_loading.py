@@ -13,6 +13,10 @@ Rows, all over the same random sample of training-split windows (T = history + 1
     getitem     ``WindowDataset.__getitem__`` in a loop (random access, one process).
     loader_w0   ``torch.utils.data.DataLoader`` (batch 64, 0 workers) over the same windows.
     loader_w2   the same with 2 workers (worker start-up included: what one pass costs).
+    segments_wN ``train.loader=segments`` (``jepax.data.segments``): batches of 64 cut from
+                groups of up to 8 batches of contiguous segments of 16 windows, every frame
+                inflated once; N workers (a pass over the epoch's first groups, up to the same
+                number of windows).
 
 The rows run round-robin ``--repeats`` times after one untimed pass that warms the page cache,
 and each row reports its median windows/s and the ratio to the h5py baseline measured in the
@@ -34,10 +38,12 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Subset
 
+from jepax.data.segments import EpochPlan, GroupBatchSampler, SegmentBatches, cache_groups
 from jepax.data.windows import WindowDataset
 
 _PRIV_COLUMNS = ("obj_pos", "obj_rot", "ee_rot", "ee_pos", "ee_open")
 BATCH = 64
+LANES = 4  # groups interleaved by the segment loader (divisible by the worker counts used)
 
 
 class PlainH5Windows:
@@ -102,8 +108,24 @@ def measure(corpus: Path, windows: int, repeats: int, workers: list[int], seed: 
 
         return run
 
+    group_batches = max(1, min(8, len(ds) // BATCH))
+    plan = EpochPlan(ds, BATCH, group_batches, segment_windows=16, seed=seed)
+    seg_windows = min(n, plan.num_groups * plan.group_size) // BATCH * BATCH
+
+    def run_segments(w: int):
+        def run() -> None:
+            sampler = GroupBatchSampler(plan, lanes=LANES)
+            data = SegmentBatches(ds, plan, cache_groups(LANES, w))
+            loader = DataLoader(data, batch_size=None, sampler=sampler, num_workers=w)
+            for _, _ in zip(range(seg_windows // BATCH), loader, strict=False):
+                pass
+
+        return run
+
     rows = {"h5py": run_h5py, "getitem": run_getitem}
     rows.update({f"loader_w{w}": run_loader(w) for w in workers})
+    rows.update({f"segments_w{w}": run_segments(w) for w in workers})
+    counts = {k: (seg_windows if k.startswith("segments") else n) for k in rows}
     run_h5py()  # untimed: warms the page cache so no row pays for a cold read
     times: dict[str, list[float]] = {k: [] for k in rows}
     for _ in range(repeats):
@@ -116,7 +138,7 @@ def measure(corpus: Path, windows: int, repeats: int, workers: list[int], seed: 
     base = n / statistics.median(times["h5py"])
     res = {}
     for name, ts in times.items():
-        wps = n / statistics.median(ts)
+        wps = counts[name] / statistics.median(ts)
         res[name] = {
             "windows_per_s": wps,
             "ratio_vs_h5py": wps / base,

@@ -31,4 +31,4 @@ python -c "import torch" 2>/dev/null || python -m pip install -q "${JEPAX_TORCH:
 # LeWM's single-task envs: stable-worldmodel 0.1.1 without its declared deps (see pyproject's
 # `lewm` extra), then the modules its env files need.
 python -m pip install -q --no-deps "stable-worldmodel==0.1.1"
-python -m pip install -q -e ".[dev,lewm]"
+python -m pip install -q -e ".[dev,lewm,codecs]"

@@ -172,3 +172,45 @@ def test_a_tier_of_zero_episodes_is_left_out_not_looked_up():
     )
     jobs = make_jobs(cfg, {})
     assert [(j.tier, j.count) for j in jobs] == [("clean", 2), ("clean", 1)]
+
+
+def _small_corpus(out, *extra):
+    main(
+        [
+            "collect",
+            "preset=smoke",
+            f"out={out}",
+            "configs=[push-block]",
+            "episodes={clean:2}",
+            "split=[0.5,0.5,0.0]",
+            *extra,
+        ]
+    )
+    return out
+
+
+@pytest.mark.parametrize("codec", ["lz4", "none"])
+def test_frame_codecs_store_the_same_frames(codec, tmp_path):
+    """codec=lz4 / none write what gzip writes, bit for bit once read; each shard and the
+    manifest record the codec; the bytes on disk differ."""
+    pytest.importorskip("hdf5plugin") if codec == "lz4" else None
+    ref = _small_corpus(tmp_path / "gzip")
+    other = _small_corpus(tmp_path / codec, f"codec={codec}")
+    a, b = WindowDataset(ref, "train"), WindowDataset(other, "train")
+    assert len(a) == len(b) > 0
+    for i in range(len(a)):
+        assert np.array_equal(a[i]["pixels"].numpy(), b[i]["pixels"].numpy())
+    shards = read_manifest(other)["shards"]
+    assert {s["pixels_codec"] for s in shards} == {codec}
+    assert {s["pixels_codec"] for s in read_manifest(ref)["shards"]} == {"gzip"}
+    with h5py.File(other / shards[0]["file"]) as f:
+        assert f.attrs["pixels_codec"] == codec
+        assert f["pixels"].compression is None or codec == "lz4"
+    size = lambda d: sum(p.stat().st_size for p in (d / "shards").glob("*.h5"))  # noqa: E731
+    assert size(other) != size(ref)
+
+
+def test_unknown_codec_is_refused_before_anything_is_written(tmp_path):
+    with pytest.raises((SystemExit, ValueError), match="codec must be one of gzip, lz4, none"):
+        main(["collect", "preset=smoke", f"out={tmp_path / 'c'}", "codec=zstd"])
+    assert not (tmp_path / "c").exists()

@@ -26,6 +26,7 @@ from jepax.data.corpus import (
     SCHEMA_VERSION,
     SHARD_SUFFIX,
     CorpusError,
+    pixel_filter,
     validate_shard,
     write_json_atomic,
     write_shard,
@@ -48,6 +49,7 @@ class Job:
     seed: int
     image_size: int
     camera: str
+    codec: str = "gzip"
 
     @property
     def filename(self) -> str:
@@ -82,6 +84,7 @@ def make_jobs(cfg, calibrations: dict[tuple[str, str], Calibration]) -> list[Job
                         cfg.seed,
                         cfg.image_size,
                         cfg.camera,
+                        getattr(cfg, "codec", "gzip"),
                     )
                 )
     return jobs
@@ -153,7 +156,7 @@ def run_job(job: Job, shard_dir: str, plan: str = "") -> tuple[str, int, float]:
         "plan": plan,
         "job": json.dumps(dataclasses.asdict(job)),
     }
-    write_shard(Path(shard_dir) / job.filename, episodes, attrs)
+    write_shard(Path(shard_dir) / job.filename, episodes, attrs, codec=job.codec)
     return job.filename, job.count, time.time() - t0
 
 
@@ -163,6 +166,7 @@ def collect(cfg, log=print) -> Path:
     if cfg.stage not in ("all", "calibrate", "collect", "merge"):
         raise ValueError(f"stage must be all, calibrate, collect or merge, got {cfg.stage!r}")
     check_split(cfg.split)
+    pixel_filter(cfg.codec)  # an unknown codec, or lz4 without hdf5plugin: before any write
     unknown_tiers = [t for t in cfg.episodes if t not in TIERS]
     if unknown_tiers:
         raise ValueError(f"unknown noise tiers {unknown_tiers}; known tiers: {list(TIERS)}")
@@ -290,6 +294,7 @@ def merge(out: Path, split_fractions=(0.8, 0.1, 0.1), seed: int = 0, log=print) 
         shards.append(
             {
                 "file": f"shards/{f.name}",
+                "pixels_codec": info.get("pixels_codec", "gzip"),
                 **{
                     k: info[k]
                     for k in (

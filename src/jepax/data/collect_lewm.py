@@ -31,6 +31,7 @@ import numpy as np
 from jepax.data.corpus import (
     SHARD_SUFFIX,
     CorpusError,
+    pixel_filter,
     validate_shard,
     write_json_atomic,
     write_shard,
@@ -67,6 +68,8 @@ class LeWMCollectConfig:
     """Env steps per corpus row (LeWM's frameskip / action block)."""
     image_size: int = 64
     """Frame side: 64 on CPU, 224 in LeWM's configs (the paper preset)."""
+    codec: str = "gzip"
+    """Frame codec of the shards: gzip | lz4 (needs hdf5plugin) | none."""
     policy: str | None = None
     """Collection policy (default: LeWM's for the env, see ENV_DEFAULTS)."""
     noise: float | None = None
@@ -97,6 +100,7 @@ class _Job:
     noise: float
     stop_on_success: bool
     attrs: dict
+    codec: str = "gzip"
 
 
 def resolved(cfg: LeWMCollectConfig) -> LeWMCollectConfig:
@@ -107,6 +111,7 @@ def resolved(cfg: LeWMCollectConfig) -> LeWMCollectConfig:
         raise CorpusError(f"unknown suite {cfg.suite!r}; expected tabletop or one of {SUITES}")
     policy, noise, steps, stop = ENV_DEFAULTS[cfg.suite]
     c = LeWMCollectConfig(**{**cfg.__dict__})
+    pixel_filter(c.codec)  # an unknown codec, or lz4 without hdf5plugin: before any write
     c.policy = c.policy or policy
     c.noise = noise if c.noise is None else c.noise
     c.episode_steps = c.episode_steps or steps
@@ -179,7 +184,7 @@ def _run_job(job: _Job) -> tuple[str, int, float]:
         records = [record_episode(env, s, job) for s in job.seeds]
     finally:
         env.close()
-    write_shard(Path(job.path), records, job.attrs)
+    write_shard(Path(job.path), records, job.attrs, codec=job.codec)
     return job.path, sum(len(r["action"]) for r in records), time.time() - t0
 
 
@@ -249,6 +254,7 @@ def _collect(c: LeWMCollectConfig, out: Path, plan: str, log) -> Path:
                 float(c.noise),
                 bool(c.stop_on_success),
                 attrs,
+                c.codec,
             )
         )
     todo = []

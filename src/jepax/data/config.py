@@ -37,6 +37,9 @@ class CollectConfig:
     image_size: int = 64
     """Rendered frame side: 64 for CPU runs, 224 for the paper."""
     camera: str = "front"
+    codec: str = "gzip"
+    """Frame codec of the shards: gzip | lz4 (needs hdf5plugin) | none
+    (``jepax.data.corpus.PIXEL_CODECS``)."""
     seed: int = 0
     """Base seed; every episode's seed is derived from it, its configuration, tier and index."""
     workers: int = 2

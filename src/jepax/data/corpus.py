@@ -41,6 +41,11 @@ import os
 from pathlib import Path
 
 import h5py
+
+try:  # registers HDF5's LZ4 / Blosc filters with h5py, for shards written with codec=lz4
+    import hdf5plugin  # noqa: F401
+except ImportError:  # gzip and raw shards need nothing
+    pass
 import numpy as np
 
 from jepax.data.batch import CHUNK_ACTION_DIM
@@ -80,7 +85,37 @@ class CorpusError(ValueError):
     """A corpus file is missing, truncated, of another schema, or lacks a column."""
 
 
-def write_shard(path: Path, episodes: list[dict], attrs: dict) -> None:
+PIXEL_CODECS = ("gzip", "lz4", "none")
+"""Frame codecs of the corpus writer (``codec=``), all lossless, one frame per chunk:
+``gzip`` (level 4, h5py's own filter, the default), ``lz4`` (HDF5's LZ4 filter through
+``hdf5plugin``, the filter family LeWM's 0.0.x files use: several times faster to inflate, larger
+files) and ``none`` (raw chunks). Each shard records its codec (attribute ``pixels_codec``); a
+reader needs ``hdf5plugin`` installed for lz4 shards only."""
+
+
+def pixel_filter(codec: str) -> dict:
+    """``h5py.create_dataset`` keyword arguments of a frame codec.
+
+    Raises:
+        ValueError: unknown codec, or ``lz4`` without the hdf5plugin package.
+    """
+    if codec == "gzip":
+        return {"compression": "gzip", "compression_opts": 4}
+    if codec == "none":
+        return {}
+    if codec == "lz4":
+        try:
+            import hdf5plugin
+        except ImportError:
+            raise ValueError(
+                "codec=lz4 needs the hdf5plugin package (`pip install hdf5plugin`, or the "
+                "jepax[codecs] extra); or use codec=gzip"
+            ) from None
+        return dict(hdf5plugin.LZ4())
+    raise ValueError(f"codec must be one of {', '.join(PIXEL_CODECS)}, got {codec!r}")
+
+
+def write_shard(path: Path, episodes: list[dict], attrs: dict, codec: str = "gzip") -> None:
     """Write `episodes` (dicts of per-row and per-episode arrays) as one shard, atomically.
 
     Args:
@@ -88,7 +123,9 @@ def write_shard(path: Path, episodes: list[dict], attrs: dict) -> None:
         episodes: each with the per-row columns (arrays of equal leading length R_e) and the
             per-episode columns except ep_len / ep_offset.
         attrs: shard attributes (see module docstring).
+        codec: frame codec (``PIXEL_CODECS``).
     """
+    pixel_kwargs = pixel_filter(codec)
     if not episodes:
         raise ValueError(f"refusing to write an empty shard {path}")
     path = Path(path)
@@ -99,13 +136,7 @@ def write_shard(path: Path, episodes: list[dict], attrs: dict) -> None:
         for col in ROW_COLUMNS:
             data = np.concatenate([ep[col] for ep in episodes], axis=0)
             if col == "pixels":
-                f.create_dataset(
-                    col,
-                    data=data,
-                    chunks=(1, *data.shape[1:]),
-                    compression="gzip",
-                    compression_opts=4,
-                )
+                f.create_dataset(col, data=data, chunks=(1, *data.shape[1:]), **pixel_kwargs)
             else:
                 f.create_dataset(col, data=data)
         f.create_dataset("ep_len", data=lens)
@@ -116,7 +147,7 @@ def write_shard(path: Path, episodes: list[dict], attrs: dict) -> None:
                 f.create_dataset(col, data=np.array(vals, dtype=h5py.string_dtype()))
             else:
                 f.create_dataset(col, data=np.stack(vals))
-        for k, v in {**attrs, "schema_version": SCHEMA_VERSION}.items():
+        for k, v in {**attrs, "pixels_codec": codec, "schema_version": SCHEMA_VERSION}.items():
             f.attrs[k] = v
     os.replace(tmp, path)
 

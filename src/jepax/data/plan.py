@@ -19,8 +19,9 @@ from pathlib import Path
 from jepax.data.corpus import MANIFEST, SCHEMA_VERSION, SHARD_SUFFIX, CorpusError, write_json_atomic
 
 PLAN_FILE = "collect.json"
-NOT_PLAN = ("out", "workers", "shard_index", "shard_count", "stage", "fresh", "preset")
-"""Collect settings that do not change what is collected."""
+NOT_PLAN = ("out", "workers", "shard_index", "shard_count", "stage", "fresh", "preset", "codec")
+"""Collect settings that do not change what is collected (``codec`` is lossless: a resumed
+collection may write its new shards in another codec; each shard records its own)."""
 CORPUS_FILES = (MANIFEST, PLAN_FILE, "calibration.json", "collect_config.json")
 
 
