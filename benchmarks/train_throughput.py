@@ -201,9 +201,9 @@ def main() -> None:
     p.add_argument("--smoke", action="store_true", help="smoke preset and corpus, 2 steps")
     args = p.parse_args()
     tmp = tempfile.TemporaryDirectory()
-    if args.smoke:
+    if args.smoke:  # smoke preset; a new smoke corpus unless --corpus names one
         args.preset, args.steps, args.warmup, args.workers = "smoke", 2, 1, 0
-        args.corpus = str(smoke_corpus(Path(tmp.name)))
+        args.corpus = args.corpus or str(smoke_corpus(Path(tmp.name)))
     if args.corpus is None:
         sys.exit("--corpus is required (a corpus at the preset's image size), or --smoke")
     torch.set_num_threads(args.threads)
@@ -211,6 +211,8 @@ def main() -> None:
     cfg = compose_config(args.preset, [f"train.batch_size={args.batch}"] if args.batch else [])
     B, S = cfg.train.batch_size, cfg.model.vision.image_size
     ds = WindowDataset(args.corpus, "train", history=cfg.model.history)
+    # The corpus fixes the action encoder's input width, as in `jepax train`.
+    cfg.model.action_dim = ds.manifest.get("action", {}).get("chunk_dim", cfg.model.action_dim)
     frame = ds[0]["pixels"].shape[-2]
     if frame != S:
         sys.exit(f"--corpus has {frame}-px frames; preset {args.preset} trains on {S} px")

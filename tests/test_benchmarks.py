@@ -62,7 +62,8 @@ def test_window_loading(tmp_path, smoke_corpus):
         "window_loading.py", "--corpus", str(smoke_corpus), "--out", "out.json", cwd=tmp_path
     )
     res = json.loads((tmp_path / "out.json").read_text())
-    assert res["rows"].keys() == {"h5py", "getitem", "loader_w0", "loader_w2"}
+    rows = {"h5py", "getitem", "loader_w0", "loader_w2", "segments_w0", "segments_w2"}
+    assert res["rows"].keys() == rows
     assert res["rows"]["h5py"]["ratio_vs_h5py"] == 1.0
     for r in res["rows"].values():
         assert r["windows_per_s"] > 0
@@ -102,8 +103,12 @@ def test_control_batch(tmp_path):
     assert res["ratio_batched_vs_sequential"] > 0 and 0 <= res["same_plan"] <= 2
 
 
-def test_train_throughput(tmp_path):
-    run_bench("train_throughput.py", "--threads", "1", "--out", "out.json", cwd=tmp_path)
+def test_train_throughput(smoke_corpus, tmp_path):
+    run_bench(
+        "train_throughput.py",
+        *("--corpus", str(smoke_corpus), "--threads", "1", "--out", "out.json"),
+        cwd=tmp_path,
+    )
     res = json.loads((tmp_path / "out.json").read_text())
     rows = res["rows"]
     for arm in ("visual", "jepax"):

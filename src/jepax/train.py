@@ -153,8 +153,8 @@ class TrainConfig:
     per epoch when ``num_workers`` divides it (any value gives the same batches)."""
     compile: bool = False
     """``torch.compile`` the encoder, the predictor(s) and the physical encoder (in place: the
-    state dict, checkpoints and deploy/ keep their names). For GPUs; on a CPU at the tiny
-    preset it was measured slower (benchmarks/train_throughput.py) after ~2 min of compiling."""
+    state dict, checkpoints and deploy/ keep their names). For GPUs; on a 2-core CPU the
+    tiny visual step compiled for 127 s and then ran slower (0.735 vs 0.655 s/step)."""
     compile_backend: str = "inductor"
     """``torch.compile`` backend (``aot_eager`` checks the plumbing without code generation)."""
     optimizer_kernel: str = "auto"
