@@ -73,6 +73,8 @@ class EpochPlan:
         starts = first | ((np.arange(len(ep)) - run_start) % segment_windows == 0)
         self.segments = np.split(np.arange(len(ep)), np.flatnonzero(starts)[1:])
         self.num_windows = len(ep)
+        self._order_epoch: int | None = None  # the epoch whose order ``_order`` holds
+        self._order = np.zeros(0, np.int64)
         self.num_groups = self.num_windows // self.group_size
         if self.num_groups == 0:
             raise ValueError(
@@ -82,14 +84,18 @@ class EpochPlan:
             )
 
     def order(self, epoch: int) -> np.ndarray:
-        """Window ids of the epoch in segment-permuted order."""
-        rng = np.random.default_rng([self.seed, epoch, 0x5E6])
-        return np.concatenate([self.segments[i] for i in rng.permutation(len(self.segments))])
+        """Window ids of the epoch in segment-permuted order (computed once per epoch and
+        process: every group of the epoch slices it)."""
+        if self._order_epoch != epoch:
+            rng = np.random.default_rng([self.seed, epoch, 0x5E6])
+            perm = rng.permutation(len(self.segments))
+            self._order = np.concatenate([self.segments[i] for i in perm])
+            self._order_epoch = epoch
+        return self._order
 
-    def group_windows(self, epoch: int, group: int, order: np.ndarray | None = None) -> np.ndarray:
+    def group_windows(self, epoch: int, group: int) -> np.ndarray:
         """Window ids of ``group``, shuffled; batch k is ``[k * batch : (k + 1) * batch]``."""
-        order = self.order(epoch) if order is None else order
-        ids = order[group * self.group_size : (group + 1) * self.group_size]
+        ids = self.order(epoch)[group * self.group_size : (group + 1) * self.group_size]
         rng = np.random.default_rng([self.seed, epoch, group, 0xB47])
         return ids[rng.permutation(len(ids))]
 
