@@ -107,3 +107,74 @@ def test_a_budget_is_stable_when_drift_and_r2_hold_at_the_next_one():
     assert budget_stable(cell, {"drift": [0.51, 0.51], "r2": [0.98, 0.99]}) is False  # +0.03
     assert budget_stable(cell, None) is None
     assert budget_stable(cell, {"drift": [], "r2": []}) is None
+
+
+# ------------------------------------------------------------------------- the probe test
+
+
+def _probes(ev, drift, r2, group="effector_pos"):
+    import json
+
+    ev.mkdir(parents=True, exist_ok=True)
+    (ev / "forecast.json").write_text(json.dumps({"drift_mean": drift}))
+    (ev / "decode.json").write_text(json.dumps({"r2": {group: r2}}))
+
+
+def test_probes_that_hold_settle_and_ones_that_move_do_not(tmp_path):
+    from jepax.curves import probe_settling
+
+    run = tmp_path / "run"
+    _probes(run / "eval", drift=0.100, r2=0.995)
+    _probes(run / "eval" / "snapshots" / "step-000730", drift=0.103, r2=0.994)
+    held = probe_settling(run, 912)
+    assert held["settled"] is True and held["snapshot_step"] == 730
+    assert held["drift_change"] == pytest.approx((0.100 - 0.103) / 0.103)
+    assert held["r2_change"] == pytest.approx(0.001)
+    _probes(run / "eval", drift=0.090, r2=0.995)  # -12.6 % drift: still moving
+    assert probe_settling(run, 912)["settled"] is False
+    _probes(run / "eval", drift=0.103, r2=0.975)  # R² +0.019 > 0.01
+    assert probe_settling(run, 912)["settled"] is False
+    loose = ConvergenceConfig(r2_tol=0.05)
+    assert probe_settling(run, 912, loose)["settled"] is True
+
+
+def test_the_snapshot_nearest_the_tail_start_is_compared(tmp_path):
+    from jepax.curves import probe_settling
+
+    run = tmp_path / "run"
+    _probes(run / "eval", drift=0.10, r2=0.99)
+    _probes(run / "eval" / "snapshots" / "step-000456", drift=0.20, r2=0.90)
+    _probes(run / "eval" / "snapshots" / "step-000730", drift=0.10, r2=0.99)
+    (run / "eval" / "snapshots" / "step-000800").mkdir()  # no probes yet: ignored
+    assert probe_settling(run, 912)["snapshot_step"] == 730
+    assert probe_settling(run, 912, ConvergenceConfig(window=0.5))["snapshot_step"] == 456
+
+
+def test_no_snapshot_or_no_final_probes_give_no_probe_verdict(tmp_path):
+    from jepax.curves import probe_settling
+
+    run = tmp_path / "run"
+    _probes(run / "eval", drift=0.1, r2=0.9)
+    assert probe_settling(run, 912)["settled"] is None
+    _probes(run / "eval" / "snapshots" / "step-000730", drift=0.1, r2=0.9, group="object_pos")
+    assert probe_settling(run, 912)["settled"] is None  # other targets: not comparable
+    assert probe_settling(tmp_path / "missing", 912)["settled"] is None
+
+
+def test_either_test_makes_a_run_converged_unless_probes_are_off():
+    from jepax.curves import run_verdict
+
+    assert run_verdict({"converged": False}, {"settled": True}) is True
+    assert run_verdict({"converged": False}, {"settled": False}) is False
+    assert run_verdict({"converged": True}, {"settled": None}) is True
+    assert run_verdict({"converged": None}, {"settled": None}) is None
+    off = ConvergenceConfig(probes=False)
+    assert run_verdict({"converged": False}, {"settled": True}, off) is False
+
+
+def test_snapshot_steps_fall_inside_the_budget():
+    from jepax.train import snapshot_steps
+
+    assert snapshot_steps(912, [0.8]) == [730]
+    assert snapshot_steps(10, [0.5, 0.52, 0.99]) == [5, 9]
+    assert snapshot_steps(1, [0.5]) == []

@@ -103,8 +103,15 @@ def test_lewm_demo_end_to_end(tmp_path, capfd, monkeypatch):
     # print is in logs/, one file per stage.
     out, err = capfd.readouterr()
     stage_lines = [ln for ln in out.splitlines() if ln.startswith("[demo")]
-    stages = 1 + 3 * 5 + 2 + 1  # collect; per arm train, 3 probes, control; refs; report
+    # collect; per arm train, 3 probes, 3 probes of the snapshot at step 2, control; refs;
+    # report
+    stages = 1 + 3 * 8 + 2 + 1
     assert len(stage_lines) == stages + 1, stage_lines  # and the "done" line
+    assert sum("latents jepax@2 ..." in ln for ln in stage_lines) == 1
+    for arm in ("visual", "jepax", "shuffle"):  # the probe test judged every run
+        snap = tmp_path / "runs" / arm / "eval" / "snapshots" / "step-000002"
+        assert {"latents.npz", "forecast.json", "decode.json"} <= {p.name for p in snap.iterdir()}
+    assert "Probe test: from the snapshot at 80% of the budget" in md
     assert any("train jepax ..." in ln and "3/3 steps" in ln for ln in stage_lines)
     assert "jepax train:" not in out and "collect tworoom" not in out and not err.strip()
     assert "Table 1 layout" in out and "Table 2 layout" in out

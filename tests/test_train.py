@@ -258,6 +258,28 @@ def test_validation_mode_uses_batch_statistics_and_keeps_running_ones():
     assert not torch.allclose(eval_terms["pred_o2o"], terms["pred_o2o"])
 
 
+def test_a_snapshot_is_the_model_of_its_step_and_changes_nothing(tmp_path):
+    """train.snapshots=[0.5] of a 4-step budget keeps the deployed model of step 2: the same
+    weights as the deploy/ of the same run stopped after its first epoch (2 steps), and the
+    training rows are those of a run without snapshots."""
+    data = SyntheticWindows(16, 32, 3, seed=0), SyntheticWindows(8, 32, 3, seed=1)
+    snap = train(_cfg(tmp_path / "s", "train.steps=4", "train.snapshots=[0.5]"), *data)
+    plain = train(_cfg(tmp_path / "p", "train.steps=4"), *data)
+    half = train(_cfg(tmp_path / "h", "train.steps=4", "train.stop_after_epochs=1"), *data)
+    folder = snap / "snapshots" / "step-000002"
+    assert sorted(p.name for p in (snap / "snapshots").iterdir()) == ["step-000002"]
+    assert sorted(p.name for p in folder.iterdir()) == ["config.json", "weights.pt"]
+    info = json.loads((folder / "config.json").read_text())["jepax"]
+    assert (info["step"], info["budget_steps"], info["fraction"]) == (2, 4, 0.5)
+    a = torch.load(folder / "weights.pt")
+    b = torch.load(half / "deploy" / "weights.pt")
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    final = torch.load(snap / "deploy" / "weights.pt")
+    assert any(not torch.equal(a[k], final[k]) for k in a)
+    assert _rows(snap) == _rows(plain)
+    assert load_lewm(folder).cfg.embed_dim == load_lewm(snap / "deploy").cfg.embed_dim
+
+
 def test_budget_and_seed_errors_are_clear(tmp_path):
     from jepax.train import resolve_config
 
@@ -265,6 +287,7 @@ def test_budget_and_seed_errors_are_clear(tmp_path):
         ("train.steps=0", "train.steps must be >= 1"),
         ("train.epochs=0", "train.epochs must be >= 1"),
         ("seed=-1", "seed must be >= 0"),
+        ("train.snapshots=[1.0]", "fractions of the budget in"),
     ):
         with pytest.raises(ValueError, match=match):
             resolve_config(_cfg(tmp_path, bad))

@@ -26,6 +26,20 @@ The stronger evidence stays the budget sweep (``jepax sweep steps=[N, 2N, ...]``
 report`` shows how much each arm's loss, drift and R² still change when the budget doubles, and
 recomputes every run's verdict from its metrics.jsonl with its own rule (``report
 convergence.*``), so runs trained at different times are judged alike.
+
+The probe test (``probe_settling``). A JEPA's prediction loss is a moving target: the encoder
+co-adapts with the predictor, so the loss can keep falling (measured on Two-Room: by 20-26 %
+per doubling of the budget up to 1824 steps, a power law) while what a comparison of arms
+compares, the fresh-predictor drift and the decoding R², no longer moves. A run trained with
+``train.snapshots=[0.8]`` keeps its deployed model at 80 % of the budget; probed with the same
+protocol as the final model (``<run>/eval/snapshots/step-<N>/{forecast,decode}.json``):
+
+    settled  <=>  |drift(T) - drift(s)| / drift(s) < drift_tol  and  |R²(T) - R²(s)| < r2_tol
+
+with s the snapshot nearest (1 - window) T, drift_tol 5 % and r2_tol 0.01 (the budget sweep's
+tolerances, in ``jepax.eval.report_runs``). The report calls a run converged when either test
+passes (``ConvergenceConfig.probes``) and shows both, so a reader sees a falling loss beside
+settled probes.
 """
 
 from __future__ import annotations
@@ -58,6 +72,15 @@ class ConvergenceConfig:
     share_tol: float = 0.02
     """Largest share of the run's improvement since its first validation that the tail may
     still make."""
+    drift_tol: float = 0.05
+    """Probe test: largest relative change of the relative drift from the snapshot to the
+    final model."""
+    r2_tol: float = 0.01
+    """Probe test: largest absolute change of the decoding R² from the snapshot to the final
+    model."""
+    probes: bool = True
+    """Whether a run whose probes settled (the probe test) counts as converged when its loss
+    test fails. Both verdicts are always recorded."""
 
 
 def read_metrics(run_dir: str | Path) -> list[dict]:
@@ -137,6 +160,97 @@ def convergence(rows: list[dict], rule: ConvergenceConfig | None = None) -> dict
         loss_end=end,
     )
     return out
+
+
+R2_GROUPS = ("object_pos", "effector_pos")
+"""The decoding target the probe test follows: the manipulated object's position, or the
+agent's where a scene has no object (the report's R² column)."""
+
+
+def snapshot_evals(run_dir: str | Path) -> dict[int, Path]:
+    """{step: <run>/eval/snapshots/step-<N>} for the snapshots whose forecast and decode
+    probes exist."""
+    root = Path(run_dir) / "eval" / "snapshots"
+    out = {}
+    for d in sorted(root.glob("step-*")) if root.is_dir() else []:
+        if (d / "forecast.json").is_file() and (d / "decode.json").is_file():
+            try:
+                out[int(d.name.split("-", 1)[1])] = d
+            except ValueError:
+                continue
+    return out
+
+
+def _probe_numbers(ev: Path) -> tuple[float, float | None, str | None] | None:
+    try:
+        drift = float(json.loads((ev / "forecast.json").read_text())["drift_mean"])
+        r2 = json.loads((ev / "decode.json").read_text())["r2"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    group = next((g for g in R2_GROUPS if g in r2), None)
+    return drift, (float(r2[group]) if group else None), group
+
+
+def probe_settling(
+    run_dir: str | Path, last_step: int | None, rule: ConvergenceConfig | None = None
+) -> dict:
+    """The probe test of the module docstring for one run.
+
+    Args:
+        run_dir: the run (its ``eval/{forecast,decode}.json`` and ``eval/snapshots/``).
+        last_step: the run's final step (the snapshot nearest ``(1 - window) * last_step`` is
+            compared); None: the latest snapshot.
+        rule: tolerances (default ``ConvergenceConfig()``).
+
+    Returns:
+        {"settled": bool | None (None: no probed snapshot or no final probes), "snapshot_step",
+        "drift_snapshot", "drift_final", "drift_change" (relative, signed), "r2_group",
+        "r2_snapshot", "r2_final", "r2_change" (absolute, signed), "rule": a sentence}.
+    """
+    rule = rule or ConvergenceConfig()
+    sentence = (
+        f"from the snapshot at {1 - rule.window:.0%} of the budget to the final model, the "
+        f"relative drift changes by < {rule.drift_tol:.0%} and the decoding R² by "
+        f"< {rule.r2_tol}"
+    )
+    out: dict = {"settled": None, "snapshot_step": None, "rule": sentence}
+    snaps = snapshot_evals(run_dir)
+    final = _probe_numbers(Path(run_dir) / "eval")
+    if not snaps or final is None:
+        return out
+    target = (1 - rule.window) * last_step if last_step else max(snaps)
+    step = min(snaps, key=lambda s: (abs(s - target), -s))
+    snap = _probe_numbers(snaps[step])
+    if snap is None or snap[2] != final[2]:
+        return out
+    (d0, r0, group), (d1, r1, _) = snap, final
+    drift_change = (d1 - d0) / abs(d0) if d0 else float("inf")
+    r2_change = None if r0 is None or r1 is None else r1 - r0
+    settled = abs(drift_change) < rule.drift_tol and (
+        r2_change is None or abs(r2_change) < rule.r2_tol
+    )
+    out.update(
+        settled=bool(settled),
+        snapshot_step=int(step),
+        drift_snapshot=d0,
+        drift_final=d1,
+        drift_change=float(drift_change),
+        r2_group=group,
+        r2_snapshot=r0,
+        r2_final=r1,
+        r2_change=r2_change,
+    )
+    return out
+
+
+def run_verdict(loss: dict, probes: dict, rule: ConvergenceConfig | None = None) -> bool | None:
+    """A run's converged verdict from its loss test (``convergence``) and its probe test
+    (``probe_settling``): either passing, when ``rule.probes``; the loss test alone otherwise.
+    None when no test could judge."""
+    rule = rule or ConvergenceConfig()
+    verdicts = [loss.get("converged")] + ([probes.get("settled")] if rule.probes else [])
+    known = [v for v in verdicts if v is not None]
+    return any(known) if known else None
 
 
 def plot_loss_curve(rows: list[dict], path: str | Path, title: str = "") -> Path:

@@ -24,7 +24,7 @@ from pathlib import Path
 
 from jepax.data.corpus import read_manifest
 from jepax.eval.control_config import DemoConfig
-from jepax.stages import Command, Stages
+from jepax.stages import Command, Stages, check_snapshots
 
 TABLETOP_ARMS = ["visual", "jepax", "regress", "shuffle"]
 """Arms of `jepax demo suite=tabletop` unless `arms=` is given."""
@@ -70,6 +70,7 @@ def run_lewm_demo(c: DemoConfig, command: Command) -> Path:
     """`jepax demo suite=<pusht|tworoom|cube|reacher>`: collect -> train each arm -> latents,
     forecast (single-task residual protocol), decode -> control with LeWM's protocol (CEM) and
     the random / expert references -> report (Tables 1-2 layout)."""
+    check_snapshots("jepax demo", c.snapshots)
     with Stages.start(c.out, c.fresh, command) as s:
         return _lewm_demo(c, s, c.arms or LEWM_ARMS)
 
@@ -89,7 +90,14 @@ def _lewm_demo(c: DemoConfig, s: Stages, arms: list[str]) -> Path:
     )
     runs = []
     for arm in arms:
-        run = s.train_and_probe(arm, corpus, c.preset, c.seed, train_overrides=_train_overrides(c))
+        run = s.train_and_probe(
+            arm,
+            corpus,
+            c.preset,
+            c.seed,
+            train_overrides=_train_overrides(c),
+            snapshots=c.snapshots,
+        )
         s.control(arm, run, corpus, c.preset, ["planner=cem"])
         runs.append(str(run))
     refs = s.references(corpus, c.preset)
@@ -99,6 +107,7 @@ def _lewm_demo(c: DemoConfig, s: Stages, arms: list[str]) -> Path:
 def run_demo(c: DemoConfig, command: Command) -> Path:
     """`jepax demo suite=tabletop`: the multi-task suite's whole pipeline (22 configurations at
     the tiny preset), z-CEM control with an action prior, imagination (Figure 9)."""
+    check_snapshots("jepax demo", c.snapshots)
     with Stages.start(c.out, c.fresh, command) as s:
         return _tabletop_demo(c, s, c.arms or TABLETOP_ARMS)
 
@@ -124,7 +133,14 @@ def _tabletop_demo(c: DemoConfig, s: Stages, arms: list[str]) -> Path:
     )
     runs = []
     for arm in arms:
-        run = s.train_and_probe(arm, corpus, c.preset, c.seed, train_overrides=_train_overrides(c))
+        run = s.train_and_probe(
+            arm,
+            corpus,
+            c.preset,
+            c.seed,
+            train_overrides=_train_overrides(c),
+            snapshots=c.snapshots,
+        )
         ev = run / "eval"
         if arm in ("visual", "jepax"):  # Figure 9: imagined rollouts of a stacking episode
             s.run(

@@ -37,7 +37,7 @@ def describe_run(run: str | Path) -> list[str]:
     """The lines `jepax show run=` prints."""
     from omegaconf import OmegaConf
 
-    from jepax.curves import convergence, read_metrics, val_curve
+    from jepax.curves import convergence, probe_settling, read_metrics, run_verdict, val_curve
 
     run = Path(run)
     if not (run / "config.yaml").is_file():
@@ -46,14 +46,25 @@ def describe_run(run: str | Path) -> list[str]:
     meta = _json(run / "meta.json") or {}
     t = meta.get("training") or {}
     rows = read_metrics(run)
-    verdict = convergence(rows) if rows else {}
-    conv = {True: "converged", False: "NOT converged", None: "no verdict"}[verdict.get("converged")]
-    nums = (
-        f" (tail gain {100 * verdict['improvement']:+.1f} % of the loss, "
-        f"{100 * verdict['share']:.1f} % of the run's gain)"
-        if verdict.get("improvement") is not None
-        else ""
-    )
+    loss = convergence(rows) if rows else {}
+    probes = probe_settling(run, loss.get("last_step") or t.get("steps"))
+    words = {True: "converged", False: "NOT converged", None: "no verdict"}
+    conv = words[run_verdict(loss, probes)]
+    tests = []
+    if loss.get("improvement") is not None:
+        tests.append(
+            f"loss test {'passed' if loss['converged'] else 'failed'}: tail gain "
+            f"{100 * loss['improvement']:+.1f} % of the loss, {100 * loss['share']:.1f} % of "
+            "the run's gain"
+        )
+    if probes.get("settled") is not None:
+        r2 = probes.get("r2_change")
+        tests.append(
+            f"probe test {'passed' if probes['settled'] else 'failed'}: from step "
+            f"{probes['snapshot_step']} drift {100 * probes['drift_change']:+.1f} %"
+            + ("" if r2 is None else f", R² {r2:+.3f}")
+        )
+    nums = f" ({'; '.join(tests)})" if tests else ""
     steps, values = val_curve(rows)
     lines = [
         f"run {run}: arm {cfg.arm}, preset {cfg.preset}, seed {cfg.seed}, "

@@ -22,7 +22,7 @@ import shutil
 import sys
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from jepax import signals
@@ -30,6 +30,14 @@ from jepax.locks import DirLock
 
 Command = Callable[[list[str]], None]
 """Runs one `jepax` command from its argv (the CLI's ``jepax.cli.main``, handed in by it)."""
+
+
+def check_snapshots(command: str, fractions: Sequence[float]) -> None:
+    """Refuse ``snapshots=`` that are not fractions of the budget in (0, 1), before any stage
+    runs."""
+    bad = [f for f in fractions if not 0 < f < 1]
+    if bad:
+        raise SystemExit(f"{command}: snapshots are fractions of the budget in (0, 1), got {bad}")
 
 
 def run_finished(run: Path) -> bool:
@@ -139,8 +147,11 @@ class Stages:
         seed: int,
         name: str | None = None,
         train_overrides: list[str] = (),
+        snapshots: Sequence[float] = (),
     ) -> Path:
-        """`jepax train`, `probe latents`, `probe forecast` and `probe decode` for one arm.
+        """`jepax train`, `probe latents`, `probe forecast` and `probe decode` for one arm, and
+        the same probes of each snapshot the run kept (``eval/snapshots/step-<N>/``: the probe
+        test of convergence, ``jepax.curves.probe_settling``).
 
         Args:
             arm: the arm to train.
@@ -149,9 +160,10 @@ class Stages:
             seed: the training seed.
             name: run directory name under ``<out>/runs`` (default: the arm).
             train_overrides: extra ``jepax train`` overrides (``train.steps=912``, ...).
+            snapshots: ``train.snapshots`` of the run (fractions of the budget; a run resumed
+                or reused without them is probed at its end only).
         """
         run = self.out / "runs" / (name or arm)
-        ev = run / "eval"
         p = f"preset={preset}"
         argv = [
             "train",
@@ -161,6 +173,7 @@ class Stages:
             f"out={run}",
             f"seed={seed}",
             "train.progress=false",
+            *([f"train.snapshots=[{','.join(map(str, snapshots))}]"] if snapshots else []),
             *train_overrides,
         ]
         self.run(
@@ -169,20 +182,37 @@ class Stages:
             argv,
             run_dir=run,
         )
+        self._probe(run, run / "eval", run.name, corpus, preset)
+        for snap in sorted((run / "snapshots").glob("step-*")):
+            if (snap / "weights.pt").is_file():
+                label = f"{run.name}@{snap.name.split('-', 1)[1].lstrip('0') or '0'}"
+                self._probe(snap, run / "eval" / "snapshots" / snap.name, label, corpus, preset)
+        return run
+
+    def _probe(self, model: Path, ev: Path, label: str, corpus: Path, preset: str) -> None:
+        """Latents of ``model`` (a run or a snapshot folder) and its forecast and decode probes
+        into ``ev``, each skipped when newer than what it reads."""
+        weights = model / "deploy" / "weights.pt" if (model / "deploy").is_dir() else None
         self.run(
-            f"latents {run.name}",
+            f"latents {label}",
             ev / "latents.npz",
-            ["probe", "latents", f"run={run}", f"data={corpus}", f"out={ev / 'latents.npz'}"],
-            after=run / "deploy" / "weights.pt",
+            ["probe", "latents", f"run={model}", f"data={corpus}", f"out={ev / 'latents.npz'}"],
+            after=weights or model / "weights.pt",
         )
         for kind in ("forecast", "decode"):  # the protocol follows the corpus (probe.protocol=auto)
             self.run(
-                f"{kind} {run.name}",
+                f"{kind} {label}",
                 ev / f"{kind}.json",
-                ["probe", kind, f"latents={ev / 'latents.npz'}", p, f"out={ev}", "progress=false"],
+                [
+                    "probe",
+                    kind,
+                    f"latents={ev / 'latents.npz'}",
+                    f"preset={preset}",
+                    f"out={ev}",
+                    "progress=false",
+                ],
                 after=ev / "latents.npz",
             )
-        return run
 
     def control(self, arm: str, run: Path, corpus: Path, preset: str, planner: list[str]):
         """`jepax control` of a trained run (two videos), skipped when its control.json is
@@ -324,12 +354,15 @@ def _last_step(metrics: Path) -> int | None:
 
 
 def _train_result(run_dir: Path) -> str:
-    """`` — 912/912 steps, val loss 0.0398, converged`` from a run's meta.json."""
+    """`` - 912/912 steps, val loss 0.0398, loss converged`` from a run's meta.json."""
     try:
         t = json.loads((run_dir / "meta.json").read_text())["training"]
     except (OSError, ValueError, KeyError):
         return ""
-    verdict = {True: "converged", False: "NOT converged", None: "no verdict"}[t.get("converged")]
+    # The loss test only: the probe test needs the probes, which come after training.
+    verdict = {True: "loss converged", False: "loss NOT converged", None: "no verdict"}[
+        t.get("converged")
+    ]
     loss = f", val loss {t['loss_end']:.4f}" if t.get("loss_end") is not None else ""
     return f" - {t['steps']}/{t['budget_steps']} steps{loss}, {verdict}"
 

@@ -7,7 +7,8 @@
 
 Every (arm, seed[, budget]) is trained with the same preset, budget and optimisation
 (``train_overrides=[...]`` adds overrides for all of them), then probed (latents, forecast,
-decode) and, with ``with_control=true``, evaluated in closed loop on the same scenarios (z-CEM
+decode; also the model kept at 80 % of the budget, ``snapshots=[0.8]``, for the probe test of
+convergence) and, with ``with_control=true``, evaluated in closed loop on the same scenarios (z-CEM
 with one action prior on the tabletop suite, CEM with LeWM's protocol on a LeWM env), beside
 random and expert reference rows. Each stage is skipped when done and training resumes from its
 checkpoint, so an interrupted sweep continues where it stopped when run again. The report
@@ -32,7 +33,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from jepax.data.corpus import read_manifest, write_json_atomic
-from jepax.stages import Command, Stages
+from jepax.stages import Command, Stages, check_snapshots
 
 
 @dataclass
@@ -56,6 +57,10 @@ class SweepConfig:
     """Sweep directory (default runs/sweep-<time>)."""
     with_control: bool = True
     """Also evaluate every run in closed loop (and the random / expert references)."""
+    snapshots: list[float] = field(default_factory=lambda: [0.8])
+    """``train.snapshots`` of every run: the deployed model kept at these fractions of the
+    budget is probed like the final one (the probe test of convergence, ``jepax.curves``);
+    [] skips it."""
     fresh: bool = False
     """Delete `out` first instead of resuming."""
 
@@ -77,6 +82,7 @@ def _check_plan(c: SweepConfig, out: Path) -> None:
         raise SystemExit(f"jepax sweep: seeds must be a non-empty list of ints >= 0, got {c.seeds}")
     if c.steps is not None and (not c.steps or any(n < 1 for n in c.steps)):
         raise SystemExit(f"jepax sweep: steps must be a list of ints >= 1, got {c.steps}")
+    check_snapshots("jepax sweep", c.snapshots)
     plan = {
         "data": str(Path(c.data).resolve()),
         "preset": c.preset,
@@ -127,7 +133,9 @@ def _sweep(c: SweepConfig, s: Stages, manifest: dict, corpus: Path) -> Path:
         name = run_name(arm, seed, steps)
         print(f"[sweep] run {i}/{len(jobs)}: {name}", flush=True)
         extra = [*c.train_overrides, *([f"train.steps={steps}"] if steps is not None else [])]
-        run = s.train_and_probe(arm, corpus, c.preset, seed, name=name, train_overrides=extra)
+        run = s.train_and_probe(
+            arm, corpus, c.preset, seed, name=name, train_overrides=extra, snapshots=c.snapshots
+        )
         if c.with_control:
             s.control(arm, run, corpus, c.preset, planner)
         runs.append(str(run))

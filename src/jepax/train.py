@@ -23,6 +23,7 @@ The run directory::
     loss_curve.png    the validation prediction loss with the convergence verdict
     ckpt/last.ckpt    model + optimizer + scheduler + loop state, rewritten atomically each epoch
     deploy/           weights.pt + config.json: the visual-only model, swm's LeWM layout
+    snapshots/step-N/ the same, at the train.snapshots fractions of the budget (if any)
 
 Reproducibility: the run is seeded once here; the data order is a function of (seed, epoch)
 (``DistributedSampler``), the SIGReg directions of (seed, call index) and the dropout masks of
@@ -166,6 +167,11 @@ class TrainConfig:
     """Loss weights and SIGReg settings."""
     convergence: ConvergenceConfig = field(default_factory=ConvergenceConfig)
     """The rule that decides whether a run has converged (``jepax.curves``)."""
+    snapshots: list[float] = field(default_factory=list)
+    """Fractions of the budget (each in (0, 1)) at which the deployed model is also written to
+    ``snapshots/step-<N>/`` (weights.pt + config.json, deploy/'s layout). Probing a snapshot
+    beside the final model is the probe test of convergence (``jepax.curves.probe_settling``;
+    ``jepax demo`` and ``jepax sweep`` use [0.8]). Never changes training."""
 
 
 @dataclass
@@ -247,6 +253,9 @@ def resolve_config(cfg: RunConfig | DictConfig | dict) -> DictConfig:
         if t[key] < 1:
             raise ValueError(f"train.{key} must be >= 1, got {t[key]}")
     optimizer_kernel(t.optimizer_kernel, torch.device("cpu"))  # an unknown name, before any write
+    bad = [f for f in t.snapshots if not 0 < f < 1]
+    if bad:
+        raise ValueError(f"train.snapshots are fractions of the budget in (0, 1), got {bad}")
     return merged
 
 
@@ -732,6 +741,46 @@ class Validation(L.Callback):
         self.metrics._write(trainer, row)
 
 
+def snapshot_steps(budget: int, fractions: Sequence[float]) -> list[int]:
+    """The optimizer steps at which ``train.snapshots`` fractions of a ``budget`` fall (each
+    rounded, at least 1, before the final step; duplicates dropped)."""
+    steps = {min(max(1, round(f * budget)), budget - 1) for f in fractions}
+    return sorted(s for s in steps if 0 < s < budget)
+
+
+def snapshot_dir(run_dir: Path, step: int) -> Path:
+    """Where ``train.snapshots`` writes the deployed model of ``step``."""
+    return Path(run_dir) / "snapshots" / f"step-{step:06d}"
+
+
+class Snapshots(L.Callback):
+    """Export the deployed model at ``snapshot_steps(budget, train.snapshots)`` into
+    ``snapshot_dir(run, step)`` (rank 0; the files are renamed into place, so a snapshot is
+    whole or absent). A resumed run past a snapshot step keeps the one already written."""
+
+    def __init__(self, run_dir: Path, fractions: Sequence[float]) -> None:
+        self.run_dir, self.fractions = run_dir, list(fractions)
+        self.steps: set[int] = set()
+
+    def on_train_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        self.steps = set(snapshot_steps(int(trainer.estimated_stepping_batches), self.fractions))
+
+    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
+        step = trainer.global_step
+        if step not in self.steps or not trainer.is_global_zero:
+            return
+        budget = int(trainer.estimated_stepping_batches)
+        extra = {
+            "arm": pl_module.arm.name,
+            "step": step,
+            "budget_steps": budget,
+            "fraction": step / budget,
+            "snapshot_of": str(self.run_dir),
+            "seed": pl_module.cfg.seed,
+        }
+        export_lewm(pl_module.system.deployed(), snapshot_dir(self.run_dir, step), extra=extra)
+
+
 class StopOnSignal(L.Callback):
     """Stop at the next batch once a stop signal was received (see `jepax.signals`)."""
 
@@ -886,6 +935,7 @@ HARDWARE_KEYS = (
     "stop_after_epochs",
     "val_points",
     "convergence",
+    "snapshots",
 )
 """Train settings that do not change what is learned (validation never changes the trajectory:
 ``_validation_mode``), so a run may be resumed with other values of them."""
@@ -1015,6 +1065,7 @@ def _train(cfg, run_dir: Path, train_dataset, val_dataset, corpus_fingerprint) -
             log,
             Validation(log, t.val_points),
             EpochArtifacts(run_dir, cfg),
+            Snapshots(run_dir, t.snapshots),
             StopOnSignal(),
             *([LossProgressBar(log)] if t.progress else []),
         ],

@@ -119,3 +119,6 @@ class DemoConfig:
     ``DEMO_STEPS``)."""
     seed: int = 0
     """Training seed of every arm (the corpus is fixed by ``data_seed``)."""
+    snapshots: list[float] = field(default_factory=lambda: [0.8])
+    """``train.snapshots`` of every run: the model kept at these fractions of the budget is
+    probed like the final one, the probe test of convergence (``jepax.curves``); [] skips it."""

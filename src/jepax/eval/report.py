@@ -36,7 +36,14 @@ from pathlib import Path
 import numpy as np
 from omegaconf import OmegaConf
 
-from jepax.curves import ConvergenceConfig, convergence, read_metrics, val_curve
+from jepax.curves import (
+    ConvergenceConfig,
+    convergence,
+    probe_settling,
+    read_metrics,
+    run_verdict,
+    val_curve,
+)
 from jepax.data.corpus import write_json_atomic
 from jepax.envs.tabletop.tasks.base import EVALUATED_FAMILIES
 from jepax.eval import report_runs
@@ -60,7 +67,9 @@ def _load(path: Path):
 
 def load_run(run: Path, rule: ConvergenceConfig | None = None) -> dict:
     """Everything the report reads from one run directory; a finished run's convergence
-    verdict is recomputed from its metrics.jsonl by ``rule`` (default: ``ConvergenceConfig()``)."""
+    verdict is recomputed by ``rule`` (default: ``ConvergenceConfig()``) from its metrics.jsonl
+    (the loss test: ``converged_loss``) and its snapshot probes (the probe test: ``probes``);
+    ``converged`` is ``jepax.curves.run_verdict`` of the two."""
     run = Path(run)
     cfg_path = run / "config.yaml"
     if not cfg_path.is_file():
@@ -74,7 +83,15 @@ def load_run(run: Path, rule: ConvergenceConfig | None = None) -> dict:
     rows = read_metrics(run)  # read once: the verdict and the loss-curves figure use it
     training = meta.get("training")
     if training and training.get("finished"):
-        training = {**training, **convergence(rows, rule)}
+        loss = convergence(rows, rule)
+        probes = probe_settling(run, loss.get("last_step") or training.get("steps"), rule)
+        training = {
+            **training,
+            **loss,
+            "converged_loss": loss["converged"],
+            "probes": probes,
+            "converged": run_verdict(loss, probes, rule),
+        }
     return {
         "dir": str(run),
         "arm": cfg["arm"],

@@ -56,28 +56,54 @@ def converged_text(runs: list[dict]) -> str:
     return f"{sum(known)}/{len(verdicts)}"
 
 
+def _signed(x: float | None, pct: bool) -> str:
+    if x is None:
+        return "-"
+    return f"{100 * x:+.1f} %" if pct else f"{x:+.3f}"
+
+
 def training_table(runs: list[dict]) -> tuple[str, list[dict]]:
-    """One row per run: budget, steps done, final smoothed val loss, tail improvement and the
-    convergence verdict (rule in the table's note)."""
-    rows, numbers, rule = [], [], None
+    """One row per run: budget, steps done, the loss test (final smoothed val loss, the tail's
+    gain and share), the probe test (drift and R² from the snapshot to the final model) and the
+    run's verdict (both rules in the table's note; ``jepax.curves``)."""
+    rows, numbers, rule, probe_rule = [], [], None, None
+    yes = {True: "yes", False: "**no**", None: "-"}
     for r in sorted(runs, key=lambda r: (_rank(r["arm"]), r["steps"] or 0, r["seed"])):
         t = r.get("training") or {}
+        p = t.get("probes") or {}
         rule = rule or t.get("rule")
-        verdict = {True: "yes", False: "**no**", None: "-"}[t.get("converged")]
+        probe_rule = probe_rule or (p.get("rule") if p.get("settled") is not None else None)
         imp, share = t.get("improvement"), t.get("share")
         end = t.get("loss_end")
         numbers.append({"dir": r["dir"], "arm": r["arm"], "seed": r["seed"], **t})
+        snap = p.get("snapshot_step")
+        probe_cells = (
+            f"{snap} | {p['drift_snapshot']:.3f} -> {p['drift_final']:.3f} "
+            f"({_signed(p['drift_change'], True)}) | {_signed(p.get('r2_change'), False)} | "
+            f"{yes[p['settled']]}"
+            if p.get("settled") is not None
+            else "- | - | - | -"
+        )
         rows.append(
             f"| {_label(r['arm'])} | {r['seed']} | {t.get('steps', '?')}/"
             f"{t.get('budget_steps', '?')} | {'-' if end is None else f'{end:.4f}'} | "
-            f"{'-' if imp is None else f'{100 * imp:+.1f} %'} | "
-            f"{'-' if share is None else f'{100 * share:.1f} %'} | {verdict} |"
+            f"{_signed(imp, True)} | {'-' if share is None else f'{100 * share:.1f} %'} | "
+            f"{yes[t.get('converged_loss', t.get('converged'))]} | {probe_cells} | "
+            f"{yes[t.get('converged')]} |"
         )
     head = (
         "| Arm | seed | steps / budget | val pred. loss (smoothed, end) | tail's gain (of the "
-        "loss) | tail's share of the run's gain | converged |\n|---|---|---|---|---|---|---|"
+        "loss) | tail's share of the run's gain | loss test | snapshot step | drift snapshot "
+        "-> final | R² change | probe test | converged |\n"
+        "|---|---|---|---|---|---|---|---|---|---|---|---|"
     )
-    note = f"Convergence rule: {rule}." if rule else "No run has a convergence record."
+    note = f"Loss test: {rule}." if rule else "No run has a convergence record."
+    if probe_rule:
+        note += (
+            f" Probe test: {probe_rule}. A run is converged when either test passes: a JEPA's "
+            "loss is a moving target (the encoder co-adapts), so it can keep falling after the "
+            "compared quantities have settled (`jepax.curves`)."
+        )
     return head + "\n" + "\n".join(rows) + "\n\n" + note, numbers
 
 
@@ -146,7 +172,8 @@ def budget_numbers(runs: list[dict]) -> dict:
     for r in runs:
         cell = out[r["arm"]][r["steps"] or 0]
         cell["seeds"].append(r["seed"])
-        cell["converged"].append((r.get("training") or {}).get("converged"))
+        t = r.get("training") or {}
+        cell["converged"].append(t.get("converged_loss", t.get("converged")))
         if (r.get("training") or {}).get("loss_end") is not None:
             cell["val_loss"].append(r["training"]["loss_end"])
         if r.get("forecast"):
