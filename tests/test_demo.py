@@ -210,3 +210,15 @@ def test_report_html_opens_in_a_headless_browser(demo, tmp_path):
     assert n >= 4 and broken == 0, (n, broken)
     assert console == []
     assert shot.is_file() and shot.stat().st_size > 10_000
+
+
+def test_demo_budget_reaches_every_training_run():
+    """`steps=` / `batch_size=` (else the preset's demo defaults) become each run's train
+    overrides, and the scale note says them."""
+    from jepax.demo import DEMO_STEPS, _train_overrides
+    from jepax.eval.control_config import DemoConfig
+
+    assert _train_overrides(DemoConfig(preset="tiny"))[0] == f"train.steps={DEMO_STEPS['tiny']}"
+    assert _train_overrides(DemoConfig(preset="smoke")) == []
+    both = _train_overrides(DemoConfig(preset="smoke", steps=5, batch_size=4))
+    assert both == ["train.steps=5", "train.batch_size=4"]

@@ -38,16 +38,31 @@ README (`jepax sweep ... steps=[228,456,912,1824]`): from 912 steps on, doubling
 leaves Visual's drift and R² unchanged and moves JEPA-x's by 0.005 and 0.001."""
 
 
-def _train_overrides(c: DemoConfig) -> list[str]:
+DEMO_BATCH = {"smoke": None, "tiny": None, "paper": None}
+"""Training batch of the demo's runs per preset (None: the preset's own)."""
+
+
+def _budget(c: DemoConfig) -> tuple[int | None, int | None]:
+    """(steps, batch) of the demo's runs: the config's, else the preset's demo defaults."""
     steps = c.steps if c.steps is not None else DEMO_STEPS.get(c.preset)
-    return [f"train.steps={steps}"] if steps is not None else []
+    batch = c.batch_size if c.batch_size is not None else DEMO_BATCH.get(c.preset)
+    return steps, batch
+
+
+def _train_overrides(c: DemoConfig) -> list[str]:
+    steps, batch = _budget(c)
+    return [f"train.steps={steps}"] * (steps is not None) + [f"train.batch_size={batch}"] * (
+        batch is not None
+    )
 
 
 def _scale_note(c: DemoConfig, corpus: Path, arms: list[str]) -> str:
     """What the demo is and is not, in words, for the top of its report."""
     m = read_manifest(corpus)
-    steps = c.steps if c.steps is not None else DEMO_STEPS.get(c.preset)
+    steps, batch = _budget(c)
     budget = f"{steps} optimizer steps" if steps else f"the `{c.preset}` preset's epochs"
+    if batch is not None:
+        budget += f" of batch {batch}"
     n = len(m["episodes"])
     split = {k: len(v) for k, v in m["splits"].items()}
     return (

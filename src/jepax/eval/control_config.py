@@ -117,6 +117,8 @@ class DemoConfig:
     steps: int | None = None
     """Training budget of every arm in optimizer steps (null: the preset's, see
     ``DEMO_STEPS``)."""
+    batch_size: int | None = None
+    """Training batch of every arm (null: the preset's, see ``DEMO_BATCH``)."""
     seed: int = 0
     """Training seed of every arm (the corpus is fixed by ``data_seed``)."""
     snapshots: list[float] = field(default_factory=lambda: [0.8])
