@@ -73,11 +73,14 @@ def _scale_note(c: DemoConfig, corpus: Path, arms: list[str]) -> str:
         "result. It does not show the paper's scale (224 px, ViT-Tiny, 40 epochs on a GPU), "
         "the variation over seeds (`jepax sweep seeds=[0,1,2]`), or the multi-task tabletop "
         "suite (`jepax demo suite=tabletop`). Convergence: each run's verdict below follows "
-        "the stated rule (`jepax.curves`: the last 20 % of steps gain < 2 % of the loss or "
-        "make < 2 % of the run's whole improvement; annealing alone lowers any run's loss in "
-        "its tail). The budget comes from the README's budget sweep, where doubling it moves "
-        "neither arm's drift nor R² materially (`jepax sweep steps=[...]` shows it for your "
-        "own corpus)."
+        "two stated tests (`jepax.curves`): the loss test (the last 20 % of steps gain < 2 % "
+        "of the loss or make < 2 % of the run's whole improvement; annealing alone lowers any "
+        "run's loss in its tail) and the probe test (from the model kept at 80 % of the budget "
+        "to the final one, drift moves < 5 % and R² < 0.01); a run passing either counts as "
+        "converged, and a run failing both is still learning what the comparison measures. "
+        "The budget comes from the README's budget sweep, where doubling it moves neither "
+        "arm's drift nor R² materially (`jepax sweep steps=[...]` shows it for your own "
+        "corpus)."
     )
 
 
