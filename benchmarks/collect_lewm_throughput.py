@@ -21,13 +21,15 @@ from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from jepax.data.collect_lewm import ENV_DEFAULTS, _Job, _run_job, episode_seed  # noqa: E402
+from jepax.data.collect_lewm import _Job, _run_job, episode_seed  # noqa: E402
+from jepax.envs.suites import suite_named  # noqa: E402
 
 ENVS = ("pusht", "tworoom", "cube", "reacher")
 
 
 def measure(env: str, size: int, episodes: int, steps: int) -> dict:
-    policy, noise, _, _ = ENV_DEFAULTS[env]
+    defaults = suite_named(env).collect_defaults
+    policy, noise = defaults.policy, defaults.noise
     with tempfile.TemporaryDirectory() as d:
         path = Path(d) / "shard.h5"
         attrs = {

@@ -38,6 +38,13 @@ from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
 
+from jepax.envs.suites import (
+    DEFAULT_SUITE,
+    UnknownSuiteError,
+    corpus_suite,
+    suite_named,
+)
+
 COMMANDS = {
     # command: (primary config name, config groups that `preset=` selects)
     "collect": ("collect", ("collect",)),
@@ -104,35 +111,24 @@ def _explain(e: BaseException) -> str:
 
 
 def _variant(command: str, overrides: list[str]) -> tuple[str, tuple[str, ...]]:
-    """(primary config, preset groups) of `command`; LeWM single-task environments have their
-    own configs for `collect` (`suite=<env>`) and `control` (a corpus of such an env)."""
-    name, groups = COMMANDS[command]
+    """(primary config, preset groups) of `command`: the suite's own (`Suite.config`) where it
+    has one (the single-task envs' `collect` and `control`), else the command's."""
     values = dict(o.split("=", 1) for o in overrides if "=" in o)
-    suite = values.get("suite", "tabletop")
-    if command == "control" and "suite" not in values and values.get("data"):
-        suite = _corpus_suite(values["data"])
-    if suite == "tabletop":
-        return name, groups
-    from jepax.envs.lewm import SUITES
-
-    if suite not in SUITES:
-        raise SystemExit(f"unknown suite {suite!r}; suites: tabletop, {', '.join(SUITES)}")
-    if command == "collect":
-        return "collect_lewm", ("collect_lewm",)
-    if command == "control":
-        return "control_lewm", ("search", "control_lewm")
-    return name, groups
-
-
-def _corpus_suite(data: str) -> str:
-    """The environment a corpus was collected in (`manifest.json`'s suite), tabletop if unknown."""
-    import json
-
-    p = Path(data) / "manifest.json"
     try:
-        return json.loads(p.read_text()).get("suite", "tabletop")
-    except (OSError, ValueError):
-        return "tabletop"  # the command itself reports the missing / bad manifest
+        suite = command_suite(command, values)
+    except UnknownSuiteError as e:
+        raise SystemExit(str(e)) from None
+    return suite.config(command) or COMMANDS[command]
+
+
+def command_suite(command: str, values: dict):
+    """The suite a command works in: its `suite=` (`collect`, `demo`), else, for `control`,
+    the suite of its corpus (`data=`), else the default suite."""
+    if values.get("suite"):  # LeWMControlConfig's suite is None: "the corpus's"
+        return suite_named(values["suite"])
+    if command == "control":
+        return corpus_suite(values.get("data"))
+    return suite_named(DEFAULT_SUITE)
 
 
 def _register_schemas() -> None:
@@ -223,30 +219,7 @@ def default_out(kind: str) -> str:
 
 
 def cmd_collect(cfg: DictConfig) -> None:
-    from jepax.data.collect import collect
-    from jepax.data.config import CollectConfig
-
-    if cfg.get("suite", "tabletop") != "tabletop":
-        from jepax.data.collect_lewm import LeWMCollectConfig, collect_lewm
-
-        c = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(LeWMCollectConfig), cfg))
-        c.out = c.out or default_out(f"corpus-{c.suite}")
-        print(f"jepax collect: suite={c.suite} preset={c.preset} -> {c.out}")
-        collect_lewm(c)
-        print(f"corpus written to {c.out} (manifest: {Path(c.out) / 'manifest.json'})")
-        return
-
-    schema = OmegaConf.structured(CollectConfig)
-    c = OmegaConf.to_object(OmegaConf.merge(schema, cfg))
-    c.configs = _known_configs(c.configs)
-    c.out = c.out or default_out("corpus")
-    print(f"jepax collect: preset={c.preset} -> {c.out}")
-    try:
-        collect(c)
-    except ValueError as e:  # a bad tier, stage or split: nothing was written
-        raise SystemExit(f"jepax collect: {e}") from None
-    if c.stage in ("all", "merge"):
-        print(f"corpus written to {c.out} (manifest: {Path(c.out) / 'manifest.json'})")
+    command_suite("collect", dict(cfg)).collect(cfg)
 
 
 def _known_configs(names: list[str]) -> list[str]:
@@ -339,28 +312,7 @@ def cmd_train_action_prior(cfg: DictConfig) -> None:
 
 
 def cmd_control(cfg: DictConfig) -> None:
-    from jepax.eval.control import run_control
-    from jepax.eval.control_config import ControlConfig
-
-    if "budget" in cfg.get("scenarios", {}):  # composed from control_lewm.yaml
-        from jepax.eval.lewm_control import LeWMControlConfig, run_lewm_control
-
-        c = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(LeWMControlConfig), cfg))
-        if not c.data:
-            raise SystemExit("jepax control needs data=<corpus dir>")
-        c.out = c.out or default_out(f"control-{c.planner.name}")
-        print(f"jepax control (LeWM protocol): planner={c.planner.name} run={c.run} -> {c.out}")
-        path = run_lewm_control(c)
-        print(f"control results written to {path}")
-        return
-
-    c = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(ControlConfig), cfg))
-    if not c.data:
-        raise SystemExit("jepax control needs data=<corpus dir>")
-    c.out = c.out or default_out(f"control-{c.planner.name}")
-    print(f"jepax control: planner={c.planner.name} preset={c.preset} run={c.run} -> {c.out}")
-    path = run_control(c)
-    print(f"control results written to {path}")
+    command_suite("control", dict(cfg)).control(cfg)
 
 
 def cmd_stats(cfg: DictConfig) -> None:
@@ -415,22 +367,14 @@ def cmd_report(cfg: DictConfig) -> None:
 
 
 def cmd_demo(cfg: DictConfig) -> None:
-    from jepax.demo import run_demo, run_lewm_demo
     from jepax.eval.control_config import DemoConfig
 
     c = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(DemoConfig), cfg))
     if c.steps is not None and c.steps < 1:
         raise SystemExit(f"jepax demo: steps must be >= 1 (or null), got {c.steps}")
-    if c.suite == "tabletop":
-        c.out = c.out or "runs/demo-tabletop"
-        run_demo(c, main)
-        return
-    from jepax.envs.lewm import SUITES
-
-    if c.suite not in SUITES:
-        raise SystemExit(f"unknown suite {c.suite!r}; suites: tabletop, {', '.join(SUITES)}")
-    c.out = c.out or f"runs/demo-{c.suite}"
-    run_lewm_demo(c, main)
+    suite = command_suite("demo", {"suite": c.suite})
+    c.out = c.out or f"runs/demo-{suite.name}"
+    suite.demo(c, main)
 
 
 def cmd_sweep(cfg: DictConfig) -> None:
@@ -553,6 +497,7 @@ def main(argv: list[str] | None = None) -> None:
         FloatingPointError,
         NotADirectoryError,
         PermissionError,
+        UnknownSuiteError,
     ) as e:
         if _debug():
             raise

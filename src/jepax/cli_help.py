@@ -116,9 +116,12 @@ def command_help(command: str, groups: tuple[str, ...]) -> str:
     if presets:
         lines += ["", f"presets (preset=<name>, sets {', '.join(groups)}): {', '.join(presets)}"]
     if command == "collect":
+        from jepax.envs.suites import known_suites, suite_named
+
+        single = [n for n in known_suites() if suite_named(n).collect_defaults is not None]
         lines += [
             "",
-            "suite=pusht|tworoom|cube|reacher collects a LeWM env "
+            f"suite={'|'.join(single)} collects a single-task env "
             "(jepax.data.collect_lewm.LeWMCollectConfig).",
         ]
     return "\n".join(lines)

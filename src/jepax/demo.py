@@ -67,7 +67,7 @@ def _scale_note(c: DemoConfig, corpus: Path, arms: list[str]) -> str:
 
 
 def run_lewm_demo(c: DemoConfig, command: Command) -> Path:
-    """`jepax demo suite=<pusht|tworoom|cube|reacher>`: collect -> train each arm -> latents,
+    """`jepax demo suite=<single-task env>`: collect -> train each arm -> latents,
     forecast (single-task residual protocol), decode -> control with LeWM's protocol (CEM) and
     the random / expert references -> report (Tables 1-2 layout)."""
     check_snapshots("jepax demo", c.snapshots)
@@ -76,6 +76,9 @@ def run_lewm_demo(c: DemoConfig, command: Command) -> Path:
 
 
 def _lewm_demo(c: DemoConfig, s: Stages, arms: list[str]) -> Path:
+    from jepax.envs.suites import suite_named
+
+    planner = suite_named(c.suite).control_defaults.planner  # CEM, LeWM's protocol
     corpus = s.out / "corpus"
     s.run(
         "collect",
@@ -98,7 +101,7 @@ def _lewm_demo(c: DemoConfig, s: Stages, arms: list[str]) -> Path:
             train_overrides=_train_overrides(c),
             snapshots=c.snapshots,
         )
-        s.control(arm, run, corpus, c.preset, ["planner=cem"])
+        s.control(arm, run, corpus, c.preset, [f"planner={planner}"])
         runs.append(str(run))
     refs = s.references(corpus, c.preset)
     return s.report(runs, refs, corpus, note=_scale_note(c, corpus, arms))

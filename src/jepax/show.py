@@ -98,6 +98,7 @@ def describe_corpus(corpus: str | Path) -> list[str]:
     """The lines `jepax show corpus=` prints."""
     from jepax.data.corpus import corpus_fingerprint, read_manifest
     from jepax.data.plan import PLAN_FILE
+    from jepax.envs.suites import suite_name
 
     corpus = Path(corpus)
     m = read_manifest(corpus)
@@ -106,7 +107,7 @@ def describe_corpus(corpus: str | Path) -> list[str]:
     configs = m["configs"]
     shown = ", ".join(configs[:5]) + (f" and {len(configs) - 5} more" if len(configs) > 5 else "")
     return [
-        f"corpus {corpus}: suite {m.get('suite', 'tabletop')}, {len(configs)} configuration(s) "
+        f"corpus {corpus}: suite {suite_name(m)}, {len(configs)} configuration(s) "
         f"({shown}), tiers {', '.join(m.get('tiers', []))}",
         f"  {m['counts']['episodes']} episodes (splits {split}), {m['counts']['rows']} rows at "
         f"{m['image_size']} px in {len(m['shards'])} shards",

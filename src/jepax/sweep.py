@@ -8,8 +8,9 @@
 Every (arm, seed[, budget]) is trained with the same preset, budget and optimisation
 (``train_overrides=[...]`` adds overrides for all of them), then probed (latents, forecast,
 decode; also the model kept at 80 % of the budget, ``snapshots=[0.8]``, for the probe test of
-convergence) and, with ``with_control=true``, evaluated in closed loop on the same scenarios (z-CEM
-with one action prior on the tabletop suite, CEM with LeWM's protocol on a LeWM env), beside
+convergence) and, with ``with_control=true``, evaluated in closed loop on the same scenarios with
+the corpus's suite's planner (``Suite.control_defaults``: z-CEM with one action prior on the
+tabletop suite, CEM with LeWM's protocol on a single-task env), beside
 random and expert reference rows. Each stage is skipped when done and training resumes from its
 checkpoint, so an interrupted sweep continues where it stopped when run again. The report
 (``<out>/report``) aggregates seeds (mean ± SD, seed dots), runs the paired tests (episode-
@@ -21,7 +22,7 @@ Layout::
 
     <out>/sweep.json                        the plan (corpus, arms, seeds, budgets, overrides)
     <out>/runs/<arm>_seed<s>[_steps<n>]/    a `jepax train` run with eval/ (probes, control)
-    <out>/action_prior/                     z-CEM's action VAE (tabletop, with_control=true)
+    <out>/action_prior/                     z-CEM's action VAE (a suite whose planner needs it)
     <out>/refs/{random,expert}/             reference control rows
     <out>/report/                           `jepax report` over every run
 """
@@ -33,6 +34,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from jepax.data.corpus import read_manifest, write_json_atomic
+from jepax.envs.suites import suite_of
 from jepax.stages import Command, Stages, check_snapshots
 
 
@@ -115,17 +117,17 @@ def run_sweep(c: SweepConfig, command: Command) -> Path:
 
 
 def _sweep(c: SweepConfig, s: Stages, manifest: dict, corpus: Path) -> Path:
-    lewm = manifest.get("suite", "tabletop") != "tabletop"
-    planner = ["planner=cem"]
+    defaults = suite_of(manifest).control_defaults
+    planner = [f"planner={defaults.planner}"]
     p = f"preset={c.preset}"
-    if c.with_control and not lewm:
+    if c.with_control and defaults.action_prior:
         prior = s.out / "action_prior"
         s.run(
             "action prior",
             prior / "action_prior" / "weights.pt",
             ["train-action-prior", f"data={corpus}", p, f"out={prior}", "seed=0"],
         )
-        planner = ["planner=zcem", f"planner.prior={prior / 'action_prior'}"]
+        planner.append(f"planner.prior={prior / 'action_prior'}")
     budgets = c.steps or [None]
     jobs = [(a, seed, n) for n in budgets for seed in c.seeds for a in c.arms]
     runs = []

@@ -1,5 +1,5 @@
-# jepax collect suite=<pusht|tworoom|cube|reacher>: a corpus from one of LeWM's single-task
-# environments. `preset=` selects conf/collect_lewm/<preset>.yaml; the schema (every field,
+# jepax collect suite=<env>: a corpus from a single-task suite (LeWM's pusht, tworoom, cube,
+# reacher, or any registered one: jepax.envs.suites). `preset=` selects conf/collect_lewm/<preset>.yaml; the schema (every field,
 # documented) is jepax.data.collect_lewm.LeWMCollectConfig.
 defaults:
   - collect_lewm_schema

@@ -32,6 +32,7 @@ from jepax.data.corpus import (
     write_shard,
 )
 from jepax.data.plan import PLAN_FILE, check_shard_plan, claim
+from jepax.envs.suites import DEFAULT_SUITE
 from jepax.locks import DirLock
 from jepax.state.schema import EE_TOKEN_DIM, OBJ_TOKEN_DIM
 
@@ -285,7 +286,7 @@ def merge(out: Path, split_fractions=(0.8, 0.1, 0.1), seed: int = 0, log=print) 
         info = validate_shard(f)
         suites.add(
             (
-                info.get("env", "tabletop"),
+                info.get("env", DEFAULT_SUITE),
                 int(info.get("action_dim", ACTION_DIM)),
                 int(info.get("frameskip", CHUNK)),
                 int(info.get("chunk_action_dim", CHUNK_ACTION_DIM)),

@@ -1,4 +1,5 @@
-"""`jepax collect suite=<pusht|tworoom|cube|reacher>`: a corpus from LeWM's single-task envs.
+"""`jepax collect suite=<env>`: a corpus from a single-task env (LeWM's pusht, tworoom, cube,
+reacher, or any `jepax.envs.single_task.SingleTaskSuite`).
 
     jepax collect suite=tworoom preset=tiny out=data/tworoom
     jepax collect suite=cube preset=paper out=/data/cube workers=16
@@ -7,10 +8,11 @@ We step the gymnasium envs ourselves (stable-worldmodel 0.1.1's `World.collect` 
 frame, misaligns the last action, and its Lance writer breaks EGL rendering) and write ordinary
 jepax shards, so the corpus is read by every training, probe and planning tool unchanged.
 
-An episode runs the collection policy (`LeWMEnv.policies`: LeWM's own where it runs here) for
-at most `episode_steps` env steps. Every `frameskip`-th state becomes a corpus row (one model
-step, LeWM's frameskip 5): its frame, its privileged tokens (through the same column mapping as
-`jepax import-lewm`, `jepax.envs.lewm.base.privileged_episode`) and the `frameskip` env actions
+An episode runs the collection policy (`LeWMEnv.policies`: LeWM's own where it runs here; the
+suite's `collect_defaults` unless the command line says) for at most `episode_steps` env steps.
+Every `frameskip`-th state becomes a corpus row (one model step, LeWM's frameskip 5): its frame,
+its privileged tokens (the suite's `privileged` mapping; for LeWM's envs the same column mapping
+as `jepax import-lewm`, `jepax.envs.lewm.base.privileged_episode`) and the `frameskip` env actions
 that lead to the next row, time-major (row width frameskip x A; zeros on the last row), exactly
 the layout `jepax import-lewm` writes. With `stop_on_success` an episode ends at the first row
 whose state satisfies the env's `terminated` (Two-Room's and Cube's experts stop at their goal,
@@ -39,23 +41,14 @@ from jepax.data.corpus import (
 from jepax.data.plan import check_shard_plan, claim
 from jepax.locks import DirLock
 
-ENV_DEFAULTS = {
-    # env: (policy, action noise, episode_steps, stop_on_success)
-    "pusht": ("weak", 0.0, 200, False),
-    "tworoom": ("expert", 0.5, 200, False),
-    "cube": ("expert", 0.1, 200, False),
-    "reacher": ("random", 0.0, 200, False),
-}
-"""LeWM's collection policy per environment (Two-Room and Cube experts with action noise for
-coverage; Push-T's weak policy; Reacher random) and our episode length in env steps."""
-
 
 @dataclass
 class LeWMCollectConfig:
     """`jepax collect suite=<env>`; sizes per preset in conf/collect_lewm/*.yaml."""
 
     suite: str = "tworoom"
-    """pusht | tworoom | cube | reacher."""
+    """A single-task suite: pusht | tworoom | cube | reacher, or a registered one
+    (`jepax.envs.suites.known_suites()`)."""
     preset: str = "tiny"
     """smoke | tiny | paper: sizes only."""
     out: str | None = None
@@ -63,7 +56,7 @@ class LeWMCollectConfig:
     episodes: int = 100
     """Episodes to collect."""
     episode_steps: int | None = None
-    """Max env steps per episode (default: ENV_DEFAULTS)."""
+    """Max env steps per episode (default: the suite's `collect_defaults`)."""
     frameskip: int = 5
     """Env steps per corpus row (LeWM's frameskip / action block)."""
     image_size: int = 64
@@ -71,11 +64,12 @@ class LeWMCollectConfig:
     codec: str = "gzip"
     """Frame codec of the shards: gzip | lz4 (needs hdf5plugin) | none."""
     policy: str | None = None
-    """Collection policy (default: LeWM's for the env, see ENV_DEFAULTS)."""
+    """Collection policy (default: the suite's, `collect_defaults`; LeWM's for its envs)."""
     noise: float | None = None
-    """Gaussian action-noise std added to an expert's actions (default: ENV_DEFAULTS)."""
+    """Gaussian action-noise std added to an expert's actions (default: `collect_defaults`)."""
     stop_on_success: bool | None = None
-    """End an episode at the first row where the env reports success (default: ENV_DEFAULTS)."""
+    """End an episode at the first row where the env reports success (default:
+    `collect_defaults`)."""
     episodes_per_shard: int = 50
     workers: int = 2
     """Collection processes."""
@@ -103,13 +97,23 @@ class _Job:
     codec: str = "gzip"
 
 
+def single_task_suite(name: str):
+    """The registered suite `name`, which must have a single-task collector."""
+    from jepax.envs.suites import UnknownSuiteError, suite_named
+
+    try:
+        suite = suite_named(name)
+    except UnknownSuiteError as e:
+        raise CorpusError(str(e)) from None
+    if suite.collect_defaults is None:
+        raise CorpusError(f"suite {name!r} is not collected by the single-task collector")
+    return suite
+
+
 def resolved(cfg: LeWMCollectConfig) -> LeWMCollectConfig:
     """`cfg` with the per-environment defaults filled in, checked."""
-    from jepax.envs.lewm import SUITES
-
-    if cfg.suite not in SUITES:
-        raise CorpusError(f"unknown suite {cfg.suite!r}; expected tabletop or one of {SUITES}")
-    policy, noise, steps, stop = ENV_DEFAULTS[cfg.suite]
+    d = single_task_suite(cfg.suite).collect_defaults
+    policy, noise, steps, stop = d.policy, d.noise, d.episode_steps, d.stop_on_success
     c = LeWMCollectConfig(**{**cfg.__dict__})
     pixel_filter(c.codec)  # an unknown codec, or lz4 without hdf5plugin: before any write
     c.policy = c.policy or policy
@@ -127,21 +131,21 @@ def resolved(cfg: LeWMCollectConfig) -> LeWMCollectConfig:
 
 
 def episode_seed(base: int, env: str, index: int) -> int:
-    from jepax.envs.lewm import SUITES
-
-    return int(np.random.SeedSequence([base, SUITES.index(env), index]).generate_state(1)[0])
+    """The seed of episode `index` of suite `env` (its `seed_key` keys the stream)."""
+    key = single_task_suite(env).seed_key
+    return int(np.random.SeedSequence([base, key, index]).generate_state(1)[0])
 
 
 def record_episode(env, seed: int, job: _Job) -> dict:
     """Run one episode in `env` (a LeWMEnv) and return its shard record."""
     from jepax.data.lewm_import import episode_record
-    from jepax.envs.lewm.base import privileged_episode
 
+    suite = single_task_suite(job.env)
     env.reset(seed)
     rng = np.random.default_rng(seed)
     act = env.make_policy(job.policy, rng, job.noise)
     f = job.frameskip
-    frames, states, actions = [env.frame()], [env.columns()], []
+    frames, states, actions = [env.frame()], [suite.record(env)], []
     success = env_done = False
     for _ in range(job.steps // f):
         for _ in range(f):
@@ -149,7 +153,7 @@ def record_episode(env, seed: int, job: _Job) -> dict:
             actions.append(a)
             env_done |= env.step(a)
         frames.append(env.frame())
-        states.append(env.columns())
+        states.append(suite.record(env))
         success |= env_done
         if env_done and job.stop_on_success:
             break
@@ -160,7 +164,7 @@ def record_episode(env, seed: int, job: _Job) -> dict:
     chunks = np.zeros((m, f * env.action_dim), np.float32)
     chunks[:-1] = np.asarray(actions, np.float32).reshape(m - 1, f * env.action_dim)
     return episode_record(
-        privileged_episode(env.name, states),
+        suite.privileged(states),
         np.stack(frames),
         chunks,
         seed=seed,
@@ -176,10 +180,8 @@ def _run_job(job: _Job) -> tuple[str, int, float]:
     import torch
 
     torch.set_num_threads(1)
-    from jepax.envs.lewm import make_env
-
     t0 = time.time()
-    env = make_env(job.env, image_size=job.image_size, seed=job.seeds[0])
+    env = single_task_suite(job.env).make_env(image_size=job.image_size, seed=job.seeds[0])
     try:
         records = [record_episode(env, s, job) for s in job.seeds]
     finally:
@@ -197,12 +199,11 @@ def collect_lewm(cfg: LeWMCollectConfig, log=print) -> Path:
         LockedError: another process is writing `out`.
     """
     from jepax.data.collect import check_split
-    from jepax.envs.lewm import adapter_class
 
     c = resolved(cfg)
-    cls = adapter_class(c.suite)
-    if c.policy not in cls.policies:
-        raise CorpusError(f"{c.suite} policies are {cls.policies}, got policy={c.policy!r}")
+    policies = single_task_suite(c.suite).policies
+    if c.policy not in policies:
+        raise CorpusError(f"{c.suite} policies are {policies}, got policy={c.policy!r}")
     try:
         check_split(c.split)
     except ValueError as e:
@@ -222,8 +223,9 @@ def _collect(c: LeWMCollectConfig, out: Path, plan: str, log) -> Path:
     for stale in shard_dir.glob("*.tmp"):
         stale.unlink()
     write_json_atomic(out / "collect_config.json", c.__dict__)
+    suite = single_task_suite(c.suite)
     tier = "expert" if c.policy == "expert" else c.policy
-    config = f"lewm-{c.suite}"
+    config = suite.corpus_config
     attrs = shard_attrs(
         c.suite,
         tier,
@@ -231,6 +233,9 @@ def _collect(c: LeWMCollectConfig, out: Path, plan: str, log) -> Path:
         c.frameskip,
         "from_row",
         sigma_a=c.noise,
+        action_dim=suite.action_dim,
+        config=config,
+        group=suite.corpus_group,
         policy=c.policy,
         noise=float(c.noise),
         source="jepax collect",

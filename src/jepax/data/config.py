@@ -22,8 +22,8 @@ class CalibrationConfig:
 @dataclass
 class CollectConfig:
     suite: str = "tabletop"
-    """tabletop (this config), or pusht | tworoom | cube | reacher (LeWM's single-task envs:
-    `jepax.data.collect_lewm.LeWMCollectConfig`)."""
+    """tabletop (this config), or a single-task suite: LeWM's pusht | tworoom | cube | reacher
+    or any other registered one (`jepax.data.collect_lewm.LeWMCollectConfig`)."""
     preset: str = "tiny"
     """smoke | tiny | paper: sizes only, never code paths."""
     out: str | None = None

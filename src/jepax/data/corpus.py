@@ -322,9 +322,11 @@ def corpus_fingerprint(manifest: dict) -> str:
     fingerprint (collection is deterministic); a moved corpus keeps it."""
     import hashlib
 
+    from jepax.envs.suites import suite_name
+
     identity = {
         "schema_version": manifest.get("schema_version"),
-        "suite": manifest.get("suite", "tabletop"),
+        "suite": suite_name(manifest),
         "configs": manifest.get("configs"),
         "tiers": manifest.get("tiers"),
         "image_size": manifest.get("image_size"),

@@ -716,15 +716,19 @@ def shard_attrs(
     frameskip: int,
     align: str,
     sigma_a: float = 0.0,
+    action_dim: int | None = None,
+    config: str | None = None,
+    group: str = "lewm",
     **extra,
 ) -> dict:
-    """Shard attributes of a LeWM-environment corpus (imported or collected): the labels
-    (configuration `lewm-<env>`, group `lewm`, family `<env>`) and the action layout that
-    `collect.merge` copies into the manifest; `extra` adds source-specific attributes."""
-    adim = ACTION_DIMS[env]
+    """Shard attributes of a single-task corpus (imported or collected): the labels
+    (configuration `config`, default `lewm-<env>`; group `group`; family `<env>`) and the
+    action layout (`action_dim`, default LeWM's for `env`) that `collect.merge` copies into
+    the manifest; `extra` adds source-specific attributes."""
+    adim = ACTION_DIMS[env] if action_dim is None else int(action_dim)
     return {
-        "config": f"lewm-{env}",
-        "group": "lewm",
+        "config": config or f"lewm-{env}",
+        "group": group,
         "tier": tier,
         "k": 0.0,
         "sigma_p": 0.0,

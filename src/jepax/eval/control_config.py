@@ -103,8 +103,9 @@ class DemoConfig:
     """smoke | tiny | paper, passed to every stage."""
     suite: str = "tworoom"
     """tworoom (the default: LeWM's Two-Room, where the tiny models train to convergence in
-    minutes), another of LeWM's envs (pusht | cube | reacher), or tabletop (the 22-configuration
-    multi-task suite; its tiny models do not decode objects or plan: see the README)."""
+    minutes), another single-task env (LeWM's pusht | cube | reacher, or any registered suite:
+    `jepax.envs.suites.known_suites()`), or tabletop (the 22-configuration multi-task suite;
+    its tiny models do not decode objects or plan: see the README)."""
     out: str | None = None
     """Directory holding the corpus, runs, references and report (default runs/demo-<suite>)."""
     arms: list[str] | None = None

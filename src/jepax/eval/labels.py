@@ -1,4 +1,5 @@
-"""How the report names and orders arms and environments (the paper's labels and order)."""
+"""How the report names and orders arms (the paper's labels and order); environments are
+named and ordered by their suites (`Suite.label`, `Suite.report_order`)."""
 
 ARM_ORDER = (
     "jepax",
@@ -25,7 +26,3 @@ ARM_LABEL = {
     "fut_delta": "Fut-delta",
 }
 """Arms in the order of the paper's tables; ``ARM_LABEL``: their names there."""
-
-LEWM_ORDER = ("tworoom", "cube", "pusht", "reacher")
-"""LeWM's single-task environments in the order of the paper's Tables 1 and 2."""
-ENV_LABEL = {"tworoom": "Two-Room", "cube": "OGBench-Cube", "pusht": "Push-T", "reacher": "Reacher"}

@@ -1,9 +1,11 @@
-"""Control on LeWM's single-task environments with LeWM's evaluation protocol.
+"""Control on single-task environments (LeWM's four, or any `SingleTaskSuite`) with LeWM's
+evaluation protocol.
 
     jepax control run=runs/tworoom/jepax data=data/tworoom out=runs/tworoom/jepax/eval
     jepax control data=data/tworoom planner=random out=runs/tworoom/random
 
-(`jepax control` picks this protocol when the corpus's manifest names a LeWM environment.)
+(`jepax control` picks this protocol when the corpus's suite is a single-task one:
+`Suite.config("control")`.)
 
 Protocol (LeWM's `config/eval/*.yaml` and stable-worldmodel 0.1.1's
 `World.evaluate(dataset=...)`): each scenario is a test-split episode and a start step; the
@@ -62,7 +64,8 @@ class LeWMScenarioConfig:
 
 @dataclass
 class LeWMControlConfig(ControlRunConfig):
-    """`jepax control` on a Push-T / Two-Room / Cube / Reacher corpus (LeWM's protocol)."""
+    """`jepax control` on a single-task corpus (Push-T, Two-Room, Cube, Reacher, ...; LeWM's
+    protocol)."""
 
     suite: str | None = None
     """The environment (default: the corpus's)."""
@@ -202,13 +205,14 @@ def run_lewm_scenarios(
 def evaluate_lewm_control(c: LeWMControlConfig, log=print) -> dict:
     from omegaconf import OmegaConf
 
-    from jepax.envs.lewm import make_env
+    from jepax.envs.suites import suite_of
     from jepax.eval.control import make_planner
     from jepax.eval.encode import pick_device
 
     corpus = Path(c.data)
     m = open_corpus(corpus)
-    suite = m.get("suite", "tabletop")
+    env_suite = suite_of(m)
+    suite = env_suite.name
     if c.suite not in (None, suite):
         raise SystemExit(f"{corpus} was collected in {suite!r}, not suite={c.suite!r}")
     layout = m["action"]
@@ -218,7 +222,7 @@ def evaluate_lewm_control(c: LeWMControlConfig, log=print) -> dict:
             f"{layout['frameskip']}"
         )
     c.planner.action_block, c.planner.action_dim = layout["frameskip"], layout["dim"]
-    env = make_env(suite, image_size=m["image_size"], seed=c.scenarios.seed)
+    env = env_suite.make_env(image_size=m["image_size"], seed=c.scenarios.seed)
     envs = [env]  # one per scenario of a batch, made as the batch needs them
 
     try:  # the envs are closed however this ends (an EGL context must not outlive its env)
@@ -227,10 +231,10 @@ def evaluate_lewm_control(c: LeWMControlConfig, log=print) -> dict:
             start, goal = _start_and_goal_states(corpus, m, sc)  # no frames: a cheap check
             env.restore(start)
             env.set_goal(goal)
-            return not env.success()
+            return not env_suite.success(env)
 
-        scenarios = sample_lewm_scenarios(
-            m, c.scenarios, suite, accept=unsolved if c.scenarios.unsolved_only else None
+        scenarios = env_suite.sample_scenarios(
+            corpus, m, c.scenarios, accept=unsolved if c.scenarios.unsolved_only else None
         )
         device = pick_device(c.device)
         if c.run and c.planner.name not in ("random", "expert"):
@@ -250,7 +254,7 @@ def evaluate_lewm_control(c: LeWMControlConfig, log=print) -> dict:
         for first in range(0, len(scenarios), batch):
             group = scenarios[first : first + batch]
             while len(envs) < len(group):
-                envs.append(make_env(suite, image_size=m["image_size"], seed=c.scenarios.seed))
+                envs.append(env_suite.make_env(image_size=m["image_size"], seed=c.scenarios.seed))
             rows = [_ScenarioRows(corpus, m, sc, history) for sc in group]
             recs = run_lewm_scenarios(
                 group,

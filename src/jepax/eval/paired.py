@@ -3,8 +3,9 @@
 For scenarios on which run a succeeded and run b failed, both controllers are re-run from the
 same restored state (planners are seeded per scenario, so a re-run reproduces the recorded
 outcome on the same machine; a mismatch is reported), and one PNG per family shows a's frames
-above b's with the shared goal image at the end of both rows. Works for the tabletop suite and
-for LeWM's single-task envs (whose "family" is the env).
+above b's with the shared goal image at the end of both rows. Each suite re-runs its own
+scenarios (`Suite.replay`: the tabletop suite per family, single-task envs whose "family" is
+the env).
 """
 
 from __future__ import annotations
@@ -14,9 +15,8 @@ from pathlib import Path
 import numpy as np
 
 from jepax.data.corpus import open_corpus
-from jepax.envs.tabletop.env import TabletopEnv
-from jepax.envs.tabletop.tasks import get_config
-from jepax.eval.control import _ScenarioData, make_planner, run_scenario
+from jepax.envs.suites import record_suite
+from jepax.eval.control import make_planner
 from jepax.eval.scenarios import Scenario
 
 _FIELDS = ("id", "episode", "config", "family", "start_row", "goal_row", "budget_rows")
@@ -27,23 +27,8 @@ def _rerun(result: dict, sc: Scenario, image_size: int, corpus: Path, manifest: 
     planner, history, receding, _ = make_planner(
         p["planner_settings"], p.get("run"), "cpu", p["history"], image_size
     )
-    suite = p.get("suite", "tabletop")
-    if suite != "tabletop":  # LeWM's single-task envs (jepax.eval.lewm_control)
-        from jepax.envs.lewm import make_env
-        from jepax.eval.lewm_control import _ScenarioRows, run_lewm_scenario
-
-        env = make_env(suite, image_size=image_size, seed=p["scenarios"]["seed"])
-        rows = _ScenarioRows(corpus, manifest, sc, history)
-        try:
-            rec = run_lewm_scenario(sc, rows, env, planner, history, receding, record=True)
-        finally:
-            env.close()
-        return rec, rows.goal_frame
-    env = TabletopEnv(get_config(sc.config).asset_names, image_size)
-    data = _ScenarioData(corpus, manifest, sc, history)
-    rec = run_scenario(sc, data, env, planner, history, receding, record=True)
-    env.close()
-    return rec, data.goal_frame
+    suite = record_suite(result)  # the control record's protocol.suite
+    return suite.replay(result, sc, corpus, manifest, planner, history, receding)
 
 
 def _strip(frames: list[np.ndarray], n: int) -> list[np.ndarray]:

@@ -49,18 +49,20 @@ def load_inputs(c: ProbeConfig) -> tuple[Latents, np.ndarray, dict]:
 
 
 def auto_protocol(latents: str | Path) -> str:
-    """singletask for latents encoded from a LeWM single-task corpus, else multitask.
+    """The probe protocol of the suite of the corpus the latents were encoded from
+    (`Suite.probe_protocol`: singletask for LeWM's and other single-task envs), else multitask.
 
     The corpus is the ``data`` entry of the latents file's sidecar JSON (written by
     ``jepax probe latents``); without a sidecar or a readable manifest: multitask.
     """
+    from jepax.envs.suites import corpus_suite_name, suite_named
+
     sidecar = Path(latents).with_suffix(".json")
     try:
-        data = json.loads(sidecar.read_text())["data"]
-        suite = json.loads((Path(data) / "manifest.json").read_text()).get("suite", "tabletop")
+        name = corpus_suite_name(json.loads(sidecar.read_text())["data"])
     except (OSError, KeyError, ValueError):
         return "multitask"
-    return "multitask" if suite == "tabletop" else "singletask"
+    return suite_named(name).probe_protocol if name else "multitask"
 
 
 def _resolve_protocol(c: ProbeConfig) -> None:

@@ -17,13 +17,15 @@ paired comparisons (each arm vs `visual`, same seed) use the episode-clustered s
 Writes `report.md`, `report.json` (every number), `figures/*.png` and `report.html` (the same,
 self-contained, with the paired control rollouts: `jepax.eval.report_html`).
 
-A run's environment is the `suite` of the corpus its config.yaml's `data` names (its
-`manifest.json`), else its control.json's `protocol.suite`, else the tabletop suite. Tabletop
-runs fill the multi-task tables (Tables 4 and 5); runs of LeWM's single-task environments
-(Two-Room, OGBench-Cube, Push-T, Reacher) fill the Table 1 (drift, object-position R^2) and
-Table 2 (control success) layouts, one row per environment, with per-environment paired tests
-(McNemar and clustered sign-flip), under `lewm` in report.json. A ref is matched to an
-environment by its control.json's `protocol.suite`.
+A run's environment is the suite of the corpus its config.yaml's `data` names (its
+`manifest.json`), else its control.json's `protocol.suite`, else the tabletop suite
+(`jepax.envs.suites`). Each suite names the section its runs fill (`Suite.report_section`):
+tabletop runs the multi-task tables (Tables 4 and 5); runs of single-task environments (LeWM's
+Two-Room, OGBench-Cube, Push-T, Reacher, and any other registered one) the Table 1 (drift,
+object-position R^2) and Table 2 (control success) layouts, one row per environment (labelled
+and ordered by the suite), with per-environment paired tests (McNemar and clustered
+sign-flip), under `lewm` in report.json. A ref is matched to an environment by its
+control.json's `protocol.suite`.
 """
 
 from __future__ import annotations
@@ -45,9 +47,10 @@ from jepax.curves import (
     val_curve,
 )
 from jepax.data.corpus import write_json_atomic
+from jepax.envs.suites import DEFAULT_SUITE, corpus_suite_name, record_suite, suite_named
 from jepax.envs.tabletop.tasks.base import EVALUATED_FAMILIES
 from jepax.eval import report_runs
-from jepax.eval.labels import ARM_LABEL, ARM_ORDER, ENV_LABEL, LEWM_ORDER
+from jepax.eval.labels import ARM_LABEL, ARM_ORDER
 from jepax.eval.report_html import write_html
 from jepax.eval.report_runs import converged_text
 from jepax.eval.stats import compare_control, mean_sd
@@ -56,7 +59,8 @@ FAMILY_ORDER = ("insertion", "grasping", "stacking", "placement", "tossing", "pu
 """The evaluated families (`EVALUATED_FAMILIES`) in the column order of the paper's Table 4; a
 non-evaluated family (only in a control run that asked for it) is listed after them."""
 assert sorted(FAMILY_ORDER) == sorted(EVALUATED_FAMILIES)
-TABLETOP = "tabletop"
+MULTITASK, SINGLETASK = "multitask", "singletask"
+"""The report sections a suite's runs can fill (`Suite.report_section`)."""
 AGENT_NOTE = "†"
 """Footnote mark of an R^2 cell that decodes the agent's position (no object in the scene)."""
 
@@ -112,18 +116,15 @@ def load_run(run: Path, rule: ConvergenceConfig | None = None) -> dict:
 def run_suite(data: str | None, control: dict | None) -> str:
     """The environment of a run: its corpus manifest's `suite`, else its control.json's
     `protocol.suite` (the corpus may be gone), else the tabletop suite."""
-    if data:
-        try:
-            manifest = json.loads((Path(data) / "manifest.json").read_text())
-            return manifest.get("suite", TABLETOP)
-        except (OSError, ValueError):
-            pass
-    return _control_suite(control) if control else TABLETOP
+    name = corpus_suite_name(data)
+    if name is None:
+        name = record_suite(control).name if control else DEFAULT_SUITE
+    return suite_named(name).name  # an unknown suite: one line naming the known ones
 
 
-def _control_suite(control: dict) -> str:
-    """The environment a control.json was evaluated in (tabletop when it names none)."""
-    return (control.get("protocol") or {}).get("suite") or TABLETOP
+def _order(env: str) -> tuple[int, str]:
+    """Where an environment's rows go in the report's tables."""
+    return suite_named(env).report_order, env
 
 
 def load_refs(refs: list[str]) -> dict[str, dict[str, dict]]:
@@ -134,7 +135,7 @@ def load_refs(refs: list[str]) -> dict[str, dict[str, dict]]:
         c = _load(p)
         if c is None:
             raise FileNotFoundError(f"{p}: no control.json for a reference row")
-        out[_control_suite(c)][c["protocol"]["planner"]] = c
+        out[record_suite(c).name][c["protocol"]["planner"]] = c
     return dict(out)
 
 
@@ -321,7 +322,7 @@ def _protocol(runs: list[dict], refs: dict[str, dict], listed: list[dict] | None
 
 
 def _env_label(env: str) -> str:
-    return ENV_LABEL.get(env, env)
+    return suite_named(env).label
 
 
 def _by_env(runs: list[dict]) -> dict[str, dict[str, list[dict]]]:
@@ -329,8 +330,7 @@ def _by_env(runs: list[dict]) -> dict[str, dict[str, list[dict]]]:
     g: dict[str, list[dict]] = defaultdict(list)
     for r in runs:
         g[r["suite"]].append(r)
-    order = sorted(g, key=lambda e: (LEWM_ORDER.index(e) if e in LEWM_ORDER else 99, e))
-    return {env: _by_arm(g[env]) for env in order}
+    return {env: _by_arm(g[env]) for env in sorted(g, key=_order)}
 
 
 def _stats(values: list[float], seeds: list[int]) -> dict:
@@ -637,8 +637,9 @@ def _header(loaded: list[dict], with_envs: bool) -> list[str]:
         count: dict[str, int] = defaultdict(int)
         for r in loaded:
             count[r["suite"]] += 1
-        order = sorted(count, key=lambda e: (LEWM_ORDER.index(e) if e in LEWM_ORDER else -1, e))
-        envs = "; environments " + ", ".join(f"{_env_label(e)} x{count[e]}" for e in order)
+        envs = "; environments " + ", ".join(
+            f"{_env_label(e)} x{count[e]}" for e in sorted(count, key=_order)
+        )
     return [
         "# jepax report",
         "",
@@ -709,8 +710,9 @@ def build_report(
 ) -> Path:
     """Write report.md, report.json and figures/ for `runs` (and reference control dirs).
 
-    Tabletop runs fill the multi-task tables; runs of LeWM's environments fill the single-task
-    tables (rendered, and stored under `lewm` in report.json, only when there are some)."""
+    Tabletop runs fill the multi-task tables; runs of single-task environments fill the
+    single-task tables (rendered, and stored under `lewm` in report.json, only when there are
+    some): each run's suite says which (`Suite.report_section`)."""
     out = Path(out)
     (out / "figures").mkdir(parents=True, exist_ok=True)
     every = [load_run(Path(r), rule) for r in runs]
@@ -719,9 +721,11 @@ def build_report(
     # largest budget; the budget section shows them all.
     budgets = report_runs.has_budgets(every)
     loaded = report_runs.largest_budget(every) if budgets else every
-    tabletop = [r for r in loaded if r["suite"] == TABLETOP]
-    single = [r for r in loaded if r["suite"] != TABLETOP]
-    table_refs = ref_ctl.get(TABLETOP, {})
+    section = {r["suite"]: suite_named(r["suite"]).report_section for r in loaded}
+    tabletop = [r for r in loaded if section[r["suite"]] == MULTITASK]
+    single = [r for r in loaded if section[r["suite"]] == SINGLETASK]
+    multitask_envs = sorted({r["suite"] for r in tabletop}) or [DEFAULT_SUITE]
+    table_refs = {p: c for env in multitask_envs for p, c in ref_ctl.get(env, {}).items()}
     md_t, numbers = tabletop_section(
         tabletop, table_refs, n_mc, out, show=bool(tabletop) or not single
     )

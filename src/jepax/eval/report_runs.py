@@ -15,7 +15,8 @@ from pathlib import Path
 import numpy as np
 
 from jepax.curves import CURVE_TERM
-from jepax.eval.labels import ARM_LABEL, ARM_ORDER, ENV_LABEL
+from jepax.envs.suites import suite_named
+from jepax.eval.labels import ARM_LABEL, ARM_ORDER
 from jepax.eval.stats import compare_control_pooled, mean_sd
 
 AXES = ("x", "y", "z")
@@ -26,7 +27,7 @@ def _label(arm: str) -> str:
 
 
 def _env(env: str) -> str:
-    return ENV_LABEL.get(env, env)
+    return suite_named(env).label
 
 
 def _rank(arm: str) -> tuple[int, str]:

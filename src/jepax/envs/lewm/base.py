@@ -31,7 +31,8 @@ class LeWMEnv(ABC):
     """
 
     name: str
-    """pusht | tworoom | cube | reacher (the key of `jepax.data.lewm_import.MAPPINGS`)."""
+    """The suite name (LeWM's envs: pusht | tworoom | cube | reacher, the keys of
+    `jepax.data.lewm_import.MAPPINGS`)."""
     gym_id: str
     """The stable-worldmodel gymnasium id."""
     action_dim: int
@@ -89,6 +90,13 @@ class LeWMEnv(ABC):
             noise: standard deviation of Gaussian action noise added to an expert's actions
                 (coverage); ignored by random policies.
         """
+
+    @classmethod
+    def privileged_episode(cls, rows: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+        """The unified interface of R recorded states (`columns()` each): see the module
+        function `privileged_episode` for the keys and shapes. LeWM's envs map them with the
+        column mapping of their released datasets; another env overrides this."""
+        return privileged_episode(cls.name, rows)
 
     def next_goal(self, seed: int) -> None:
         """Draw a new goal for the policy after it reached the current one, keeping the

@@ -1,0 +1,148 @@
+"""The multi-task tabletop suite as a `jepax.envs.suites.Suite`.
+
+Its pipeline is its own: the tiered waypoint-expert collector (`jepax.data.collect`, noise
+calibration, configurations x tiers), per-family control scenarios from the experts' subtask
+segments with z-CEM through an action prior (`jepax.eval.control`), the multi-task forecast
+protocol, the Table 4-5 report section and `jepax demo suite=tabletop` with imagination.
+Heavy modules (MuJoCo, Meta-World) are imported only when a member needs them.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from jepax.data.batch import ACTION_DIM
+from jepax.envs.suites import ControlDefaults
+
+_STATIC = ("slot_mask", "obj_geom", "obj_extent")
+
+
+class TabletopSuite:
+    """The tabletop suite: up to K objects on the Sawyer arm's table, 22+ configurations."""
+
+    name = "tabletop"
+    label = "tabletop"  # as the reports have always named it
+    report_order = -1  # before the single-task environments
+    report_section = "multitask"
+    probe_protocol = "multitask"
+    action_dim = ACTION_DIM
+    policies = ("expert",)
+    """The waypoint experts, collected at the noise tiers of conf/collect."""
+    collect_defaults = None  # tiers per configuration: conf/collect/*.yaml
+    control_defaults = ControlDefaults(planner="zcem", action_prior=True)
+
+    # ---------------------------------------------------------------- the env
+    def make_env(self, image_size: int = 64, seed: int = 0, config: str | None = None):
+        """The scene of configuration `config` (`jepax.envs.tabletop.tasks.REGISTRY`); the
+        env is deterministic, layouts come from the configuration's `sample(rng)`."""
+        from jepax.envs.tabletop.env import TabletopEnv
+        from jepax.envs.tabletop.tasks import REGISTRY, get_config
+
+        if config is None:
+            raise ValueError(f"the tabletop env needs config=<name>; known: {sorted(REGISTRY)}")
+        return TabletopEnv(get_config(config).asset_names, image_size)
+
+    def record(self, env) -> dict[str, np.ndarray]:
+        """The env's privileged state, restore vectors and its assets' geometry."""
+        from jepax.state.schema import GEOM_DIM, NUM_SLOTS
+        from jepax.state.sdf import asset_descriptor
+
+        geom = np.zeros((NUM_SLOTS, GEOM_DIM), np.float32)
+        extent = np.zeros((NUM_SLOTS, 3), np.float32)
+        for i, a in enumerate(env.assets):
+            geom[i] = asset_descriptor(a.name)
+            extent[i] = a.half_extents
+        return {
+            **env.privileged_state(),
+            "obj_geom": geom,
+            "obj_extent": extent,
+            "qpos": env.qpos(),
+            "qvel": env.qvel(),
+            "sim_state": env.get_state(),
+        }
+
+    def privileged(self, states: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+        """Per-row keys stacked to (R, ...); the scene's static keys from the first state."""
+        out = {k: np.stack([s[k] for s in states]) for k in states[0] if k not in _STATIC}
+        return {**out, **{k: states[0][k] for k in _STATIC}}
+
+    # ---------------------------------------------------------------- control
+    def sample_scenarios(self, corpus: Path, manifest: dict, settings, accept=None) -> list:
+        """`jepax.eval.scenarios.sample_scenarios` with the control config's `scenarios`
+        (per_family, seed, split, families); `accept` filters the draw (ids renumbered)."""
+        from jepax.eval.scenarios import sample_scenarios
+
+        families = list(settings.families) or None
+        drawn = sample_scenarios(
+            corpus, settings.per_family, settings.seed, settings.split, families
+        )
+        kept = [s for s in drawn if accept is None or accept(s)]
+        return [replace(s, id=i) for i, s in enumerate(kept)]
+
+    def success(self, env, **scenario: Any) -> bool:
+        """The family predicate of configuration `config` on the env's logged trajectory
+        toward `task` (what `jepax.eval.control.run_scenarios` records)."""
+        from jepax.envs.tabletop.tasks import get_config
+
+        cfg = get_config(scenario["config"])
+        return bool(cfg.success(env.log.arrays(), scenario["task"], scenario["family"]))
+
+    def replay(self, result, scenario, corpus, manifest, planner, history, receding):
+        from jepax.eval.control import _ScenarioData, run_scenario
+
+        env = self.make_env(manifest["image_size"], config=scenario.config)
+        data = _ScenarioData(corpus, manifest, scenario, history)
+        try:
+            rec = run_scenario(scenario, data, env, planner, history, receding, record=True)
+        finally:
+            env.close()
+        return rec, data.goal_frame
+
+    # ---------------------------------------------------------------- commands
+    def config(self, command: str) -> tuple[str, tuple[str, ...]] | None:
+        return None  # the commands' own configs (jepax.cli.COMMANDS)
+
+    def collect(self, cfg) -> Path:
+        from omegaconf import OmegaConf
+
+        from jepax.cli import _known_configs, default_out
+        from jepax.data.collect import collect
+        from jepax.data.config import CollectConfig
+
+        c = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(CollectConfig), cfg))
+        c.configs = _known_configs(c.configs)
+        c.out = c.out or default_out("corpus")
+        print(f"jepax collect: preset={c.preset} -> {c.out}")
+        try:
+            collect(c)
+        except ValueError as e:  # a bad tier, stage or split: nothing was written
+            raise SystemExit(f"jepax collect: {e}") from None
+        if c.stage in ("all", "merge"):
+            print(f"corpus written to {c.out} (manifest: {Path(c.out) / 'manifest.json'})")
+        return Path(c.out)
+
+    def control(self, cfg) -> Path:
+        from omegaconf import OmegaConf
+
+        from jepax.cli import default_out
+        from jepax.eval.control import run_control
+        from jepax.eval.control_config import ControlConfig
+
+        c = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(ControlConfig), cfg))
+        if not c.data:
+            raise SystemExit("jepax control needs data=<corpus dir>")
+        c.out = c.out or default_out(f"control-{c.planner.name}")
+        print(f"jepax control: planner={c.planner.name} preset={c.preset} run={c.run} -> {c.out}")
+        path = run_control(c)
+        print(f"control results written to {path}")
+        return path
+
+    def demo(self, cfg, command: Callable[[list[str]], None]) -> Path:
+        from jepax.demo import run_demo
+
+        return run_demo(cfg, command)

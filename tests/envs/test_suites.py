@@ -1,0 +1,94 @@
+"""The suite seam: the registry, the protocol, and that the suite is decided in one place."""
+
+import re
+from pathlib import Path
+
+import pytest
+
+from jepax.envs.suites import (
+    Suite,
+    UnknownSuiteError,
+    _missing,
+    corpus_suite,
+    known_suites,
+    record_suite,
+    suite_named,
+    suite_of,
+)
+
+SRC = Path(__file__).resolve().parents[2] / "src" / "jepax"
+
+
+def test_builtin_suites_come_first_in_the_paper_order():
+    assert known_suites()[:5] == ("tabletop", "pusht", "tworoom", "cube", "reacher")
+
+
+@pytest.mark.parametrize("name", known_suites())
+def test_every_registered_suite_implements_the_protocol(name):
+    s = suite_named(name)
+    assert not _missing(s), _missing(s)
+    assert s.name == name and s.report_section in ("multitask", "singletask")
+    assert s.probe_protocol in ("multitask", "singletask")
+    assert s.control_defaults.planner in ("cem", "zcem")
+    if s.collect_defaults is not None:
+        assert s.collect_defaults.policy in s.policies
+        assert s.config("collect") == ("collect_lewm", ("collect_lewm",))
+
+
+def test_unknown_suite_is_one_line_naming_the_known_ones():
+    with pytest.raises(UnknownSuiteError) as e:
+        suite_named("atari")
+    msg = str(e.value)
+    assert "\n" not in msg and msg.startswith("unknown suite 'atari'; suites: tabletop, pusht")
+    assert all(n in msg for n in known_suites())
+
+
+def test_manifest_and_records_are_read_by_the_registry(tmp_path):
+    assert suite_of({}).name == "tabletop"  # corpora from before the key
+    assert suite_of({"suite": "cube"}).name == "cube"
+    assert corpus_suite(tmp_path / "missing").name == "tabletop"
+    (tmp_path / "manifest.json").write_text('{"suite": "reacher"}')
+    assert corpus_suite(tmp_path).name == "reacher"
+    assert record_suite({"protocol": {"planner": "cem"}}).name == "tabletop"
+    assert record_suite({"protocol": {"suite": "pusht"}}).name == "pusht"
+    with pytest.raises(UnknownSuiteError, match="unknown suite 'x'"):
+        suite_of({"suite": "x"})
+
+
+def test_the_cli_picks_configs_from_the_suite(tmp_path):
+    from jepax.cli import _variant
+
+    assert _variant("collect", ["suite=tworoom"]) == ("collect_lewm", ("collect_lewm",))
+    assert _variant("collect", []) == ("collect", ("collect",))
+    (tmp_path / "manifest.json").write_text('{"suite": "cube"}')
+    assert _variant("control", [f"data={tmp_path}"])[0] == "control_lewm"
+    assert _variant("control", [f"data={tmp_path / 'none'}"])[0] == "control"
+    with pytest.raises(SystemExit, match="unknown suite 'atari'; suites: tabletop"):
+        _variant("demo", ["suite=atari"])
+
+
+MANIFEST_READS = [
+    r"""\.get\(\s*["']suite["']\s*,""",  # manifest.get("suite", "tabletop") and the like
+    r"""\.get\(\s*["']suite["']\s*\)\s*or""",  # protocol.get("suite") or "tabletop"
+    r"""\b(manifest|m)\s*\[\s*["']suite["']\s*\]""",
+    r"""[=!]=\s*["']tabletop["']|["']tabletop["']\s*[=!]=""",  # branching on the name
+    r"""from jepax\.envs\.lewm import .*\b(SUITES|make_env|adapter_class)\b""",
+]
+
+
+def test_the_suite_is_decided_in_one_place():
+    """Only jepax.envs.suites reads a manifest's or a control record's `suite` and maps it to
+    a Suite; no other module branches on a suite's name."""
+    hits = []
+    for path in sorted(SRC.rglob("*.py")):
+        rel = path.relative_to(SRC).as_posix()
+        if rel == "envs/suites.py":
+            continue
+        for n, line in enumerate(path.read_text().splitlines(), 1):
+            if any(re.search(p, line) for p in MANIFEST_READS):
+                hits.append(f"{rel}:{n}: {line.strip()}")
+    assert not hits, "\n".join(hits)
+
+
+def test_suite_protocol_is_runtime_checkable():
+    assert isinstance(suite_named("tabletop"), Suite)
