@@ -188,7 +188,8 @@ def _probe_numbers(ev: Path) -> tuple[float, float | None, str | None] | None:
     except (OSError, ValueError, KeyError, TypeError):
         return None
     group = next((g for g in R2_GROUPS if g in r2), None)
-    return drift, (float(r2[group]) if group else None), group
+    value = r2[group] if group else None  # null: undefined (a target constant on eval rows)
+    return drift, (None if value is None else float(value)), group
 
 
 def probe_settling(

@@ -378,7 +378,8 @@ def lewm_probe_numbers(envs: dict[str, dict[str, list[dict]]]) -> dict:
         per_arm = {}
         for arm, rs in arms.items():
             f = [r for r in rs if r["forecast"]]
-            d = [r for r in rs if r["decode"] and group in r["decode"]["r2"]]
+            # a null R² is undefined (the target is constant on the eval rows): no value
+            d = [r for r in rs if r["decode"] and r["decode"]["r2"].get(group) is not None]
             per_arm[arm] = {
                 "drift": _stats([r["forecast"]["drift_mean"] for r in f], [r["seed"] for r in f]),
                 "r2": _stats([r["decode"]["r2"][group] for r in d], [r["seed"] for r in d]),

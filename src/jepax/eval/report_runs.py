@@ -42,7 +42,8 @@ def _r2_group(run: dict) -> str | None:
     d = run.get("decode")
     if not d:
         return None
-    return next((g for g in ("object_pos", "effector_pos") if g in d["r2"]), None)
+    g = next((g for g in ("object_pos", "effector_pos") if g in d["r2"]), None)
+    return g if g is not None and d["r2"][g] is not None else None  # null: undefined R²
 
 
 # ------------------------------------------------------------------------------ convergence
