@@ -15,7 +15,8 @@ from pathlib import Path
 import numpy as np
 
 from jepax.curves import CURVE_TERM
-from jepax.eval.labels import ARM_LABEL, ARM_ORDER, ENV_LABEL
+from jepax.envs.suites import suite_named
+from jepax.eval.labels import ARM_LABEL, ARM_ORDER
 from jepax.eval.stats import compare_control_pooled, mean_sd
 
 AXES = ("x", "y", "z")
@@ -26,7 +27,7 @@ def _label(arm: str) -> str:
 
 
 def _env(env: str) -> str:
-    return ENV_LABEL.get(env, env)
+    return suite_named(env).label
 
 
 def _rank(arm: str) -> tuple[int, str]:
@@ -41,7 +42,8 @@ def _r2_group(run: dict) -> str | None:
     d = run.get("decode")
     if not d:
         return None
-    return next((g for g in ("object_pos", "effector_pos") if g in d["r2"]), None)
+    g = next((g for g in ("object_pos", "effector_pos") if g in d["r2"]), None)
+    return g if g is not None and d["r2"][g] is not None else None  # null: undefined R²
 
 
 # ------------------------------------------------------------------------------ convergence
