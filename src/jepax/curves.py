@@ -167,6 +167,13 @@ R2_GROUPS = ("object_pos", "effector_pos")
 agent's where a scene has no object (the report's R² column)."""
 
 
+def check_snapshot_fractions(fractions, key: str = "train.snapshots") -> None:
+    """Refuse snapshot fractions outside (0, 1) (ValueError naming ``key``)."""
+    bad = [f for f in fractions if not 0 < f < 1]
+    if bad:
+        raise ValueError(f"{key} are fractions of the budget in (0, 1), got {bad}")
+
+
 def snapshot_evals(run_dir: str | Path) -> dict[int, Path]:
     """{step: <run>/eval/snapshots/step-<N>} for the snapshots whose forecast and decode
     probes exist."""

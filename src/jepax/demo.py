@@ -56,6 +56,13 @@ def _train_overrides(c: DemoConfig) -> list[str]:
     )
 
 
+def _train_and_probe(c: DemoConfig, s: Stages, arm: str, corpus: Path) -> Path:
+    """One arm's training run (the demo's budget, batch and snapshots) and its probes."""
+    return s.train_and_probe(
+        arm, corpus, c.preset, c.seed, train_overrides=_train_overrides(c), snapshots=c.snapshots
+    )
+
+
 def _scale_note(c: DemoConfig, corpus: Path, arms: list[str]) -> str:
     """What the demo is and is not, in words, for the top of its report."""
     m = read_manifest(corpus)
@@ -111,14 +118,7 @@ def _lewm_demo(c: DemoConfig, s: Stages, arms: list[str]) -> Path:
     )
     runs = []
     for arm in arms:
-        run = s.train_and_probe(
-            arm,
-            corpus,
-            c.preset,
-            c.seed,
-            train_overrides=_train_overrides(c),
-            snapshots=c.snapshots,
-        )
+        run = _train_and_probe(c, s, arm, corpus)
         s.control(arm, run, corpus, c.preset, [f"planner={planner}"])
         runs.append(str(run))
     refs = s.references(corpus, c.preset)
@@ -154,14 +154,7 @@ def _tabletop_demo(c: DemoConfig, s: Stages, arms: list[str]) -> Path:
     )
     runs = []
     for arm in arms:
-        run = s.train_and_probe(
-            arm,
-            corpus,
-            c.preset,
-            c.seed,
-            train_overrides=_train_overrides(c),
-            snapshots=c.snapshots,
-        )
+        run = _train_and_probe(c, s, arm, corpus)
         ev = run / "eval"
         if arm in ("visual", "jepax"):  # Figure 9: imagined rollouts of a stacking episode
             s.run(

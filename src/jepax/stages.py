@@ -26,6 +26,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from jepax import signals
+from jepax.curves import check_snapshot_fractions
 from jepax.locks import DirLock
 
 Command = Callable[[list[str]], None]
@@ -35,9 +36,10 @@ Command = Callable[[list[str]], None]
 def check_snapshots(command: str, fractions: Sequence[float]) -> None:
     """Refuse ``snapshots=`` that are not fractions of the budget in (0, 1), before any stage
     runs."""
-    bad = [f for f in fractions if not 0 < f < 1]
-    if bad:
-        raise SystemExit(f"{command}: snapshots are fractions of the budget in (0, 1), got {bad}")
+    try:
+        check_snapshot_fractions(fractions, "snapshots")
+    except ValueError as e:
+        raise SystemExit(f"{command}: {e}") from None
 
 
 def run_finished(run: Path) -> bool:

@@ -55,7 +55,13 @@ from omegaconf import DictConfig, OmegaConf
 from torch.utils.data import DataLoader, Dataset, DistributedSampler
 
 from jepax import signals
-from jepax.curves import ConvergenceConfig, convergence, plot_loss_curve, read_metrics
+from jepax.curves import (
+    ConvergenceConfig,
+    check_snapshot_fractions,
+    convergence,
+    plot_loss_curve,
+    read_metrics,
+)
 from jepax.data.segments import EpochPlan, GroupBatchSampler, SegmentBatches, cache_groups
 from jepax.data.windows import WindowDataset, nonfinite_input
 from jepax.identity import RunMismatchError
@@ -253,9 +259,7 @@ def resolve_config(cfg: RunConfig | DictConfig | dict) -> DictConfig:
         if t[key] < 1:
             raise ValueError(f"train.{key} must be >= 1, got {t[key]}")
     optimizer_kernel(t.optimizer_kernel, torch.device("cpu"))  # an unknown name, before any write
-    bad = [f for f in t.snapshots if not 0 < f < 1]
-    if bad:
-        raise ValueError(f"train.snapshots are fractions of the budget in (0, 1), got {bad}")
+    check_snapshot_fractions(t.snapshots)
     return merged
 
 
