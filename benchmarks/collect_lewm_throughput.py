@@ -21,7 +21,7 @@ from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from jepax.data.collect_lewm import _Job, _run_job, episode_seed  # noqa: E402
+from jepax.collect.single_task import _Job, _run_job, episode_seed  # noqa: E402
 from jepax.envs.suites import suite_named  # noqa: E402
 
 ENVS = ("pusht", "tworoom", "cube", "reacher")

@@ -18,7 +18,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from jepax.data.collect import Job, _run_jobs
+from jepax.collect.tabletop import Job, _run_jobs
 
 CONFIGS = ("push-block", "pick-place-block", "stack-block-on-book")
 

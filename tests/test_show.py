@@ -7,7 +7,8 @@ import json
 import pytest
 
 from jepax.cli import main
-from jepax.data.corpus import corpus_fingerprint, read_manifest
+from jepax.data.corpus import read_manifest
+from jepax.identity import corpus_fingerprint
 
 
 def test_show_run_and_corpus(smoke_run, smoke_corpus, capsys):

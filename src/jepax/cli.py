@@ -135,9 +135,9 @@ def _register_schemas() -> None:
     """Structured schemas, so that unknown keys and wrong types fail at composition."""
     from hydra.core.config_store import ConfigStore
 
-    from jepax.data.collect_lewm import LeWMCollectConfig
-    from jepax.data.config import CollectConfig, ExpertsConfig
-    from jepax.data.lewm_import import ImportLeWMConfig
+    from jepax.collect.config import CollectConfig, ExpertsConfig
+    from jepax.collect.lewm_import import ImportLeWMConfig
+    from jepax.collect.single_task import LeWMCollectConfig
     from jepax.eval.config import ProbeConfig
     from jepax.eval.control_config import ControlConfig, DemoConfig, ReportConfig, StatsConfig
     from jepax.eval.lewm_control import LeWMControlConfig
@@ -232,7 +232,7 @@ def _known_configs(names: list[str]) -> list[str]:
 
 
 def cmd_experts(cfg: DictConfig) -> None:
-    from jepax.data.config import ExpertsConfig
+    from jepax.collect.config import ExpertsConfig
     from jepax.envs.tabletop.evaluate import run
 
     c = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(ExpertsConfig), cfg))
@@ -286,7 +286,7 @@ def cmd_train(cfg: DictConfig) -> None:
         f"jepax train: arm={cfg.arm} preset={cfg.preset} data={cfg.data} "
         f"({len(train_ds)} train / {len(val_ds)} val windows) -> {cfg.out}"
     )
-    from jepax.data.corpus import corpus_fingerprint
+    from jepax.identity import corpus_fingerprint
 
     run_dir = train(cfg, train_ds, val_ds, corpus_fingerprint=corpus_fingerprint(manifest))
     print(f"run directory: {run_dir} (deployed model: {run_dir / 'deploy'})")
@@ -387,7 +387,7 @@ def cmd_sweep(cfg: DictConfig) -> None:
 
 
 def cmd_import_lewm(cfg: DictConfig) -> None:
-    from jepax.data.lewm_import import ImportLeWMConfig, LeWMImportError, import_lewm
+    from jepax.collect.lewm_import import ImportLeWMConfig, LeWMImportError, import_lewm
 
     c = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(ImportLeWMConfig), cfg))
     if not c.src or not c.env:

@@ -77,9 +77,9 @@ def schema_lines(cls: type, prefix: str = "") -> list[str]:
 
 def command_schema(command: str) -> type:
     """The structured schema (dataclass) of a `jepax` command."""
-    from jepax.data.collect_lewm import LeWMCollectConfig  # noqa: F401 - listed in the help
-    from jepax.data.config import CollectConfig, ExpertsConfig
-    from jepax.data.lewm_import import ImportLeWMConfig
+    from jepax.collect.config import CollectConfig, ExpertsConfig
+    from jepax.collect.lewm_import import ImportLeWMConfig
+    from jepax.collect.single_task import LeWMCollectConfig  # noqa: F401 - listed in the help
     from jepax.eval.config import ProbeConfig
     from jepax.eval.control_config import ControlConfig, DemoConfig, ReportConfig, StatsConfig
     from jepax.models.lewm_interop import ExportConfig
@@ -122,6 +122,6 @@ def command_help(command: str, groups: tuple[str, ...]) -> str:
         lines += [
             "",
             f"suite={'|'.join(single)} collects a single-task env "
-            "(jepax.data.collect_lewm.LeWMCollectConfig).",
+            "(jepax.collect.single_task.LeWMCollectConfig).",
         ]
     return "\n".join(lines)

@@ -1,7 +1,7 @@
 """What a run is, for the commands that read one: refuse the wrong run, warn on the wrong corpus.
 
 A jepax run directory records, in ``meta.json``, the fingerprint of the corpus it was trained on
-(``jepax.data.corpus.corpus_fingerprint``) and how far it trained (``training``: steps, budget,
+(``corpus_fingerprint``) and how far it trained (``training``: steps, budget,
 finished, convergence). Evaluation (``probe latents``, ``probe imagine``, ``control``) reads both
 through ``check_evaluable`` before loading the model. A LeWM checkpoint folder (no meta.json)
 passes unchecked: it carries no such record.
@@ -9,13 +9,42 @@ passes unchecked: it carries no such record.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import sys
 from pathlib import Path
 
+from jepax.data.corpus import json_default, read_manifest
+from jepax.envs.suites import suite_name
+
 
 class RunMismatchError(ValueError):
     """A run directory holds a run of another corpus or config, or one not fit to evaluate."""
+
+
+def corpus_fingerprint(manifest: dict) -> str:
+    """A short hash of what makes a corpus this corpus: suite, configurations, tiers, image
+    size, action layout, schema, every episode's (configuration, tier, seed, length, split)
+    and the shards' noise settings. Two collections with the same settings give the same
+    fingerprint (collection is deterministic); a moved corpus keeps it."""
+    identity = {
+        "schema_version": manifest.get("schema_version"),
+        "suite": suite_name(manifest),
+        "configs": manifest.get("configs"),
+        "tiers": manifest.get("tiers"),
+        "image_size": manifest.get("image_size"),
+        "action": manifest.get("action"),
+        "episodes": [
+            [e.get("config"), e.get("tier"), e.get("seed"), e.get("length"), e.get("split")]
+            for e in manifest["episodes"]
+        ],
+        "noise": [
+            [s.get("config"), s.get("tier"), s.get("k"), s.get("sigma_p"), s.get("sigma_a")]
+            for s in manifest["shards"]
+        ],
+    }
+    blob = json.dumps(identity, sort_keys=True, default=json_default).encode()
+    return hashlib.sha256(blob).hexdigest()[:16]
 
 
 def run_meta(run: str | Path) -> dict | None:
@@ -48,8 +77,6 @@ def check_evaluable(run: str | Path, data: str | Path | None, allow_partial: boo
     trained_on = meta.get("corpus_fingerprint")
     if data is None or not trained_on:
         return
-    from jepax.data.corpus import corpus_fingerprint, read_manifest
-
     here = corpus_fingerprint(read_manifest(Path(data)))
     if here != trained_on:
         print(

@@ -15,6 +15,12 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
+from jepax.curves import convergence, probe_settling, read_metrics, run_verdict, val_curve
+from jepax.data.corpus import read_manifest
+from jepax.data.plan import PLAN_FILE
+from jepax.envs.suites import suite_name
+from jepax.identity import corpus_fingerprint
+
 
 @dataclass
 class ShowConfig:
@@ -36,8 +42,6 @@ def _json(path: Path) -> dict | None:
 def describe_run(run: str | Path) -> list[str]:
     """The lines `jepax show run=` prints."""
     from omegaconf import OmegaConf
-
-    from jepax.curves import convergence, probe_settling, read_metrics, run_verdict, val_curve
 
     run = Path(run)
     if not (run / "config.yaml").is_file():
@@ -96,10 +100,6 @@ def describe_run(run: str | Path) -> list[str]:
 
 def describe_corpus(corpus: str | Path) -> list[str]:
     """The lines `jepax show corpus=` prints."""
-    from jepax.data.corpus import corpus_fingerprint, read_manifest
-    from jepax.data.plan import PLAN_FILE
-    from jepax.envs.suites import suite_name
-
     corpus = Path(corpus)
     m = read_manifest(corpus)
     plan = _json(corpus / PLAN_FILE) or {}

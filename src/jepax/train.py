@@ -1004,7 +1004,7 @@ def train(
         train_dataset: window-dict dataset of the training split (for ``shuffle``, already
             re-paired with the partner episodes).
         val_dataset: window-dict dataset of the validation split, or None.
-        corpus_fingerprint: ``jepax.data.corpus.corpus_fingerprint`` of the corpus the datasets
+        corpus_fingerprint: ``jepax.identity.corpus_fingerprint`` of the corpus the datasets
             read; recorded in meta.json, and a run of another corpus in the directory is refused.
 
     Returns:

@@ -160,7 +160,7 @@ def test_a_tier_of_zero_episodes_is_left_out_not_looked_up():
     for their calibration (it raised KeyError ('pushing', 'band'))."""
     from types import SimpleNamespace
 
-    from jepax.data.collect import make_jobs
+    from jepax.collect.tabletop import make_jobs
 
     cfg = SimpleNamespace(
         configs=["push-block"],

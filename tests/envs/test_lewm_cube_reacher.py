@@ -6,9 +6,9 @@ import importlib.util
 import numpy as np
 import pytest
 
-from jepax.data.lewm_import import MAPPINGS, reacher_kinematics
 from jepax.envs.lewm.base import ArraySource, privileged_episode
 from jepax.envs.lewm.cube import CubeEnv
+from jepax.envs.lewm.mappings import MAPPINGS, reacher_kinematics
 from jepax.envs.lewm.reacher import ReacherEnv
 from jepax.envs.lewm.swm import swm_available
 from jepax.state.schema import NUM_SLOTS

@@ -2,9 +2,10 @@
 
 import numpy as np
 
-from jepax.envs.tabletop.assets import ASSETS, Primitive
+from jepax.envs.tabletop.assets import ASSETS, asset_descriptor
 from jepax.state import sdf
 from jepax.state.schema import GEOM_DIM
+from jepax.state.sdf import Primitive
 
 
 def test_box_sdf_analytic_points():
@@ -60,7 +61,7 @@ def test_every_asset_has_a_descriptor():
     assert len(ASSETS) == 13
     descriptors = {}
     for name, asset in ASSETS.items():
-        g = sdf.asset_descriptor(name)
+        g = asset_descriptor(name)
         assert g.shape == (GEOM_DIM,) and np.isfinite(g).all()
         # Pooling blurs thin shapes (a phone is thinner than a pooled cell), so check the sign
         # on the fine field: negative inside a part, positive at the sampling cube's corner.

@@ -1,5 +1,5 @@
 # jepax collect: generate the tabletop corpus. `preset=` selects conf/collect/<preset>.yaml;
-# the schema (every field, documented) is jepax.data.config.CollectConfig.
+# the schema (every field, documented) is jepax.collect.config.CollectConfig.
 defaults:
   - collect_schema
   - collect: tiny

@@ -315,43 +315,15 @@ def check_finite(
         )
 
 
-def corpus_fingerprint(manifest: dict) -> str:
-    """A short hash of what makes a corpus this corpus: suite, configurations, tiers, image
-    size, action layout, schema, every episode's (configuration, tier, seed, length, split)
-    and the shards' noise settings. Two collections with the same settings give the same
-    fingerprint (collection is deterministic); a moved corpus keeps it."""
-    import hashlib
-
-    from jepax.envs.suites import suite_name
-
-    identity = {
-        "schema_version": manifest.get("schema_version"),
-        "suite": suite_name(manifest),
-        "configs": manifest.get("configs"),
-        "tiers": manifest.get("tiers"),
-        "image_size": manifest.get("image_size"),
-        "action": manifest.get("action"),
-        "episodes": [
-            [e.get("config"), e.get("tier"), e.get("seed"), e.get("length"), e.get("split")]
-            for e in manifest["episodes"]
-        ],
-        "noise": [
-            [s.get("config"), s.get("tier"), s.get("k"), s.get("sigma_p"), s.get("sigma_a")]
-            for s in manifest["shards"]
-        ],
-    }
-    blob = json.dumps(identity, sort_keys=True, default=_json_default).encode()
-    return hashlib.sha256(blob).hexdigest()[:16]
-
-
 def write_json_atomic(path: Path, obj) -> None:
     path = Path(path)
     tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=1, default=_json_default))
+    tmp.write_text(json.dumps(obj, indent=1, default=json_default))
     os.replace(tmp, path)
 
 
-def _json_default(o):
+def json_default(o):
+    """`json.dumps` default: NumPy arrays and scalars as lists and numbers."""
     if isinstance(o, np.ndarray):
         return o.tolist()
     if isinstance(o, np.generic):

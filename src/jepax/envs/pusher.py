@@ -52,6 +52,8 @@ import numpy as np
 from jepax.envs.lewm.base import LeWMEnv, split_qpos_qvel
 from jepax.envs.single_task import SingleTaskSuite
 from jepax.envs.suites import CollectDefaults
+from jepax.state.schema import GEOM_DIM, NUM_SLOTS
+from jepax.state.sdf import Primitive, primitives_descriptor
 
 CAMERA = {
     "trackbodyid": -1,
@@ -79,9 +81,6 @@ SLIDES = ("obj_slidex", "obj_slidey", "goal_slidex", "goal_slidey")
 @functools.cache
 def puck_geometry(radius: float, half_height: float) -> tuple[np.ndarray, np.ndarray]:
     """(SDF descriptor (G,), half-extents (3,)) of the puck, a cylinder along z."""
-    from jepax.envs.tabletop.assets import Primitive
-    from jepax.state.sdf import primitives_descriptor
-
     half = np.array([radius, radius, half_height])
     g = primitives_descriptor([Primitive("cylinder", (radius, half_height))], half)
     return g.astype(np.float32), half.astype(np.float32)
@@ -218,8 +217,6 @@ class PusherEnv(LeWMEnv):
         """R recorded states (`columns()` each) -> obj_pos (R, K, 3), obj_rot (R, K, 9),
         ee_pos (R, 3), ee_rot (R, 9), ee_open (R, 1), slot_mask (K,), obj_geom (K, G),
         obj_extent (K, 3), qpos (R, 11), qvel (R, 11), sim_state (R, 22)."""
-        from jepax.state.schema import GEOM_DIM, NUM_SLOTS
-
         c = {k: np.stack([np.asarray(r[k], np.float64).reshape(-1) for r in rows]) for k in rows[0]}
         r = len(rows)
         obj_pos = np.zeros((r, NUM_SLOTS, 3), np.float32)

@@ -3,7 +3,7 @@
 LeWM's four environments (`jepax.envs.lewm`) and any env written against the same small
 surface (`jepax.envs.lewm.base.LeWMEnv`: reset / step / frame / columns / sim_state / restore /
 set_goal / success / make_policy, plus the `privileged_episode` mapping) share one pipeline:
-the single-task collector (`jepax.data.collect_lewm`), LeWM's control protocol
+the single-task collector (`jepax.collect.single_task`), LeWM's control protocol
 (`jepax.eval.lewm_control`: CEM, a goal `goal_offset` env steps ahead, a `budget`), the
 single-task forecast protocol, the Table 1-2 report section, and `jepax demo`'s single-task
 stages. `SingleTaskSuite` is that pipeline, parameterised by the env class and a few labels.
@@ -120,7 +120,7 @@ class SingleTaskSuite:
         from omegaconf import OmegaConf
 
         from jepax.cli import default_out
-        from jepax.data.collect_lewm import LeWMCollectConfig, collect_lewm
+        from jepax.collect.single_task import LeWMCollectConfig, collect_lewm
 
         c = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(LeWMCollectConfig), cfg))
         c.out = c.out or default_out(f"corpus-{c.suite}")

@@ -8,12 +8,13 @@ enters through both G and the extents e.
 
 Primitives (box, cylinder, sphere) have exact analytic fields. A union of primitives takes the
 minimum, which is exact outside the union (what pooling mostly sees) and a bound inside. Meshes
-(for user assets) go through libigl's signed distance. Descriptors are cached per asset.
+(for user assets) go through libigl's signed distance. The tabletop assets' descriptors are cached
+per asset (`jepax.envs.tabletop.assets.asset_descriptor`).
 """
 
 from __future__ import annotations
 
-import functools
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -21,6 +22,45 @@ from jepax.state.schema import SDF_FINE_RES, SDF_RES
 
 DOMAIN_SCALE = 1.25
 """Half-side of the sampling cube, as a multiple of the asset's largest half-extent."""
+
+
+@dataclass(frozen=True)
+class Primitive:
+    """One primitive of an object's shape (MuJoCo's box, cylinder, sphere), in the object's
+    canonical frame (the tabletop assets, `jepax.envs.tabletop.assets`, are unions of them).
+
+    Attributes:
+        kind: "box" | "cylinder" | "sphere".
+        size: MuJoCo size: box half-sizes (3), cylinder (radius, half-height), sphere (radius,).
+        pos: position of the primitive's centre in the asset frame (3).
+        rgba: colour; None uses the asset's colour.
+    """
+
+    kind: str
+    size: tuple[float, ...]
+    pos: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    rgba: tuple[float, float, float, float] | None = None
+
+    def __post_init__(self) -> None:
+        expected = {"box": 3, "cylinder": 2, "sphere": 1}
+        if self.kind not in expected:
+            raise ValueError(f"primitive kind must be one of {sorted(expected)}, got {self.kind!r}")
+        if len(self.size) != expected[self.kind]:
+            raise ValueError(
+                f"{self.kind} size needs {expected[self.kind]} numbers, got {len(self.size)}"
+            )
+
+    def aabb(self) -> tuple[np.ndarray, np.ndarray]:
+        """Axis-aligned bounds (lo, hi) of the primitive in the asset frame."""
+        if self.kind == "box":
+            half = np.asarray(self.size)
+        elif self.kind == "cylinder":
+            r, h = self.size
+            half = np.array([r, r, h])
+        else:
+            half = np.full(3, self.size[0])
+        p = np.asarray(self.pos)
+        return p - half, p + half
 
 
 def grid_points(half_side: float, res: int = SDF_FINE_RES) -> np.ndarray:
@@ -81,7 +121,7 @@ def primitives_descriptor(parts, half_extents) -> np.ndarray:
     """Pooled SDF descriptor (SDF_RES^3,) float32 of a union of primitives.
 
     Args:
-        parts: iterable of objects with `kind`, `size`, `pos` (see `envs.tabletop.assets`).
+        parts: iterable of `Primitive`s (or objects with their `kind`, `size`, `pos`).
         half_extents: (3,) bounding-box half-sizes, which set the sampling cube.
     """
     half_side = DOMAIN_SCALE * float(np.max(half_extents))
@@ -109,14 +149,3 @@ def mesh_descriptor(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     p = grid_points(half_side)
     d = igl.signed_distance(p, v, f)[0]
     return pool(np.asarray(d)).astype(np.float32)
-
-
-@functools.cache
-def asset_descriptor(asset_name: str) -> np.ndarray:
-    """Cached pooled SDF descriptor of a registered tabletop asset (read-only array)."""
-    from jepax.envs.tabletop.assets import get_asset
-
-    asset = get_asset(asset_name)
-    g = primitives_descriptor(asset.parts, asset.half_extents)
-    g.setflags(write=False)
-    return g

@@ -1,7 +1,7 @@
 """LeWM's four single-task environments (Push-T, Two-Room, OGBench-Cube, Reacher) as jepax
 environments: adapters over stable-worldmodel 0.1.1 with privileged state in the unified
 interface (`base.LeWMEnv`; per-environment token contents are documented in each module and in
-`jepax.data.lewm_import`).
+`jepax.envs.lewm.mappings`).
 
     env = make_env("tworoom", image_size=64)
     env.reset(seed=3); env.step(np.zeros(2)); env.frame()   # (64, 64, 3) uint8

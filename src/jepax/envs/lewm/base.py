@@ -5,7 +5,7 @@ An adapter wraps one stable-worldmodel 0.1.1 gymnasium env (`jepax.envs.lewm.swm
 small, explicit surface: reset / step / frame for collection, `columns` (the env's state in the
 column names of LeWM's datasets), `sim_state` / `restore` / `set_goal` / `success` for planning
 from dataset rows. The privileged tokens of a live state are computed by *the same* column
-mapping that reads LeWM's released files (`jepax.data.lewm_import.MAPPINGS`), through
+mapping that reads LeWM's released files (`jepax.envs.lewm.mappings.MAPPINGS`), through
 `ArraySource`, so a collected corpus and an imported one cannot disagree.
 
 Shapes: S image side, A native action dim (2 or 5), R rows of an episode.
@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from jepax.data.lewm_import import LeWMImportError
+from jepax.envs.lewm.mappings import MAPPINGS, LeWMImportError
 
 
 class LeWMEnv(ABC):
@@ -32,7 +32,7 @@ class LeWMEnv(ABC):
 
     name: str
     """The suite name (LeWM's envs: pusht | tworoom | cube | reacher, the keys of
-    `jepax.data.lewm_import.MAPPINGS`)."""
+    `jepax.envs.lewm.mappings.MAPPINGS`)."""
     gym_id: str
     """The stable-worldmodel gymnasium id."""
     action_dim: int
@@ -176,8 +176,27 @@ class OneEnvBatch:
         self.action_space = spaces.Box(box.low[None], box.high[None], dtype=np.float32)
 
 
+def resize_frames(frames: np.ndarray, size: int) -> np.ndarray:
+    """(R, H, W, 3) uint8 -> (R, size, size, 3), area interpolation."""
+    if frames.shape[1:3] == (size, size):
+        return frames
+    try:
+        import cv2
+
+        return np.stack(
+            [cv2.resize(fr, (size, size), interpolation=cv2.INTER_AREA) for fr in frames]
+        )
+    except ImportError:  # pragma: no cover - Pillow fallback
+        from PIL import Image
+
+        return np.stack(
+            [np.asarray(Image.fromarray(fr).resize((size, size), Image.BOX)) for fr in frames]
+        )
+
+
 class ArraySource:
-    """In-memory stand-in for `lewm_import.Source`: one episode's columns, for `MAPPINGS`.
+    """A live env's `mappings.ColumnSource` (a file's is `jepax.collect.lewm_import.Source`): one
+    episode's columns, for `MAPPINGS`.
 
     Args:
         columns: name -> (R, ...) array; names as in LeWM's files.
@@ -234,8 +253,6 @@ def privileged_episode(env_name: str, rows: list[dict[str, np.ndarray]]) -> dict
     ee_rot (R, 9), ee_open (R, 1), slot_mask (K,), obj_geom (K, G), obj_extent (K, 3),
     qpos, qvel, sim_state (R, ...).
     """
-    from jepax.data.lewm_import import MAPPINGS
-
     cols = {k: np.stack([np.asarray(r[k], np.float64).reshape(-1) for r in rows]) for k in rows[0]}
     src = ArraySource(cols, name=f"<{env_name} env>")
     return MAPPINGS[env_name](src).episode(0, 1)

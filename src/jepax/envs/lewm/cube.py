@@ -12,7 +12,7 @@ observation LeWM's files store; frames come from `render()`, camera 'front_pixel
     policy = env.make_policy("expert", np.random.default_rng(3), noise=0.1)
     while not env.step(policy()): ...
 
-Columns and privileged tokens (`columns()`, read by `jepax.data.lewm_import.CubeMapping`, the
+Columns and privileged tokens (`columns()`, read by `jepax.envs.lewm.mappings.CubeMapping`, the
 mapping that reads LeWM's `cube_single_expert.h5`); all from ogbench's `compute_ob_info`
 (`manipspace_env.py:424`) and CubeEnv's `add_object_info` (`cube_env.py:1437`):
     privileged/block_0_pos   (3,) cube centre (m)          -> obj_pos[:, 0]

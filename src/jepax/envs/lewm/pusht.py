@@ -1,6 +1,6 @@
 """Push-T (`swm/PushT-v1`): push a T-shaped block onto a goal pose with a disc agent.
 
-Privileged state (`jepax.data.lewm_import.PushTMapping`, pixels of the 512 px pymunk window):
+Privileged state (`jepax.envs.lewm.mappings.PushTMapping`, pixels of the 512 px pymunk window):
 slot 0 is the T-block (union-of-two-boxes SDF, half-extents (60, 60, 15), rotation about z by
 the block angle, position = bounding-box centre); the effector token is the agent disc
 (position, identity rotation, opening 0). The agent's velocity is in the restore vector only,

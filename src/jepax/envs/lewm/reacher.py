@@ -14,7 +14,7 @@ Collection episodes (`reset`) have no goal set, so they never terminate either.
     policy = env.make_policy("random", np.random.default_rng(3), noise=0.0)
     env.step(policy()); env.frame()   # (64, 64, 3) uint8
 
-Columns and privileged tokens (`columns()`, read by `jepax.data.lewm_import.ReacherMapping`, the
+Columns and privileged tokens (`columns()`, read by `jepax.envs.lewm.mappings.ReacherMapping`, the
 mapping that reads LeWM's `reacher_random.h5`; all from the wrapper's `info`,
 `dmcontrol.py:52-59`, `reacher.py:130-138`):
     qpos        (2,) shoulder, wrist angles (rad) -> forward kinematics: obj_pos / obj_rot of

@@ -1,6 +1,6 @@
 """Two-Room (`swm/TwoRoom-v1`): steer a point agent through a door in a wall to a target.
 
-Privileged state (`jepax.data.lewm_import.TwoRoomMapping`, pixels of the 224 px frame): the
+Privileged state (`jepax.envs.lewm.mappings.TwoRoomMapping`, pixels of the 224 px frame): the
 effector token is the agent (position, identity rotation, opening 0). With LeWM's default
 variations (`agent.position`, `target.position`: stable_worldmodel/envs/two_room/env.py:17) the
 wall and door never move, so the scene has no object slot; the target is goal information and
@@ -17,7 +17,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from jepax.envs.lewm.base import SwmGymEnv
+from jepax.envs.lewm.base import SwmGymEnv, resize_frames
 from jepax.envs.lewm.swm import load_swm
 
 SUCCESS_RADIUS = 16.0
@@ -36,8 +36,6 @@ class TwoRoomEnv(SwmGymEnv):
         self._make()
 
     def frame(self) -> np.ndarray:
-        from jepax.data.lewm_import import resize_frames
-
         img = np.ascontiguousarray(self.u.render())  # always 224 px (TwoRoomEnv.IMG_SIZE)
         return resize_frames(img[None], self.image_size)[0]
 

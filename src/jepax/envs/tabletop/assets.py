@@ -19,49 +19,14 @@ Symmetry declares which rotations leave the asset unchanged, for orientation pre
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from jepax.state.sdf import Primitive, primitives_descriptor
+
 SYMMETRIES = ("none", "z2", "z4", "cube", "zinf", "sphere")
-
-
-@dataclass(frozen=True)
-class Primitive:
-    """One MuJoCo primitive of an asset, in the asset's canonical frame.
-
-    Attributes:
-        kind: "box" | "cylinder" | "sphere".
-        size: MuJoCo size: box half-sizes (3), cylinder (radius, half-height), sphere (radius,).
-        pos: position of the primitive's centre in the asset frame (3).
-        rgba: colour; None uses the asset's colour.
-    """
-
-    kind: str
-    size: tuple[float, ...]
-    pos: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    rgba: tuple[float, float, float, float] | None = None
-
-    def __post_init__(self) -> None:
-        expected = {"box": 3, "cylinder": 2, "sphere": 1}
-        if self.kind not in expected:
-            raise ValueError(f"primitive kind must be one of {sorted(expected)}, got {self.kind!r}")
-        if len(self.size) != expected[self.kind]:
-            raise ValueError(
-                f"{self.kind} size needs {expected[self.kind]} numbers, got {len(self.size)}"
-            )
-
-    def aabb(self) -> tuple[np.ndarray, np.ndarray]:
-        """Axis-aligned bounds (lo, hi) of the primitive in the asset frame."""
-        if self.kind == "box":
-            half = np.asarray(self.size)
-        elif self.kind == "cylinder":
-            r, h = self.size
-            half = np.array([r, r, h])
-        else:
-            half = np.full(3, self.size[0])
-        p = np.asarray(self.pos)
-        return p - half, p + half
 
 
 @dataclass(frozen=True)
@@ -300,3 +265,12 @@ def get_asset(name: str) -> Asset:
         return ASSETS[name]
     except KeyError:
         raise KeyError(f"unknown asset {name!r}; known assets: {sorted(ASSETS)}") from None
+
+
+@functools.cache
+def asset_descriptor(asset_name: str) -> np.ndarray:
+    """Cached pooled SDF descriptor (G,) of a registered asset (read-only array)."""
+    asset = get_asset(asset_name)
+    g = primitives_descriptor(asset.parts, asset.half_extents)
+    g.setflags(write=False)
+    return g

@@ -1,6 +1,6 @@
 """The multi-task tabletop suite as a `jepax.envs.suites.Suite`.
 
-Its pipeline is its own: the tiered waypoint-expert collector (`jepax.data.collect`, noise
+Its pipeline is its own: the tiered waypoint-expert collector (`jepax.collect.tabletop`, noise
 calibration, configurations x tiers), per-family control scenarios from the experts' subtask
 segments with z-CEM through an action prior (`jepax.eval.control`), the multi-task forecast
 protocol, the Table 4-5 report section and `jepax demo suite=tabletop` with imagination.
@@ -18,6 +18,8 @@ import numpy as np
 
 from jepax.data.batch import ACTION_DIM
 from jepax.envs.suites import ControlDefaults
+from jepax.envs.tabletop.assets import asset_descriptor
+from jepax.state.schema import GEOM_DIM, NUM_SLOTS
 
 _STATIC = ("slot_mask", "obj_geom", "obj_extent")
 
@@ -49,9 +51,6 @@ class TabletopSuite:
 
     def record(self, env) -> dict[str, np.ndarray]:
         """The env's privileged state, restore vectors and its assets' geometry."""
-        from jepax.state.schema import GEOM_DIM, NUM_SLOTS
-        from jepax.state.sdf import asset_descriptor
-
         geom = np.zeros((NUM_SLOTS, GEOM_DIM), np.float32)
         extent = np.zeros((NUM_SLOTS, 3), np.float32)
         for i, a in enumerate(env.assets):
@@ -111,8 +110,8 @@ class TabletopSuite:
         from omegaconf import OmegaConf
 
         from jepax.cli import _known_configs, default_out
-        from jepax.data.collect import collect
-        from jepax.data.config import CollectConfig
+        from jepax.collect.config import CollectConfig
+        from jepax.collect.tabletop import collect
 
         c = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(CollectConfig), cfg))
         c.configs = _known_configs(c.configs)

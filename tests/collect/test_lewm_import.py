@@ -10,12 +10,12 @@ import numpy as np
 import pytest
 
 from jepax.cli import main
-from jepax.data.corpus import read_manifest, validate_shard
-from jepax.data.lewm_import import (
+from jepax.collect.lewm_import import (
     ImportLeWMConfig,
     LeWMImportError,
     import_lewm,
 )
+from jepax.data.corpus import read_manifest, validate_shard
 from jepax.data.windows import WindowDataset
 from jepax.state.schema import NUM_SLOTS, POS_SLICE, ROT_SLICE
 
@@ -393,7 +393,7 @@ def test_cli(tmp_path, capsys):
 
 def test_descriptors_have_the_documented_shapes():
     """The T's pooled SDF is negative in the bar and stem, positive in the empty corners."""
-    from jepax.data.lewm_import import capsule_geometry, pusht_tee_geometry
+    from jepax.envs.lewm.mappings import capsule_geometry, pusht_tee_geometry
 
     g, half = pusht_tee_geometry()
     np.testing.assert_allclose(half, [60, 60, 15])

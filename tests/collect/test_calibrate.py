@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from jepax.data import calibrate
+from jepax.collect import calibrate
 
 
 @pytest.fixture

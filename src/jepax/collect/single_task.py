@@ -30,6 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
+from jepax.collect.lewm_import import episode_record, shard_attrs
+from jepax.collect.merge import check_split, merge
 from jepax.data.corpus import (
     SHARD_SUFFIX,
     CorpusError,
@@ -39,6 +41,7 @@ from jepax.data.corpus import (
     write_shard,
 )
 from jepax.data.plan import check_shard_plan, claim
+from jepax.envs.suites import UnknownSuiteError, suite_named
 from jepax.locks import DirLock
 
 
@@ -99,8 +102,6 @@ class _Job:
 
 def single_task_suite(name: str):
     """The registered suite `name`, which must have a single-task collector."""
-    from jepax.envs.suites import UnknownSuiteError, suite_named
-
     try:
         suite = suite_named(name)
     except UnknownSuiteError as e:
@@ -138,8 +139,6 @@ def episode_seed(base: int, env: str, index: int) -> int:
 
 def record_episode(env, seed: int, job: _Job) -> dict:
     """Run one episode in `env` (a LeWMEnv) and return its shard record."""
-    from jepax.data.lewm_import import episode_record
-
     suite = single_task_suite(job.env)
     env.reset(seed)
     rng = np.random.default_rng(seed)
@@ -198,8 +197,6 @@ def collect_lewm(cfg: LeWMCollectConfig, log=print) -> Path:
             `jepax.data.plan`); nothing is written then.
         LockedError: another process is writing `out`.
     """
-    from jepax.data.collect import check_split
-
     c = resolved(cfg)
     policies = single_task_suite(c.suite).policies
     if c.policy not in policies:
@@ -215,9 +212,6 @@ def collect_lewm(cfg: LeWMCollectConfig, log=print) -> Path:
 
 
 def _collect(c: LeWMCollectConfig, out: Path, plan: str, log) -> Path:
-    from jepax.data.collect import merge
-    from jepax.data.lewm_import import shard_attrs
-
     shard_dir = out / "shards"
     shard_dir.mkdir(parents=True, exist_ok=True)
     for stale in shard_dir.glob("*.tmp"):

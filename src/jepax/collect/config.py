@@ -23,7 +23,7 @@ class CalibrationConfig:
 class CollectConfig:
     suite: str = "tabletop"
     """tabletop (this config), or a single-task suite: LeWM's pusht | tworoom | cube | reacher
-    or any other registered one (`jepax.data.collect_lewm.LeWMCollectConfig`)."""
+    or any other registered one (`jepax.collect.single_task.LeWMCollectConfig`)."""
     preset: str = "tiny"
     """smoke | tiny | paper: sizes only, never code paths."""
     out: str | None = None

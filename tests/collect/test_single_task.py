@@ -167,7 +167,7 @@ def test_forecast_protocol_is_singletask_on_lewm_latents(corpora, tmp_path):
 def test_merge_refuses_shards_of_two_environments(corpora, tmp_path):
     import shutil
 
-    from jepax.data.collect import merge
+    from jepax.collect.merge import merge
     from jepax.data.corpus import CorpusError
 
     (tmp_path / "shards").mkdir()
