@@ -99,7 +99,7 @@ def test_validation_steps_are_spread_and_end_at_the_budget(points):
 
 
 def test_a_budget_is_stable_when_drift_and_r2_hold_at_the_next_one():
-    from jepax.eval.report_runs import budget_stable
+    from jepax.eval.report.runs import budget_stable
 
     cell = {"drift": [0.50, 0.52], "r2": [0.95, 0.96]}
     assert budget_stable(cell, {"drift": [0.51, 0.52], "r2": [0.955, 0.96]}) is True

@@ -215,8 +215,7 @@ def test_report_html_opens_in_a_headless_browser(demo, tmp_path):
 def test_demo_budget_reaches_every_training_run():
     """`steps=` / `batch_size=` (else the preset's demo defaults) become each run's train
     overrides, and the scale note says them."""
-    from jepax.demo import DEMO_STEPS, _train_overrides
-    from jepax.eval.control_config import DemoConfig
+    from jepax.demo import DEMO_STEPS, DemoConfig, _train_overrides
 
     assert _train_overrides(DemoConfig(preset="tiny"))[0] == f"train.steps={DEMO_STEPS['tiny']}"
     assert _train_overrides(DemoConfig(preset="smoke")) == []

@@ -23,7 +23,7 @@
     jepax export run=runs/jepax out=ckpt/jepax [layout=swm|lewm-repo]  # for swm's load_pretrained
 
 A token without `=` right after the command names a sub-command and becomes `kind=<token>`
-(`jepax probe forecast` is `jepax probe kind=forecast`; kinds: jepax.eval.probe.PROBES).
+(`jepax probe forecast` is `jepax probe kind=forecast`; kinds: jepax.eval.probes.dispatch.PROBES).
 
 `preset=smoke|tiny|paper` selects the size presets of the command's config groups; every other
 key overrides one field. The resolved config is printed and saved beside the results.
@@ -138,9 +138,11 @@ def _register_schemas() -> None:
     from jepax.collect.config import CollectConfig, ExpertsConfig
     from jepax.collect.lewm_import import ImportLeWMConfig
     from jepax.collect.single_task import LeWMCollectConfig
-    from jepax.eval.config import ProbeConfig
-    from jepax.eval.control_config import ControlConfig, DemoConfig, ReportConfig, StatsConfig
-    from jepax.eval.lewm_control import LeWMControlConfig
+    from jepax.demo import DemoConfig
+    from jepax.eval.control.config import ControlConfig
+    from jepax.eval.control.single_task import LeWMControlConfig
+    from jepax.eval.probes.config import ProbeConfig
+    from jepax.eval.report.config import ReportConfig, StatsConfig
     from jepax.models.lewm_interop import ExportConfig
     from jepax.plan.config import register_configs as register_plan_configs
     from jepax.show import ShowConfig
@@ -293,7 +295,7 @@ def cmd_train(cfg: DictConfig) -> None:
 
 
 def cmd_probe(cfg: DictConfig) -> None:
-    from jepax.eval.probe import run_probe
+    from jepax.eval.probes.dispatch import run_probe
 
     run_probe(cfg, default_out=default_out(f"probe-{cfg.kind}"))
 
@@ -319,7 +321,7 @@ def cmd_stats(cfg: DictConfig) -> None:
     import json
 
     from jepax.data.corpus import write_json_atomic
-    from jepax.eval.control_config import StatsConfig
+    from jepax.eval.report.config import StatsConfig
     from jepax.eval.stats import compare_control
 
     c = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(StatsConfig), cfg))
@@ -338,7 +340,7 @@ def cmd_stats(cfg: DictConfig) -> None:
     out = Path(c.out) if c.out else paths[0].parent
     out.mkdir(parents=True, exist_ok=True)
     if c.rollouts:
-        from jepax.eval.paired import paired_rollouts
+        from jepax.eval.control.paired import paired_rollouts
 
         res["paired_rollouts"] = paired_rollouts(a, b, out, tuple(c.labels), c.rollouts)
     write_json_atomic(out / "stats.json", res)
@@ -351,8 +353,8 @@ def cmd_stats(cfg: DictConfig) -> None:
 
 
 def cmd_report(cfg: DictConfig) -> None:
-    from jepax.eval.control_config import ReportConfig
-    from jepax.eval.report import build_report
+    from jepax.eval.report.build import build_report
+    from jepax.eval.report.config import ReportConfig
 
     c = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(ReportConfig), cfg))
     if not c.runs:
@@ -367,7 +369,7 @@ def cmd_report(cfg: DictConfig) -> None:
 
 
 def cmd_demo(cfg: DictConfig) -> None:
-    from jepax.eval.control_config import DemoConfig
+    from jepax.demo import DemoConfig
 
     c = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(DemoConfig), cfg))
     if c.steps is not None and c.steps < 1:
@@ -471,7 +473,7 @@ def main(argv: list[str] | None = None) -> None:
     check_out(command, cfg)
     from jepax import signals
     from jepax.data.corpus import CorpusError
-    from jepax.eval.latents import LatentsFileError
+    from jepax.eval.probes.latents import LatentsFileError
     from jepax.identity import RunMismatchError
     from jepax.locks import LockedError
 

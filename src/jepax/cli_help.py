@@ -80,8 +80,10 @@ def command_schema(command: str) -> type:
     from jepax.collect.config import CollectConfig, ExpertsConfig
     from jepax.collect.lewm_import import ImportLeWMConfig
     from jepax.collect.single_task import LeWMCollectConfig  # noqa: F401 - listed in the help
-    from jepax.eval.config import ProbeConfig
-    from jepax.eval.control_config import ControlConfig, DemoConfig, ReportConfig, StatsConfig
+    from jepax.demo import DemoConfig
+    from jepax.eval.control.config import ControlConfig
+    from jepax.eval.probes.config import ProbeConfig
+    from jepax.eval.report.config import ReportConfig, StatsConfig
     from jepax.models.lewm_interop import ExportConfig
     from jepax.plan.config import ActionPriorRunConfig
     from jepax.show import ShowConfig

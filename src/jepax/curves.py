@@ -37,7 +37,7 @@ protocol as the final model (``<run>/eval/snapshots/step-<N>/{forecast,decode}.j
     settled  <=>  |drift(T) - drift(s)| / drift(s) < drift_tol  and  |R²(T) - R²(s)| < r2_tol
 
 with s the snapshot nearest (1 - window) T, drift_tol 5 % and r2_tol 0.01 (the budget sweep's
-tolerances, in ``jepax.eval.report_runs``). The report calls a run converged when either test
+tolerances, in ``jepax.eval.report.runs``). The report calls a run converged when either test
 passes (``ConvergenceConfig.probes``) and shows both, so a reader sees a falling loss beside
 settled probes.
 """

@@ -20,11 +20,44 @@ Stages (each skipped when its output already exists, so a second run reuses ever
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from jepax.data.corpus import read_manifest
-from jepax.eval.control_config import DemoConfig
 from jepax.stages import Command, Stages, check_snapshots
+
+
+@dataclass
+class DemoConfig:
+    """`jepax demo [preset=tiny] [out=runs/demo] [fresh=false]`."""
+
+    preset: str = "tiny"
+    """smoke | tiny | paper, passed to every stage."""
+    suite: str = "tworoom"
+    """tworoom (the default: LeWM's Two-Room, where the tiny models train to convergence in
+    minutes), another single-task env (LeWM's pusht | cube | reacher, or any registered suite:
+    `jepax.envs.suites.known_suites()`), or tabletop (the 22-configuration multi-task suite;
+    its tiny models do not decode objects or plan: see the README)."""
+    out: str | None = None
+    """Directory holding the corpus, runs, references and report (default runs/demo-<suite>)."""
+    arms: list[str] | None = None
+    """Arms to train and evaluate (default: visual, jepax on a LeWM env; visual, jepax,
+    regress, shuffle on the tabletop suite)."""
+    fresh: bool = False
+    """Delete `out` first instead of reusing finished stages."""
+    data_seed: int = 0
+    """Seed of the corpus (collection, splits) and so of the control scenarios."""
+    steps: int | None = None
+    """Training budget of every arm in optimizer steps (null: the preset's, see
+    ``DEMO_STEPS``)."""
+    batch_size: int | None = None
+    """Training batch of every arm (null: the preset's, see ``DEMO_BATCH``)."""
+    seed: int = 0
+    """Training seed of every arm (the corpus is fixed by ``data_seed``)."""
+    snapshots: list[float] = field(default_factory=lambda: [0.8])
+    """``train.snapshots`` of every run: the model kept at these fractions of the budget is
+    probed like the final one, the probe test of convergence (``jepax.curves``); [] skips it."""
+
 
 TABLETOP_ARMS = ["visual", "jepax", "regress", "shuffle"]
 """Arms of `jepax demo suite=tabletop` unless `arms=` is given."""

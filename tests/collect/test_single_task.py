@@ -112,7 +112,7 @@ def test_bad_suite_and_policy(tmp_path):
 def test_tworoom_decoding_target_is_the_agent(corpora, tmp_path):
     """Scenes without objects decode the effector (agent) position only."""
     from jepax.cli import main
-    from jepax.eval.latents import load_latents
+    from jepax.eval.probes.latents import load_latents
 
     run = tmp_path / "run"
     main(
@@ -141,7 +141,7 @@ def test_tworoom_decoding_target_is_the_agent(corpora, tmp_path):
 
 def test_forecast_protocol_is_singletask_on_lewm_latents(corpora, tmp_path):
     from jepax.cli import main
-    from jepax.eval.probe import auto_protocol
+    from jepax.eval.probes.dispatch import auto_protocol
 
     run = tmp_path / "run"
     data = corpora / "reacher"

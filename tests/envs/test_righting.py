@@ -15,8 +15,8 @@ from jepax.envs.tabletop.rotations import quat_mul, quat_to_mat, quat_yaw
 from jepax.envs.tabletop.tasks import EVALUATED_FAMILIES, FAMILIES, REGISTRY, get_config
 from jepax.envs.tabletop.tasks.base import TABLE_HI, TABLE_LO
 from jepax.envs.tabletop.tasks.righting import lying_quat
-from jepax.eval.report import FAMILY_ORDER
-from jepax.eval.scenarios import sample_scenarios
+from jepax.eval.control.scenarios import sample_scenarios
+from jepax.eval.report.build import FAMILY_ORDER
 
 CONFIGS = ["stand-up-can", "stand-up-thermos", "topple-battery", "topple-can", "topple-thermos"]
 STEPS_1S = 20  # 50 ms steps

@@ -17,7 +17,7 @@ import torch
 
 from jepax.cli import main
 from jepax.data.corpus import iter_episodes, open_corpus
-from jepax.eval.encode import load_deployed
+from jepax.eval.probes.encode import load_deployed
 from jepax.models.lewm_interop import LAYOUTS, load_lewm
 from jepax.models.vit import IMAGENET_MEAN, IMAGENET_STD
 

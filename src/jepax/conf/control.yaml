@@ -1,5 +1,5 @@
 # jepax control: MPC in the simulator on held-out scenarios. Schema:
-# jepax.eval.control_config.ControlConfig; `preset=` selects search/<p> and control/<p>.
+# jepax.eval.control.config.ControlConfig; `preset=` selects search/<p> and control/<p>.
 defaults:
   - control_schema
   - planner: zcem

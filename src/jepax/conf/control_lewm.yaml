@@ -1,6 +1,6 @@
 # jepax control on a single-task corpus (LeWM's Push-T, Two-Room, Cube, Reacher, ...), LeWM's
 # protocol: CEM, goal offset 25 env steps, budget 50, N = 150. Schema:
-# jepax.eval.lewm_control.LeWMControlConfig; `preset=` selects search/<p> and control_lewm/<p>.
+# jepax.eval.control.single_task.LeWMControlConfig; `preset=` selects search/<p> and control_lewm/<p>.
 defaults:
   - control_lewm_schema
   - planner: cem

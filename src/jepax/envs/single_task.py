@@ -4,7 +4,7 @@ LeWM's four environments (`jepax.envs.lewm`) and any env written against the sam
 surface (`jepax.envs.lewm.base.LeWMEnv`: reset / step / frame / columns / sim_state / restore /
 set_goal / success / make_policy, plus the `privileged_episode` mapping) share one pipeline:
 the single-task collector (`jepax.collect.single_task`), LeWM's control protocol
-(`jepax.eval.lewm_control`: CEM, a goal `goal_offset` env steps ahead, a `budget`), the
+(`jepax.eval.control.single_task`: CEM, a goal `goal_offset` env steps ahead, a `budget`), the
 single-task forecast protocol, the Table 1-2 report section, and `jepax demo`'s single-task
 stages. `SingleTaskSuite` is that pipeline, parameterised by the env class and a few labels.
 
@@ -93,7 +93,7 @@ class SingleTaskSuite:
 
     # ---------------------------------------------------------------- control
     def sample_scenarios(self, corpus: Path, manifest: dict, settings, accept=None) -> list:
-        from jepax.eval.lewm_control import sample_lewm_scenarios
+        from jepax.eval.control.single_task import sample_lewm_scenarios
 
         return sample_lewm_scenarios(manifest, settings, self.name, accept=accept)
 
@@ -101,7 +101,7 @@ class SingleTaskSuite:
         return env.success()
 
     def replay(self, result, scenario, corpus, manifest, planner, history, receding):
-        from jepax.eval.lewm_control import _ScenarioRows, run_lewm_scenario
+        from jepax.eval.control.single_task import _ScenarioRows, run_lewm_scenario
 
         p = result["protocol"]
         env = self.make_env(manifest["image_size"], seed=p["scenarios"]["seed"])
@@ -133,7 +133,7 @@ class SingleTaskSuite:
         from omegaconf import OmegaConf
 
         from jepax.cli import default_out
-        from jepax.eval.lewm_control import LeWMControlConfig, run_lewm_control
+        from jepax.eval.control.single_task import LeWMControlConfig, run_lewm_control
 
         c = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(LeWMControlConfig), cfg))
         if not c.data:

@@ -92,7 +92,7 @@ class Suite(Protocol):
     control, manipulated-object decoding) or ``singletask`` (Tables 1-2: one row per env)."""
     probe_protocol: str
     """`probe.protocol=auto` on the suite's latents: ``multitask`` | ``singletask``
-    (`jepax.eval.forecast`)."""
+    (`jepax.eval.probes.forecast`)."""
     action_dim: int
     """A: width of one env action in [-1, 1]."""
     policies: tuple[str, ...]
@@ -124,9 +124,9 @@ class Suite(Protocol):
     def sample_scenarios(
         self, corpus: Path, manifest: dict, settings: Any, accept: Callable | None = None
     ) -> list:
-        """The control scenarios (`jepax.eval.scenarios.Scenario`) of a corpus, a function of
-        the corpus and `settings` (the control config's ``scenarios``) alone, so every method
-        gets the same ones; `accept(scenario) -> bool` rejects candidates."""
+        """The control scenarios (`jepax.eval.control.scenarios.Scenario`) of a corpus, a
+        function of the corpus and `settings` (the control config's ``scenarios``) alone, so
+        every method gets the same ones; `accept(scenario) -> bool` rejects candidates."""
         ...
 
     def success(self, env: Any, **scenario: Any) -> bool:
@@ -149,7 +149,7 @@ class Suite(Protocol):
         ...
 
     def demo(self, cfg: Any, command: Callable[[list[str]], None]) -> Path:
-        """`jepax demo` (`jepax.eval.control_config.DemoConfig`), every stage a `command`."""
+        """`jepax demo` (`jepax.demo.DemoConfig`), every stage a `command`."""
         ...
 
     def replay(
@@ -163,7 +163,7 @@ class Suite(Protocol):
         receding: int,
     ) -> tuple[dict, np.ndarray]:
         """Re-run one scenario of a control result in a fresh env with `planner`; returns its
-        outcome record (with frames) and the goal frame (S, S, 3) (`jepax.eval.paired`)."""
+        outcome record (with frames) and the goal frame (S, S, 3) (`jepax.eval.control.paired`)."""
         ...
 
 

@@ -1,9 +1,8 @@
-"""Evaluation protocols (Appendix B, C): latents files, forecast / decode / rank probes, stats.
+"""Evaluation protocols (Appendix B, C), one folder per job, and the statistics they share.
 
-- :mod:`jepax.eval.latents`: the latents file (`.npz`) that every probe reads.
-- :mod:`jepax.eval.forecast`: fresh-predictor rollout drift (``forecast.json``).
-- :mod:`jepax.eval.decode`: per-group R² of physical targets (``decode.json``).
-- :mod:`jepax.eval.rank`: effective rank and rank-controlled drift (``rank.json``).
+- :mod:`jepax.eval.probes`: frozen-latent probes, `jepax probe <kind>` (latents, forecast,
+  decode, rank, imagine).
+- :mod:`jepax.eval.control`: closed-loop control in each suite's protocol, `jepax control`.
+- :mod:`jepax.eval.report`: the paper's tables and figures, `jepax report` and `jepax stats`.
 - :mod:`jepax.eval.stats`: mean ± SD, clustered sign-flip test, exact McNemar.
-- :mod:`jepax.eval.probe`: the `jepax probe <kind>` dispatcher; :mod:`jepax.eval.config` its schema.
 """

@@ -2,7 +2,7 @@
 
 Its pipeline is its own: the tiered waypoint-expert collector (`jepax.collect.tabletop`, noise
 calibration, configurations x tiers), per-family control scenarios from the experts' subtask
-segments with z-CEM through an action prior (`jepax.eval.control`), the multi-task forecast
+segments with z-CEM through an action prior (`jepax.eval.control.tabletop`), the multi-task forecast
 protocol, the Table 4-5 report section and `jepax demo suite=tabletop` with imagination.
 Heavy modules (MuJoCo, Meta-World) are imported only when a member needs them.
 """
@@ -72,9 +72,9 @@ class TabletopSuite:
 
     # ---------------------------------------------------------------- control
     def sample_scenarios(self, corpus: Path, manifest: dict, settings, accept=None) -> list:
-        """`jepax.eval.scenarios.sample_scenarios` with the control config's `scenarios`
+        """`jepax.eval.control.scenarios.sample_scenarios` with the control config's `scenarios`
         (per_family, seed, split, families); `accept` filters the draw (ids renumbered)."""
-        from jepax.eval.scenarios import sample_scenarios
+        from jepax.eval.control.scenarios import sample_scenarios
 
         families = list(settings.families) or None
         drawn = sample_scenarios(
@@ -85,14 +85,14 @@ class TabletopSuite:
 
     def success(self, env, **scenario: Any) -> bool:
         """The family predicate of configuration `config` on the env's logged trajectory
-        toward `task` (what `jepax.eval.control.run_scenarios` records)."""
+        toward `task` (what `jepax.eval.control.tabletop.run_scenarios` records)."""
         from jepax.envs.tabletop.tasks import get_config
 
         cfg = get_config(scenario["config"])
         return bool(cfg.success(env.log.arrays(), scenario["task"], scenario["family"]))
 
     def replay(self, result, scenario, corpus, manifest, planner, history, receding):
-        from jepax.eval.control import _ScenarioData, run_scenario
+        from jepax.eval.control.tabletop import _ScenarioData, run_scenario
 
         env = self.make_env(manifest["image_size"], config=scenario.config)
         data = _ScenarioData(corpus, manifest, scenario, history)
@@ -129,8 +129,8 @@ class TabletopSuite:
         from omegaconf import OmegaConf
 
         from jepax.cli import default_out
-        from jepax.eval.control import run_control
-        from jepax.eval.control_config import ControlConfig
+        from jepax.eval.control.config import ControlConfig
+        from jepax.eval.control.tabletop import run_control
 
         c = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(ControlConfig), cfg))
         if not c.data:

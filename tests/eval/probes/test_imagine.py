@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 import torch
 
-from jepax.eval.config import ProbeFitConfig, resolve_fit
-from jepax.eval.imagine import Episode, cycle_starts, fit_state_decoder, imagine_cycle
+from jepax.eval.probes.config import ProbeFitConfig, resolve_fit
+from jepax.eval.probes.imagine import Episode, cycle_starts, fit_state_decoder, imagine_cycle
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 

@@ -16,8 +16,8 @@ import numpy as np
 
 from jepax.data.corpus import open_corpus
 from jepax.envs.suites import record_suite
-from jepax.eval.control import make_planner
-from jepax.eval.scenarios import Scenario
+from jepax.eval.control.scenarios import Scenario
+from jepax.eval.control.tabletop import make_planner
 
 _FIELDS = ("id", "episode", "config", "family", "start_row", "goal_row", "budget_rows")
 

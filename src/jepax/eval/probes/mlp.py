@@ -15,7 +15,7 @@ from collections.abc import Callable
 import torch
 from torch import nn
 
-from jepax.eval.config import ResolvedFit
+from jepax.eval.probes.config import ResolvedFit
 
 
 class MLP(nn.Module):

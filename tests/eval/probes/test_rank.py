@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from jepax.eval.config import ProbeFitConfig, resolve_fit
-from jepax.eval.latents import episode_split
-from jepax.eval.rank import effective_rank, participation_ratio, pca, rank_probe
+from jepax.eval.probes.config import ProbeFitConfig, resolve_fit
+from jepax.eval.probes.latents import episode_split
+from jepax.eval.probes.rank import effective_rank, participation_ratio, pca, rank_probe
 
 
 @pytest.mark.parametrize("k", [1, 4, 16])

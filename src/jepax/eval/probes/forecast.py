@@ -28,9 +28,9 @@ import torch
 from einops import rearrange
 from torch import nn
 
-from jepax.eval.config import ResolvedFit
-from jepax.eval.latents import episode_positions
-from jepax.eval.mlp import MLP, train_probe
+from jepax.eval.probes.config import ResolvedFit
+from jepax.eval.probes.latents import episode_positions
+from jepax.eval.probes.mlp import MLP, train_probe
 from jepax.eval.stats import mean_sd
 
 STD_FLOOR = 1e-6

@@ -3,7 +3,7 @@
 Effective rank is the participation ratio of the covariance eigenspectrum,
 PR = (Σ λ)² / Σ λ². The principal basis is fitted on the fit episodes only (centred, raw
 latent units: the representation as the encoder emits it) and applied to every row; for each k
-the identical forecast probe (:func:`jepax.eval.forecast.forecast_probe`, which standardises
+the identical forecast probe (:func:`jepax.eval.probes.forecast.forecast_probe`, which standardises
 its inputs per dimension as always) is refitted on the k leading components. Each row reports
 the projection's measured effective rank (PR of the projected fit rows, i.e. of the k leading
 eigenvalues), the fraction of fit-row variance it retains, and the probe's drift.
@@ -13,8 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from jepax.eval.config import ResolvedFit
-from jepax.eval.forecast import forecast_probe
+from jepax.eval.probes.config import ResolvedFit
+from jepax.eval.probes.forecast import forecast_probe
 
 
 def participation_ratio(eigvals: np.ndarray) -> float:

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from jepax.cli import compose, main
-from jepax.eval.latents import save_latents
+from jepax.eval.probes.latents import save_latents
 
 
 @pytest.fixture(scope="module")

@@ -37,9 +37,9 @@ import h5py
 import numpy as np
 
 from jepax.data.corpus import open_corpus, write_json_atomic
-from jepax.eval.control import MPCRun, drive, keep_record, outcome
-from jepax.eval.control_config import ControlRunConfig
-from jepax.eval.scenarios import Scenario
+from jepax.eval.control.config import ControlRunConfig
+from jepax.eval.control.scenarios import Scenario
+from jepax.eval.control.tabletop import MPCRun, drive, keep_record, outcome
 from jepax.identity import check_evaluable
 
 
@@ -206,8 +206,8 @@ def evaluate_lewm_control(c: LeWMControlConfig, log=print) -> dict:
     from omegaconf import OmegaConf
 
     from jepax.envs.suites import suite_of
-    from jepax.eval.control import make_planner
-    from jepax.eval.encode import pick_device
+    from jepax.eval.control.tabletop import make_planner
+    from jepax.eval.probes.encode import pick_device
 
     corpus = Path(c.data)
     m = open_corpus(corpus)

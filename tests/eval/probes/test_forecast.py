@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 import torch
 
-from jepax.eval.config import ProbeFitConfig, resolve_fit
-from jepax.eval.forecast import drift_metrics, forecast_probe, rollout, start_rows
-from jepax.eval.latents import episode_split
+from jepax.eval.probes.config import ProbeFitConfig, resolve_fit
+from jepax.eval.probes.forecast import drift_metrics, forecast_probe, rollout, start_rows
+from jepax.eval.probes.latents import episode_split
 
 FAST = {"steps": 300, "batch": 256}
 

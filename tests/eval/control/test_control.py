@@ -10,7 +10,7 @@ from jepax.cli import main
 from jepax.data.corpus import read_manifest
 from jepax.envs.tabletop.env import TabletopEnv
 from jepax.envs.tabletop.tasks import get_config
-from jepax.eval.scenarios import sample_scenarios, segments
+from jepax.eval.control.scenarios import sample_scenarios, segments
 
 
 def test_segments():
@@ -94,7 +94,7 @@ def test_control_end_to_end(smoke_corpus, smoke_run, smoke_prior, tmp_path):
 
 
 def test_probe_latents_end_to_end(smoke_corpus, smoke_run, tmp_path):
-    from jepax.eval.latents import load_latents
+    from jepax.eval.probes.latents import load_latents
 
     out = tmp_path / "lat.npz"
     main(["probe", "latents", f"run={smoke_run}", f"data={smoke_corpus}", f"out={out}"])

@@ -21,9 +21,9 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from jepax.eval.config import ResolvedFit
-from jepax.eval.forecast import fit_standardizer
-from jepax.eval.mlp import MLP, train_probe
+from jepax.eval.probes.config import ResolvedFit
+from jepax.eval.probes.forecast import fit_standardizer
+from jepax.eval.probes.mlp import MLP, train_probe
 from jepax.eval.stats import mean_sd
 
 

@@ -20,7 +20,7 @@ import numpy as np
 import torch
 
 from jepax.data.corpus import CorpusError, iter_episodes, open_corpus
-from jepax.eval.latents import save_latents
+from jepax.eval.probes.latents import save_latents
 from jepax.models.world_model import VisualWorldModel
 from jepax.state.schema import POS_SLICE
 

@@ -3,7 +3,7 @@ training budget and convergence of every run, loss curves, the budget sweep (dri
 against optimizer steps), R² per axis, per-arm bars with one dot per seed, and the paired
 tests pooled over training seeds.
 
-Every function takes the loaded runs of ``jepax.eval.report.load_run`` (dicts with ``arm``,
+Every function takes the loaded runs of ``jepax.eval.report.build.load_run`` (dicts with ``arm``,
 ``seed``, ``steps``, ``training``, ``forecast``, ``decode``, ``control``, ``dir``).
 """
 
@@ -16,7 +16,7 @@ import numpy as np
 
 from jepax.curves import CURVE_TERM
 from jepax.envs.suites import suite_named
-from jepax.eval.labels import ARM_LABEL, ARM_ORDER
+from jepax.eval.report.labels import ARM_LABEL, ARM_ORDER
 from jepax.eval.stats import compare_control_pooled, mean_sd
 
 AXES = ("x", "y", "z")

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from jepax.eval.config import ProbeFitConfig, resolve_fit
-from jepax.eval.decode import decode_probe, r2_groups
-from jepax.eval.latents import episode_split
+from jepax.eval.probes.config import ProbeFitConfig, resolve_fit
+from jepax.eval.probes.decode import decode_probe, r2_groups
+from jepax.eval.probes.latents import episode_split
 
 
 def test_r2_groups_pools_columns_about_the_held_out_mean():

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from jepax.eval.latents import (
+from jepax.eval.probes.latents import (
     LatentsFileError,
     episode_positions,
     episode_split,

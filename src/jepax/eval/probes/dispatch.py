@@ -1,4 +1,5 @@
-"""`jepax probe <kind>`: run one probe from a composed :class:`~jepax.eval.config.ProbeConfig`.
+"""`jepax probe <kind>`: run one probe from a composed
+:class:`~jepax.eval.probes.config.ProbeConfig`.
 
 Each kind is a function ``ProbeConfig -> dict`` in :data:`PROBES`; the dispatcher
 (:func:`run_probe`) writes the dict as ``<out>/<kind>.json`` (atomically) and prints a summary.
@@ -22,8 +23,8 @@ import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-from jepax.eval.config import ProbeConfig, resolve_fit
-from jepax.eval.latents import Latents, load_latents, resolve_split
+from jepax.eval.probes.config import ProbeConfig, resolve_fit
+from jepax.eval.probes.latents import Latents, load_latents, resolve_split
 from jepax.identity import check_evaluable
 
 
@@ -71,8 +72,8 @@ def _resolve_protocol(c: ProbeConfig) -> None:
 
 
 def probe_forecast(c: ProbeConfig) -> dict:
-    """Fresh-predictor forecast probe -> ``forecast.json`` (:mod:`jepax.eval.forecast`)."""
-    from jepax.eval.forecast import forecast_probe
+    """Fresh-predictor forecast probe -> ``forecast.json`` (:mod:`jepax.eval.probes.forecast`)."""
+    from jepax.eval.probes.forecast import forecast_probe
 
     lat, split, protocol = load_inputs(c)
     _resolve_protocol(c)
@@ -84,8 +85,8 @@ def probe_forecast(c: ProbeConfig) -> dict:
 
 
 def probe_decode(c: ProbeConfig) -> dict:
-    """Decoding probe -> ``decode.json`` (:mod:`jepax.eval.decode`)."""
-    from jepax.eval.decode import decode_probe
+    """Decoding probe -> ``decode.json`` (:mod:`jepax.eval.probes.decode`)."""
+    from jepax.eval.probes.decode import decode_probe
 
     lat, split, protocol = load_inputs(c)
     if lat.target is None:
@@ -101,8 +102,8 @@ def probe_decode(c: ProbeConfig) -> dict:
 
 
 def probe_rank(c: ProbeConfig) -> dict:
-    """Rank-controlled forecastability -> ``rank.json`` (:mod:`jepax.eval.rank`)."""
-    from jepax.eval.rank import rank_probe
+    """Rank-controlled forecastability -> ``rank.json`` (:mod:`jepax.eval.probes.rank`)."""
+    from jepax.eval.probes.rank import rank_probe
 
     lat, split, protocol = load_inputs(c)
     _resolve_protocol(c)
@@ -130,7 +131,7 @@ def probe_rank(c: ProbeConfig) -> dict:
 
 def probe_latents(c: ProbeConfig) -> dict:
     """Encode a corpus with a frozen deployed encoder -> the latents file ``c.out``."""
-    from jepax.eval.encode import encode_corpus
+    from jepax.eval.probes.encode import encode_corpus
 
     if not c.run or not c.data or not c.out:
         raise SystemExit("jepax probe latents needs run=<run dir> data=<corpus> out=<file.npz>")
@@ -141,9 +142,9 @@ def probe_latents(c: ProbeConfig) -> dict:
 
 def probe_imagine(c: ProbeConfig) -> dict:
     """Imagined trajectories of a run's own predictor -> ``imagine.json`` + ``imagine.png``
-    (:mod:`jepax.eval.imagine`)."""
-    from jepax.eval.encode import pick_device
-    from jepax.eval.imagine import imagine_probe
+    (:mod:`jepax.eval.probes.imagine`)."""
+    from jepax.eval.probes.encode import pick_device
+    from jepax.eval.probes.imagine import imagine_probe
 
     if not c.run or not c.data or not c.out:
         raise SystemExit("jepax probe imagine needs run=<run dir> data=<corpus> out=<dir>")

@@ -6,9 +6,10 @@
 
 Appendix C, "Imagined trajectories under a fixed action sequence" (Figure 9; Figure 7 for the
 render). The model predicts in latent space, so a state decoder (the decoding probe's MLP,
-:mod:`jepax.eval.mlp`) is fitted on frozen latents of training-split episodes only, mapping one
-latent z to y = [manipulated-object (slot 0) position, effector (tool-centre) position], (6,) in
-metres. Inputs and targets are standardised with fit statistics; predictions are mapped back.
+:mod:`jepax.eval.probes.mlp`) is fitted on frozen latents of training-split episodes only,
+mapping one latent z to y = [manipulated-object (slot 0) position, effector (tool-centre)
+position], (6,) in metres. Inputs and targets are standardised with fit statistics; predictions
+are mapped back.
 
 For each evaluation episode and planning cycle c (start row s = c * cycle, cycle = 5 rows: the
 planner's executed 25-action segment), the model's own predictor is rolled from the observed
@@ -36,10 +37,10 @@ import torch
 
 from jepax.data.batch import CHUNK
 from jepax.data.corpus import CorpusError, open_corpus
-from jepax.eval.config import ImagineConfig, ResolvedFit
-from jepax.eval.decode import r2_groups
-from jepax.eval.forecast import fit_standardizer
-from jepax.eval.mlp import MLP, train_probe
+from jepax.eval.probes.config import ImagineConfig, ResolvedFit
+from jepax.eval.probes.decode import r2_groups
+from jepax.eval.probes.forecast import fit_standardizer
+from jepax.eval.probes.mlp import MLP, train_probe
 
 STATE_GROUPS = {"object_pos": [0, 1, 2], "effector_pos": [3, 4, 5]}
 """Columns of the decoded state y (metres)."""
@@ -199,7 +200,7 @@ def read_episodes(
 ) -> list[Episode]:
     """Encode and read episodes ``ids`` (``full``: also their sim states and frames)."""
     from jepax.data.corpus import iter_episodes
-    from jepax.eval.encode import encode_frames
+    from jepax.eval.probes.encode import encode_frames
 
     eps: dict[int, Episode] = {}
     for i, h, r in iter_episodes(data, m, ids):
@@ -316,7 +317,7 @@ def imagine_probe(
         The ``imagine.json`` record (``episodes``, ``mean_terminal_error_cm``, ``decoder``,
         ``figures``, ``protocol``).
     """
-    from jepax.eval.encode import load_deployed
+    from jepax.eval.probes.encode import load_deployed
 
     t0 = time.perf_counter()
     if len(fit.seeds) != 1:

@@ -140,7 +140,7 @@ class ProbeConfig:
     preset: str = "paper"
     """smoke | tiny | paper: probe budgets only (paper = the paper's protocol)."""
     latents: str | None = None
-    """The latents file (.npz, layout in jepax.eval.latents)."""
+    """The latents file (.npz, layout in jepax.eval.probes.latents)."""
     out: str | None = None
     """Output directory for <kind>.json (default: a new directory under runs/); for
     `probe latents`, the latents file to write."""

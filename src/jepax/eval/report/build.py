@@ -15,7 +15,7 @@ directory is read as:
 scenarios. Runs of one arm with several seeds are aggregated as mean +- sample SD over seeds;
 paired comparisons (each arm vs `visual`, same seed) use the episode-clustered sign-flip test.
 Writes `report.md`, `report.json` (every number), `figures/*.png` and `report.html` (the same,
-self-contained, with the paired control rollouts: `jepax.eval.report_html`).
+self-contained, with the paired control rollouts: `jepax.eval.report.html`).
 
 A run's environment is the suite of the corpus its config.yaml's `data` names (its
 `manifest.json`), else its control.json's `protocol.suite`, else the tabletop suite
@@ -49,10 +49,10 @@ from jepax.curves import (
 from jepax.data.corpus import write_json_atomic
 from jepax.envs.suites import DEFAULT_SUITE, corpus_suite_name, record_suite, suite_named
 from jepax.envs.tabletop.tasks.base import EVALUATED_FAMILIES
-from jepax.eval import report_runs
-from jepax.eval.labels import ARM_LABEL, ARM_ORDER
-from jepax.eval.report_html import write_html
-from jepax.eval.report_runs import converged_text
+from jepax.eval.report import runs as report_runs
+from jepax.eval.report.html import write_html
+from jepax.eval.report.labels import ARM_LABEL, ARM_ORDER
+from jepax.eval.report.runs import converged_text
 from jepax.eval.stats import compare_control, mean_sd
 
 FAMILY_ORDER = ("insertion", "grasping", "stacking", "placement", "tossing", "pushing")

@@ -1,6 +1,6 @@
 """Closed-loop control evaluation in the simulator (paper Section 4 "Deployment", Appendix A).
 
-For every scenario (`jepax.eval.scenarios`) the simulator is restored to the segment's start
+For every scenario (`jepax.eval.control.scenarios`) the simulator is restored to the segment's start
 state, the goal image is the segment's end frame, and an MPC loop plans with the deployed
 visual world model: each plan covers `horizon` macro-steps, the first `receding_horizon` of them
 (all 5 = 25 environment actions by default) are executed open loop, and planning repeats from
@@ -30,7 +30,7 @@ from jepax.data.corpus import check_finite, open_corpus, write_json_atomic
 from jepax.envs.tabletop.env import TabletopEnv
 from jepax.envs.tabletop.tasks import get_config
 from jepax.envs.tabletop.tasks.base import Scenario as TaskScenario
-from jepax.eval.scenarios import Scenario, sample_scenarios
+from jepax.eval.control.scenarios import Scenario, sample_scenarios
 from jepax.identity import check_evaluable
 
 
@@ -98,7 +98,7 @@ def mpc_batch(planner, runs: list[MPCRun], history: int, receding: int) -> None:
     through the world model together), then steps each scenario's own simulator through the
     plan's first `receding` chunks. Each scenario draws its candidates from its own generator
     (``Planner.reset`` with one seed per scenario), so with a batch-invariant cost a batch gives
-    exactly the plans a batch of one gives (tests/eval/test_control_batch.py); a world
+    exactly the plans a batch of one gives (tests/eval/control/test_control_batch.py); a world
     model's batched matrix products round differently in the last bits (measured in the
     README). Scenarios whose observed history is shorter (a start near an episode's first row)
     are planned in their own group, since a batch shares one history length.
@@ -253,7 +253,7 @@ def make_planner(planner_cfg, run: str | None, device: str, history: int, image_
     """
     from omegaconf import OmegaConf
 
-    from jepax.eval.encode import load_deployed
+    from jepax.eval.probes.encode import load_deployed
     from jepax.plan.config import PlannerConfig
     from jepax.plan.factory import build_planner
 
@@ -280,8 +280,8 @@ def make_planner(planner_cfg, run: str | None, device: str, history: int, image_
 
 
 def evaluate_control(c, log=print) -> dict:
-    """Run `jepax control` from its `jepax.eval.control_config.ControlConfig`."""
-    from jepax.eval.encode import pick_device
+    """Run `jepax control` from its `jepax.eval.control.config.ControlConfig`."""
+    from jepax.eval.probes.encode import pick_device
 
     corpus = Path(c.data)
     m = open_corpus(corpus)

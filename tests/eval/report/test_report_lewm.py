@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from omegaconf import OmegaConf
 
-from jepax.eval.report import build_report, run_suite
+from jepax.eval.report.build import build_report, run_suite
 from jepax.eval.stats import mcnemar_exact
 
 # env -> arm -> per-seed numbers (seeds 0 and 1); Two-Room has no object (effector_pos only).
@@ -282,7 +282,7 @@ def test_tabletop_only_report_keeps_its_structure(tmp_path):
         "protocol",
         "paired_pooled",
         "r2_per_axis",
-        "training",  # jepax.eval.report_runs
+        "training",  # jepax.eval.report.runs
     }
     assert "Table 5 layout" in md and "Table 4 layout" in md and "## Paired comparisons" in md
     assert "Table 1 layout" not in md and "environments" not in md

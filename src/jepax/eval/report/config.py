@@ -1,0 +1,46 @@
+"""Structured configs of `jepax report` and `jepax stats` (the comparison of two control
+results)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from jepax.curves import ConvergenceConfig
+
+
+@dataclass
+class StatsConfig:
+    """`jepax stats a=<control.json> b=<control.json> out=<dir>`."""
+
+    a: str | None = None
+    """control.json of method a (or its directory)."""
+    b: str | None = None
+    """control.json of method b, on the same scenarios."""
+    out: str | None = None
+    """Directory for stats.json (default: beside a)."""
+    n_mc: int = 100_000
+    """Monte Carlo sign assignments (p resolution 1 / (n_mc + 1))."""
+    seed: int = 0
+    rollouts: int = 0
+    """Per family, re-run and draw this many scenarios where a succeeded and b failed
+    (paired_<family>.png, Figures 10-11 style); 0 skips it."""
+    labels: list[str] = field(default_factory=lambda: ["a", "b"])
+    """Names of a and b in figures."""
+
+
+@dataclass
+class ReportConfig:
+    """`jepax report runs=[<run dir>,...] refs=[<control dir>,...] out=<dir>`."""
+
+    runs: list[str] = field(default_factory=list)
+    """Run directories (each with config.yaml and eval/*.json)."""
+    refs: list[str] = field(default_factory=list)
+    """Control directories of reference planners (random, expert) on the same scenarios."""
+    out: str | None = None
+    """Report directory (report.md, report.json, figures/)."""
+    n_mc: int = 100_000
+    """Monte Carlo assignments of the paired sign-flip tests."""
+    note: str | None = None
+    """A markdown file whose text goes under the report's title (the demo's scale note)."""
+    convergence: ConvergenceConfig = field(default_factory=ConvergenceConfig)
+    """The rule the report judges every finished run's convergence by (``jepax.curves``)."""
