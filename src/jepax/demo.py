@@ -124,19 +124,17 @@ def _scale_note(c: DemoConfig, corpus: Path, arms: list[str]) -> str:
     )
 
 
-def run_lewm_demo(c: DemoConfig, command: Command) -> Path:
+def run_lewm_demo(c: DemoConfig, command: Command, planner: str) -> Path:
     """`jepax demo suite=<single-task env>`: collect -> train each arm -> latents,
     forecast (single-task residual protocol), decode -> control with LeWM's protocol (CEM) and
-    the random / expert references -> report (Tables 1-2 layout)."""
+    the random / expert references -> report (Tables 1-2 layout). `planner`: the suite's
+    planner of trained runs (`Suite.control_defaults`)."""
     check_snapshots("jepax demo", c.snapshots)
     with Stages.start(c.out, c.fresh, command) as s:
-        return _lewm_demo(c, s, c.arms or LEWM_ARMS)
+        return _lewm_demo(c, s, c.arms or LEWM_ARMS, planner)
 
 
-def _lewm_demo(c: DemoConfig, s: Stages, arms: list[str]) -> Path:
-    from jepax.envs.suites import suite_named
-
-    planner = suite_named(c.suite).control_defaults.planner  # CEM, LeWM's protocol
+def _lewm_demo(c: DemoConfig, s: Stages, arms: list[str], planner: str) -> Path:
     corpus = s.out / "corpus"
     s.run(
         "collect",

@@ -147,4 +147,4 @@ class SingleTaskSuite:
     def demo(self, cfg, command: Callable[[list[str]], None]) -> Path:
         from jepax.demo import run_lewm_demo
 
-        return run_lewm_demo(cfg, command)
+        return run_lewm_demo(cfg, command, self.control_defaults.planner)  # CEM: LeWM's

@@ -37,9 +37,11 @@ import h5py
 import numpy as np
 
 from jepax.data.corpus import open_corpus, write_json_atomic
+from jepax.envs.suites import suite_of
 from jepax.eval.control.config import ControlRunConfig
 from jepax.eval.control.scenarios import Scenario
-from jepax.eval.control.tabletop import MPCRun, drive, keep_record, outcome
+from jepax.eval.control.tabletop import MPCRun, drive, keep_record, make_planner, outcome
+from jepax.eval.probes.encode import pick_device
 from jepax.identity import check_evaluable
 
 
@@ -204,10 +206,6 @@ def run_lewm_scenarios(
 
 def evaluate_lewm_control(c: LeWMControlConfig, log=print) -> dict:
     from omegaconf import OmegaConf
-
-    from jepax.envs.suites import suite_of
-    from jepax.eval.control.tabletop import make_planner
-    from jepax.eval.probes.encode import pick_device
 
     corpus = Path(c.data)
     m = open_corpus(corpus)

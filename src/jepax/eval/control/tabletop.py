@@ -31,7 +31,10 @@ from jepax.envs.tabletop.env import TabletopEnv
 from jepax.envs.tabletop.tasks import get_config
 from jepax.envs.tabletop.tasks.base import Scenario as TaskScenario
 from jepax.eval.control.scenarios import Scenario, sample_scenarios
+from jepax.eval.probes.encode import load_deployed, pick_device
 from jepax.identity import check_evaluable
+from jepax.plan.config import PlannerConfig
+from jepax.plan.factory import build_planner
 
 
 class _ScenarioData:
@@ -253,10 +256,6 @@ def make_planner(planner_cfg, run: str | None, device: str, history: int, image_
     """
     from omegaconf import OmegaConf
 
-    from jepax.eval.probes.encode import load_deployed
-    from jepax.plan.config import PlannerConfig
-    from jepax.plan.factory import build_planner
-
     cfg = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(PlannerConfig), planner_cfg))
     settings = OmegaConf.to_container(OmegaConf.structured(cfg))
     if cfg.name == "expert":
@@ -281,8 +280,6 @@ def make_planner(planner_cfg, run: str | None, device: str, history: int, image_
 
 def evaluate_control(c, log=print) -> dict:
     """Run `jepax control` from its `jepax.eval.control.config.ControlConfig`."""
-    from jepax.eval.probes.encode import pick_device
-
     corpus = Path(c.data)
     m = open_corpus(corpus)
     scenarios = sample_scenarios(

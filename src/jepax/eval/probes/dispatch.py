@@ -23,6 +23,7 @@ import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
 
+from jepax.envs.suites import corpus_suite_name, suite_named
 from jepax.eval.probes.config import ProbeConfig, resolve_fit
 from jepax.eval.probes.latents import Latents, load_latents, resolve_split
 from jepax.identity import check_evaluable
@@ -56,8 +57,6 @@ def auto_protocol(latents: str | Path) -> str:
     The corpus is the ``data`` entry of the latents file's sidecar JSON (written by
     ``jepax probe latents``); without a sidecar or a readable manifest: multitask.
     """
-    from jepax.envs.suites import corpus_suite_name, suite_named
-
     sidecar = Path(latents).with_suffix(".json")
     try:
         name = corpus_suite_name(json.loads(sidecar.read_text())["data"])

@@ -36,9 +36,10 @@ import numpy as np
 import torch
 
 from jepax.data.batch import CHUNK
-from jepax.data.corpus import CorpusError, open_corpus
+from jepax.data.corpus import CorpusError, iter_episodes, open_corpus
 from jepax.eval.probes.config import ImagineConfig, ResolvedFit
 from jepax.eval.probes.decode import r2_groups
+from jepax.eval.probes.encode import encode_frames, load_deployed
 from jepax.eval.probes.forecast import fit_standardizer
 from jepax.eval.probes.mlp import MLP, train_probe
 
@@ -199,9 +200,6 @@ def read_episodes(
     data: Path, m: dict, ids: list[int], model, batch: int, device: str, full: bool
 ) -> list[Episode]:
     """Encode and read episodes ``ids`` (``full``: also their sim states and frames)."""
-    from jepax.data.corpus import iter_episodes
-    from jepax.eval.probes.encode import encode_frames
-
     eps: dict[int, Episode] = {}
     for i, h, r in iter_episodes(data, m, ids):
         pixels = h["pixels"][r]
@@ -317,8 +315,6 @@ def imagine_probe(
         The ``imagine.json`` record (``episodes``, ``mean_terminal_error_cm``, ``decoder``,
         ``figures``, ``protocol``).
     """
-    from jepax.eval.probes.encode import load_deployed
-
     t0 = time.perf_counter()
     if len(fit.seeds) != 1:
         raise ValueError(f"imagine fits one state decoder; give probe.seeds=[s], got {fit.seeds}")
