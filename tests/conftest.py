@@ -2,8 +2,17 @@
 
 from __future__ import annotations
 
-import pytest
-import torch
+import os
+
+# Headless MuJoCo rendering, chosen before any test module imports mujoco itself (as
+# `jepax.envs` does on import): mujoco fixes its GL backend when first imported, and a test
+# module that imports mujoco before anything imported jepax.envs (tests/collect/
+# test_lewm_import.py, when it is collected first) would leave every later renderer without a
+# context. An explicit MUJOCO_GL in the environment wins.
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import pytest  # noqa: E402
+import torch  # noqa: E402
 
 # The test machine has 2 cores shared with other jobs; one intra-op thread avoids OpenMP
 # spin-wait contention that otherwise slows small ops down by 10-100x. Set once for the whole
