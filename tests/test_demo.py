@@ -120,6 +120,29 @@ def test_lewm_demo_end_to_end(tmp_path, capfd, monkeypatch):
     assert "jepax train:" in (tmp_path / "logs" / "train-jepax.log").read_text()
 
 
+def test_lewm_demo_trains_its_arms_side_by_side(tmp_path, capfd, monkeypatch):
+    """`jobs=2` (the tiny preset's default, DEMO_JOBS): each arm's train, probes and control in
+    its own process; whole console lines; the same report."""
+    from jepax.demo import DEMO_JOBS
+    from jepax.envs.lewm.swm import swm_available
+
+    ok, why = swm_available()
+    if not ok:
+        pytest.skip(why)
+    assert DEMO_JOBS["tiny"] == 2
+    monkeypatch.delenv("JEPAX_DEBUG", raising=False)
+    argv = ["demo", "preset=smoke", f"out={tmp_path}", "steps=2", "snapshots=[]", "jobs=2"]
+    main(argv)
+    out = capfd.readouterr().out
+    assert "2 jobs, 2 at a time" in out
+    for arm in ("visual", "jepax"):
+        assert (tmp_path / "runs" / arm / "eval" / "control.json").is_file()
+        assert any(f"] train {arm}: " in ln and "2/2 steps" in ln for ln in out.splitlines())
+    assert "Table 1 layout" in (tmp_path / "report" / "report.md").read_text()
+    with pytest.raises(SystemExit, match="jobs must be an integer >= 1"):
+        main([*argv[:-1], "jobs=0"])
+
+
 def test_a_failing_stage_shows_the_end_of_its_log(tmp_path, capsys, monkeypatch):
     from jepax.stages import Stages
 

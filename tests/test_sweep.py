@@ -105,12 +105,38 @@ def test_a_sweep_directory_of_another_corpus_is_refused(sweep, tmp_path):
         )
 
 
+def test_runs_side_by_side_train_the_same_models(sweep, tworoom, tmp_path, capfd):
+    """`jobs=2`: two runs at a time, each in its own process at one torch thread; the same
+    models as one after the other (up to thread-count rounding)."""
+    import numpy as np
+
+    out = tmp_path / "par"
+    argv = ["sweep", f"data={tworoom}", "arms=[visual,jepax]", "seeds=[1]", "steps=[2]"]
+    main([*argv, "preset=smoke", f"out={out}", "with_control=false", "jobs=2"])
+    assert "2 jobs, 2 at a time, 1 torch thread(s) each" in capfd.readouterr().out
+    for arm in ("visual", "jepax"):
+        name = f"{arm}_seed1_steps2"
+        rows = [
+            [json.loads(ln) for ln in (d / "runs" / name / "metrics.jsonl").open()]
+            for d in (sweep, out)
+        ]
+        assert [r["step"] for r in rows[0]] == [r["step"] for r in rows[1]]
+        losses = [[r["loss"] for r in rs] for rs in rows]
+        np.testing.assert_allclose(losses[1], losses[0], rtol=1e-4)
+        drifts = [
+            json.loads((d / "runs" / name / "eval" / "forecast.json").read_text())["drift_mean"]
+            for d in (sweep, out)
+        ]
+        np.testing.assert_allclose(drifts[1], drifts[0], rtol=1e-3)
+
+
 @pytest.mark.parametrize(
     ("arg", "match"),
     [
         ("arms=[visual,bogus]", "unknown arms"),
         ("seeds=[-1]", "seeds must be"),
         ("steps=[0]", "steps must be"),
+        ("jobs=0", "jobs must be"),
     ],
 )
 def test_bad_plans_are_refused_before_anything_runs(tworoom, tmp_path, arg, match):

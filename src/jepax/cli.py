@@ -169,7 +169,7 @@ POSITIVE_KEYS = frozenset(
     "epochs steps batch_size batch image_size episodes_per_shard shard_count heads depth width "
     "samples iterations elites patch_size num_layers num_heads mlp_dim hidden_size hidden "
     "horizon embed_dim dim_head ffn_dim history n_mc episode_steps val_points log_every "
-    "sigreg_num_proj max_iters".split()
+    "sigreg_num_proj max_iters jobs".split()
 )
 """Integer settings that count something: 0 or less is rejected before anything runs."""
 NONNEGATIVE_KEYS = frozenset("workers num_workers shard_index episodes rollouts".split())

@@ -40,6 +40,10 @@ leaves Visual's drift and R² unchanged and moves JEPA-x's by 0.005 and 0.001.""
 
 DEMO_BATCH = {"smoke": None, "tiny": None, "paper": None}
 """Training batch of the demo's runs per preset (None: the preset's own)."""
+DEMO_JOBS = {"smoke": 1, "tiny": 2, "paper": 1}
+"""Arms trained side by side per preset (``jobs=``; ``Stages.parallel``): on a 2-core CPU two
+tiny runs at one torch thread each finish sooner than one after the other at two; one on a
+GPU."""
 
 
 def _budget(c: DemoConfig) -> tuple[int | None, int | None]:
@@ -61,6 +65,10 @@ def _train_and_probe(c: DemoConfig, s: Stages, arm: str, corpus: Path) -> Path:
     return s.train_and_probe(
         arm, corpus, c.preset, c.seed, train_overrides=_train_overrides(c), snapshots=c.snapshots
     )
+
+
+def _jobs(c: DemoConfig) -> int:
+    return c.jobs if c.jobs is not None else DEMO_JOBS.get(c.preset, 1)
 
 
 def _scale_note(c: DemoConfig, corpus: Path, arms: list[str]) -> str:
@@ -116,13 +124,17 @@ def _lewm_demo(c: DemoConfig, s: Stages, arms: list[str]) -> Path:
             f"seed={c.data_seed}",
         ],
     )
-    runs = []
-    for arm in arms:
-        run = _train_and_probe(c, s, arm, corpus)
-        s.control(arm, run, corpus, c.preset, [f"planner={planner}"])
-        runs.append(str(run))
+    jobs = [(arm, _lewm_arm, (c, arm, corpus, [f"planner={planner}"])) for arm in arms]
+    runs = [str(run) for run in s.parallel(jobs, _jobs(c))]
     refs = s.references(corpus, c.preset)
     return s.report(runs, refs, corpus, note=_scale_note(c, corpus, arms))
+
+
+def _lewm_arm(s: Stages, c: DemoConfig, arm: str, corpus: Path, planner: list[str]) -> Path:
+    """One arm of the single-task demo: train, probe, control (a job of ``Stages.parallel``)."""
+    run = _train_and_probe(c, s, arm, corpus)
+    s.control(arm, run, corpus, c.preset, planner)
+    return run
 
 
 def run_demo(c: DemoConfig, command: Command) -> Path:
@@ -152,30 +164,36 @@ def _tabletop_demo(c: DemoConfig, s: Stages, arms: list[str]) -> Path:
         if "stack-eraser-on-block" in stacks
         else (stacks[0] if stacks else configs[0])
     )
-    runs = []
-    for arm in arms:
-        run = _train_and_probe(c, s, arm, corpus)
-        ev = run / "eval"
-        if arm in ("visual", "jepax"):  # Figure 9: imagined rollouts of a stacking episode
-            s.run(
-                f"imagine {arm}",
-                ev / "imagine.json",
-                [
-                    "probe",
-                    "imagine",
-                    f"run={run}",
-                    f"data={corpus}",
-                    p,
-                    f"out={ev}",
-                    f"imagine.configs=[{imagine_cfg}]",
-                    "imagine.episodes=2",
-                    "progress=false",
-                ],
-                after=run / "deploy" / "weights.pt",
-            )
-        s.control(
-            arm, run, corpus, c.preset, ["planner=zcem", f"planner.prior={prior / 'action_prior'}"]
-        )
-        runs.append(str(run))
+    planner = ["planner=zcem", f"planner.prior={prior / 'action_prior'}"]
+    jobs = [(arm, _tabletop_arm, (c, arm, corpus, imagine_cfg, planner)) for arm in arms]
+    runs = [str(run) for run in s.parallel(jobs, _jobs(c))]
     refs = s.references(corpus, c.preset)
     return s.report(runs, refs, corpus, note=_scale_note(c, corpus, arms))
+
+
+def _tabletop_arm(
+    s: Stages, c: DemoConfig, arm: str, corpus: Path, imagine_cfg: str, planner: list[str]
+) -> Path:
+    """One arm of the tabletop demo: train, probe, imagine (visual, jepax), control (a job of
+    ``Stages.parallel``)."""
+    run = _train_and_probe(c, s, arm, corpus)
+    ev = run / "eval"
+    if arm in ("visual", "jepax"):  # Figure 9: imagined rollouts of a stacking episode
+        s.run(
+            f"imagine {arm}",
+            ev / "imagine.json",
+            [
+                "probe",
+                "imagine",
+                f"run={run}",
+                f"data={corpus}",
+                f"preset={c.preset}",
+                f"out={ev}",
+                f"imagine.configs=[{imagine_cfg}]",
+                "imagine.episodes=2",
+                "progress=false",
+            ],
+            after=run / "deploy" / "weights.pt",
+        )
+    s.control(arm, run, corpus, c.preset, planner)
+    return run

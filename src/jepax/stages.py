@@ -17,13 +17,16 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import queue
 import re
 import shutil
 import sys
 import threading
 import time
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from jepax import signals
 from jepax.curves import check_snapshot_fractions
@@ -54,12 +57,23 @@ def run_finished(run: Path) -> bool:
 class Stages:
     """The stages of one experiment directory, timed, with one console line per stage."""
 
-    def __init__(self, out: Path, command: Command, label: str = "demo", fresh: bool = False):
-        self.t0 = time.time()
+    def __init__(
+        self,
+        out: Path,
+        command: Command,
+        label: str = "demo",
+        fresh: bool = False,
+        t0: float | None = None,
+        whole_lines: bool = False,
+    ):
+        self.t0 = time.time() if t0 is None else t0
         self.out = out
         self.command = command
         self.label = label
         self.fresh = fresh
+        self.whole_lines = whole_lines
+        """One whole console line at a stage's start and one at its end, no live ticker: what
+        a job of `parallel` prints, so that the lines of concurrent jobs do not interleave."""
         self.timings: dict[str, float] = {}
 
     def run(
@@ -87,8 +101,9 @@ class Stages:
         else:
             log = self.out / "logs" / f"{re.sub(r'[^A-Za-z0-9_.-]+', '-', name)}.log"
             log.parent.mkdir(parents=True, exist_ok=True)
-            print(f"{stamp} {name} ...", end="", flush=True)
-            ticker = _Progress(f"{stamp} {name}", run_dir, argv) if run_dir else None
+            print(f"{stamp} {name} ...", end="\n" if self.whole_lines else "", flush=True)
+            live = run_dir is not None and not self.whole_lines
+            ticker = _Progress(f"{stamp} {name}", run_dir, argv) if live else None
             try:
                 with _captured(log, f"jepax {' '.join(argv)}"):
                     if ticker:
@@ -97,16 +112,104 @@ class Stages:
             except BaseException:
                 if ticker:
                     ticker.stop()
-                print(f" failed after {time.time() - t:.0f}s; the end of {log}:", flush=True)
+                print(
+                    f"{self._end_prefix(name)} failed after {time.time() - t:.0f}s; the end "
+                    f"of {log}:",
+                    flush=True,
+                )
                 lines = log.read_text(errors="replace").splitlines()
                 print("\n".join("    " + ln for ln in lines[-15:]), flush=True)
                 raise
             if ticker:
                 ticker.stop()
             result = _train_result(run_dir) if run_dir else ""
-            print(f" {time.time() - t:.0f}s{result}", flush=True)
+            print(f"{self._end_prefix(name)} {time.time() - t:.0f}s{result}", flush=True)
         signals.check()  # never start the next stage after a stop signal
         self.timings[name] = time.time() - t
+
+    def _end_prefix(self, name: str) -> str:
+        """What precedes a stage's result: nothing on the line its start opened, or (whole
+        lines) the time and the stage's name again."""
+        if not self.whole_lines:
+            return ""
+        return f"[{self.label} {time.time() - self.t0:6.0f}s] {name}:"
+
+    def parallel(self, jobs: Sequence[tuple[str, Callable[..., Any], tuple]], workers: int) -> list:
+        """Run independent jobs ``fn(stages, *args)``, ``workers`` at a time; their results in
+        the order of ``jobs``.
+
+        ``workers=1`` runs them here, one after the other. Otherwise each job runs in its own
+        (spawned) process with ``max(1, torch threads // workers)`` torch threads and a
+        ``Stages`` of this directory that prints whole lines; a job's stages are the same
+        commands, skipped and resumed the same way, so a stopped parallel run continues with
+        any ``workers``. Why: the tiny preset's step does not use two cores fully (one process
+        at 2 threads keeps ~1.3 busy), so two runs side by side at one thread each finish
+        sooner than one after the other (README, "The demo's wall time"). Only thread-count
+        rounding differs from ``workers=1``.
+
+        The first job that fails stops the others (SIGTERM: training keeps its checkpoint)
+        and is raised as one line; a stop signal here stops every job the same way.
+        """
+        if workers < 1:
+            raise SystemExit(f"jepax {self.label}: jobs must be >= 1, got {workers}")
+        if workers == 1 or len(jobs) <= 1:
+            return [fn(self, *args) for _, fn, args in jobs]
+        import multiprocessing
+
+        import torch
+
+        threads = max(1, torch.get_num_threads() // workers)
+        stamp = f"[{self.label} {time.time() - self.t0:6.0f}s]"
+        print(
+            f"{stamp} {len(jobs)} jobs, {workers} at a time, {threads} torch thread(s) each",
+            flush=True,
+        )
+        ctx = multiprocessing.get_context("spawn")  # no fork of a process holding torch threads
+        messages = ctx.Queue()
+        results: list = [None] * len(jobs)
+        pending, running = list(range(len(jobs))), {}
+        try:
+            while pending or running:
+                while pending and len(running) < workers:
+                    i = pending.pop(0)
+                    name, fn, args = jobs[i]
+                    spec = _JobSpec(
+                        i, fn, args, self.out, self.command, self.label, self.t0, threads
+                    )
+                    running[i] = ctx.Process(target=_job_main, args=(spec, messages), name=name)
+                    running[i].start()
+                try:
+                    i, kind, value, timings = messages.get(timeout=1.0)
+                except queue.Empty:
+                    signals.check()
+                    for i, p in list(running.items()):
+                        if not p.is_alive():  # gone without a word: killed, out of memory
+                            with contextlib.suppress(queue.Empty):
+                                messages.put(messages.get(timeout=5.0))
+                                break
+                            running.pop(i)
+                            raise SystemExit(
+                                f"jepax {self.label}: job {jobs[i][0]} died (exit code "
+                                f"{p.exitcode}); the same command resumes it"
+                            ) from None
+                    continue
+                running.pop(i).join()
+                self.timings.update(timings)
+                if kind == "ok":
+                    results[i] = value
+                elif kind == "stopped":
+                    raise signals.Interrupted(value)
+                else:
+                    raise SystemExit(f"jepax {self.label}: job {jobs[i][0]} failed: {value}")
+        finally:
+            for p in running.values():  # a failure or a stop: the others stop as well
+                p.terminate()
+            for p in running.values():
+                p.join(timeout=120)
+                if p.is_alive():
+                    p.kill()
+                    p.join()
+        return results
 
     @staticmethod
     def start(out: str | Path, fresh: bool, command: Command, label: str = "demo") -> Stages:
@@ -273,6 +376,44 @@ class Stages:
         print(md if _verbose() else headline(md))
         print(f"report: {report / 'report.md'}\ncorpus: {corpus}\nruns: {self.out / 'runs'}")
         return report / "report.md"
+
+
+@dataclass
+class _JobSpec:
+    """What a job process of ``Stages.parallel`` needs (pickled into a spawned process)."""
+
+    index: int
+    fn: Callable[..., Any]
+    args: tuple
+    out: Path
+    command: Command
+    label: str
+    t0: float
+    threads: int
+
+
+def _job_main(spec: _JobSpec, messages) -> None:
+    """A job process: ``spec.fn(stages, *spec.args)``, then one message (index, kind, value,
+    stage timings) with kind ``ok`` (value: the result), ``stopped`` (the signal number) or
+    ``error`` (one line)."""
+    import torch
+
+    torch.set_num_threads(spec.threads)
+    signals.install()
+    s = Stages(spec.out, spec.command, spec.label, t0=spec.t0, whole_lines=True)
+    try:
+        messages.put((spec.index, "ok", spec.fn(s, *spec.args), s.timings))
+    except signals.Interrupted as e:
+        messages.put((spec.index, "stopped", e.signum, s.timings))
+    except SystemExit as e:  # a stage's command failed (its log's tail is printed) or stopped
+        code = e.code
+        if isinstance(code, int) and code > 128:
+            messages.put((spec.index, "stopped", code - 128, s.timings))
+        else:
+            text = code if isinstance(code, str) else f"exit code {code}"
+            messages.put((spec.index, "error", text, s.timings))
+    except BaseException as e:
+        messages.put((spec.index, "error", f"{type(e).__name__}: {e}", s.timings))
 
 
 def _verbose() -> bool:

@@ -63,6 +63,9 @@ class SweepConfig:
     """``train.snapshots`` of every run: the deployed model kept at these fractions of the
     budget is probed like the final one (the probe test of convergence, ``jepax.curves``);
     [] skips it."""
+    jobs: int = 1
+    """Runs trained and evaluated side by side, each in its own process with an equal share of
+    the torch threads (``Stages.parallel``); 2 on a 2-core CPU finishes tiny sweeps sooner."""
     fresh: bool = False
     """Delete `out` first instead of resuming."""
 
@@ -129,17 +132,35 @@ def _sweep(c: SweepConfig, s: Stages, manifest: dict, corpus: Path) -> Path:
         )
         planner.append(f"planner.prior={prior / 'action_prior'}")
     budgets = c.steps or [None]
-    jobs = [(a, seed, n) for n in budgets for seed in c.seeds for a in c.arms]
-    runs = []
-    for i, (arm, seed, steps) in enumerate(jobs, 1):
+    plan = [(a, seed, n) for n in budgets for seed in c.seeds for a in c.arms]
+    jobs = []
+    for i, (arm, seed, steps) in enumerate(plan, 1):
         name = run_name(arm, seed, steps)
-        print(f"[sweep] run {i}/{len(jobs)}: {name}", flush=True)
         extra = [*c.train_overrides, *([f"train.steps={steps}"] if steps is not None else [])]
-        run = s.train_and_probe(
-            arm, corpus, c.preset, seed, name=name, train_overrides=extra, snapshots=c.snapshots
-        )
-        if c.with_control:
-            s.control(arm, run, corpus, c.preset, planner)
-        runs.append(str(run))
+        args = (f"run {i}/{len(plan)}", arm, seed, name, corpus, extra, c, planner)
+        jobs.append((name, _sweep_run, args))
+    runs = [str(run) for run in s.parallel(jobs, c.jobs)]
     refs = s.references(corpus, c.preset) if c.with_control else []
     return s.report(runs, refs, corpus)
+
+
+def _sweep_run(
+    s: Stages,
+    counter: str,
+    arm: str,
+    seed: int,
+    name: str,
+    corpus: Path,
+    extra: list[str],
+    c: SweepConfig,
+    planner: list[str],
+) -> Path:
+    """One (arm, seed, budget) of a sweep: train, probe, control (a job of
+    ``Stages.parallel``)."""
+    print(f"[sweep] {counter}: {name}", flush=True)
+    run = s.train_and_probe(
+        arm, corpus, c.preset, seed, name=name, train_overrides=extra, snapshots=c.snapshots
+    )
+    if c.with_control:
+        s.control(arm, run, corpus, c.preset, planner)
+    return run

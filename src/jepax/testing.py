@@ -99,3 +99,29 @@ class SyntheticWindows(Dataset):
 
     def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
         return {k: v[i] for k, v in self.data.items()}
+
+
+# ---------------------------------------------------------------- toy jobs for Stages.parallel
+
+
+def toy_command(argv: list[str]) -> None:
+    """A stand-in for ``jepax.cli.main`` in tests of ``jepax.stages.Stages.parallel`` (module
+    level, so a spawned job process can unpickle it): ``["ok", <file>]`` writes the file with
+    this process's pid and torch thread count; ``["sleep", <file>, <s>]`` writes its pid, then
+    sleeps (a stop signal interrupts it); ``["fail", <msg>]`` raises ``SystemExit(msg)``."""
+    import os
+    import time
+    from pathlib import Path
+
+    kind, *rest = argv
+    if kind == "fail":
+        raise SystemExit(rest[0])
+    Path(rest[0]).write_text(f"{os.getpid()} {torch.get_num_threads()}")
+    if kind == "sleep":
+        time.sleep(float(rest[1]))
+
+
+def toy_job(stages, name: str, argv: list[str]) -> str:
+    """One stage ``name`` running ``toy_command(argv)``; returns ``name``."""
+    stages.run(name, None, argv)
+    return name

@@ -1,0 +1,100 @@
+"""`Stages.parallel`: independent pipeline jobs side by side in spawned processes (the demo's
+and the sweep's `jobs=`)."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from jepax.stages import Stages
+from jepax.testing import toy_command, toy_job
+
+
+def test_jobs_run_in_their_own_processes_and_return_in_order(tmp_path, capfd, monkeypatch):
+    monkeypatch.delenv("JEPAX_DEBUG", raising=False)
+    s = Stages(tmp_path, toy_command)
+    jobs = [(n, toy_job, (n, ["ok", str(tmp_path / f"{n}.txt")])) for n in ("a", "b", "c")]
+    assert s.parallel(jobs, 2) == ["a", "b", "c"]
+    pids = {(tmp_path / f"{n}.txt").read_text().split()[0] for n in "abc"}
+    assert str(os.getpid()) not in pids and len(pids) == 3  # one process per job
+    assert set(s.timings) == {"a", "b", "c"}  # the jobs' stage times reach the parent
+    out = capfd.readouterr().out
+    assert "3 jobs, 2 at a time" in out
+    # Whole lines only (jobs run side by side): a start line and an end line per stage.
+    for n in "abc":
+        assert any(ln.endswith(f"] {n} ...") for ln in out.splitlines()), out
+        assert any(f"] {n}: " in ln and ln.endswith("s") for ln in out.splitlines()), out
+
+
+def test_threads_are_shared_between_the_jobs(tmp_path, monkeypatch):
+    import torch
+
+    monkeypatch.setattr(torch, "get_num_threads", lambda: 4)  # the parent's share to split
+    s = Stages(tmp_path, toy_command)
+    jobs = [(n, toy_job, (n, ["ok", str(tmp_path / f"{n}.txt")])) for n in ("a", "b")]
+    s.parallel(jobs, 2)
+    assert [(tmp_path / f"{n}.txt").read_text().split()[1] for n in "ab"] == ["2", "2"]
+
+
+def test_one_worker_runs_the_jobs_here(tmp_path):
+    s = Stages(tmp_path, toy_command)
+    jobs = [(n, toy_job, (n, ["ok", str(tmp_path / f"{n}.txt")])) for n in ("a", "b")]
+    assert s.parallel(jobs, 1) == ["a", "b"]
+    assert {(tmp_path / f"{n}.txt").read_text().split()[0] for n in "ab"} == {str(os.getpid())}
+    with pytest.raises(SystemExit, match="jobs must be >= 1"):
+        s.parallel(jobs, 0)
+
+
+def test_a_failing_job_stops_the_others_and_is_one_line(tmp_path, capfd, monkeypatch):
+    monkeypatch.delenv("JEPAX_DEBUG", raising=False)
+    s = Stages(tmp_path, toy_command)
+    jobs = [
+        ("slow", toy_job, ("slow", ["sleep", str(tmp_path / "slow.txt"), "120"])),
+        ("bad", toy_job, ("bad", ["fail", "data= is missing"])),
+        ("never", toy_job, ("never", ["ok", str(tmp_path / "never.txt")])),
+    ]
+    t = time.time()
+    with pytest.raises(SystemExit, match="job bad failed: data= is missing"):
+        s.parallel(jobs, 2)
+    assert time.time() - t < 60  # the sleeping job was stopped, not waited for
+    assert not (tmp_path / "never.txt").exists()  # nothing new starts after a failure
+    pid = int((tmp_path / "slow.txt").read_text().split()[0])
+    with pytest.raises(ProcessLookupError):
+        os.kill(pid, 0)
+    out = capfd.readouterr().out
+    assert "bad: failed after" in out and "logs/bad.log" in out  # the failing stage's log tail
+
+
+_STOPPABLE = """
+import sys
+from pathlib import Path
+from jepax import signals
+from jepax.stages import Stages
+from jepax.testing import toy_command, toy_job
+signals.install()
+d = Path(sys.argv[1])
+jobs = [(n, toy_job, (n, ["sleep", str(d / f"{n}.txt"), "120"])) for n in ("a", "b")]
+try:
+    Stages(d, toy_command).parallel(jobs, 2)
+except signals.Interrupted as e:
+    raise SystemExit(e.exit_code)
+"""
+
+
+def test_a_stop_signal_stops_every_job(tmp_path):
+    p = subprocess.Popen([sys.executable, "-c", _STOPPABLE, str(tmp_path)])
+    files = [tmp_path / "a.txt", tmp_path / "b.txt"]
+    deadline = time.time() + 120
+    while not all(f.exists() and f.read_text() for f in files) and time.time() < deadline:
+        time.sleep(0.2)
+    assert all(f.exists() for f in files), "the jobs did not start"
+    p.send_signal(signal.SIGTERM)
+    assert p.wait(timeout=60) == 128 + signal.SIGTERM
+    for f in files:  # both job processes are gone
+        with pytest.raises(ProcessLookupError):
+            os.kill(int(f.read_text().split()[0]), 0)
