@@ -57,6 +57,9 @@ class DemoConfig:
     snapshots: list[float] = field(default_factory=lambda: [0.8])
     """``train.snapshots`` of every run: the model kept at these fractions of the budget is
     probed like the final one, the probe test of convergence (``jepax.curves``); [] skips it."""
+    jobs: int | None = None
+    """Arms trained and evaluated side by side, each in its own process with an equal share of
+    the torch threads (null: the preset's, see ``DEMO_JOBS``: 2 at tiny on a CPU)."""
 
 
 TABLETOP_ARMS = ["visual", "jepax", "regress", "shuffle"]
