@@ -70,6 +70,13 @@ def test_a_failing_job_stops_the_others_and_is_one_line(tmp_path, capfd, monkeyp
     assert "bad: failed after" in out and "logs/bad.log" in out  # the failing stage's log tail
 
 
+def test_a_job_killed_without_a_word_is_reported(tmp_path):
+    s = Stages(tmp_path, toy_command)
+    jobs = [(n, toy_job, (n, ["kill"])) for n in ("k1", "k2")]
+    with pytest.raises(SystemExit, match=r"job k\d died \(exit code -9\)"):
+        s.parallel(jobs, 2)
+
+
 _STOPPABLE = """
 import sys
 from pathlib import Path

@@ -182,11 +182,10 @@ class Stages:
                     i, kind, value, timings = messages.get(timeout=1.0)
                 except queue.Empty:
                     signals.check()
+                    # _job_main answers every outcome and then exits 0, so a non-zero exit
+                    # code is a job gone without a word (killed, out of memory).
                     for i, p in list(running.items()):
-                        if not p.is_alive():  # gone without a word: killed, out of memory
-                            with contextlib.suppress(queue.Empty):
-                                messages.put(messages.get(timeout=5.0))
-                                break
+                        if p.exitcode not in (None, 0):
                             running.pop(i)
                             raise SystemExit(
                                 f"jepax {self.label}: job {jobs[i][0]} died (exit code "

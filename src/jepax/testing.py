@@ -108,7 +108,8 @@ def toy_command(argv: list[str]) -> None:
     """A stand-in for ``jepax.cli.main`` in tests of ``jepax.stages.Stages.parallel`` (module
     level, so a spawned job process can unpickle it): ``["ok", <file>]`` writes the file with
     this process's pid and torch thread count; ``["sleep", <file>, <s>]`` writes its pid, then
-    sleeps (a stop signal interrupts it); ``["fail", <msg>]`` raises ``SystemExit(msg)``."""
+    sleeps (a stop signal interrupts it); ``["fail", <msg>]`` raises ``SystemExit(msg)``;
+    ``["kill"]`` kills this process with SIGKILL (a job gone without a word)."""
     import os
     import time
     from pathlib import Path
@@ -116,6 +117,10 @@ def toy_command(argv: list[str]) -> None:
     kind, *rest = argv
     if kind == "fail":
         raise SystemExit(rest[0])
+    if kind == "kill":
+        import signal
+
+        os.kill(os.getpid(), signal.SIGKILL)
     Path(rest[0]).write_text(f"{os.getpid()} {torch.get_num_threads()}")
     if kind == "sleep":
         time.sleep(float(rest[1]))
