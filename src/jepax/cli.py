@@ -268,7 +268,10 @@ def cmd_train(cfg: DictConfig) -> None:
         )
         cfg.model.action_dim = chunk
     partner = cfg.seed if get_arm(cfg.arm).partner else None
-    train_ds = WindowDataset(cfg.data, "train", history=cfg.model.history, partner_seed=partner)
+    cache = cfg.train.frame_cache_mb
+    train_ds = WindowDataset(
+        cfg.data, "train", history=cfg.model.history, partner_seed=partner, frame_cache_mb=cache
+    )
     # Validation evaluates the arm's own objective on held-out episodes: for shuffle, with the
     # validation episodes deranged the same way, so its val curve is its training loss's.
     val_partner = partner
@@ -282,7 +285,9 @@ def cmd_train(cfg: DictConfig) -> None:
             "validated on the true pairing"
         )
         val_partner = None
-    val_ds = WindowDataset(cfg.data, "val", history=cfg.model.history, partner_seed=val_partner)
+    val_ds = WindowDataset(
+        cfg.data, "val", history=cfg.model.history, partner_seed=val_partner, frame_cache_mb=cache
+    )
     cfg.out = cfg.out or default_out(f"train-{cfg.arm}")
     print(
         f"jepax train: arm={cfg.arm} preset={cfg.preset} data={cfg.data} "

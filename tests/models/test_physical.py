@@ -51,3 +51,29 @@ def test_object_slot_order_does_not_matter(smoke_cfg, batch):
     perm = torch.tensor([3, 1, 5, 0, 2, 4])
     out = enc(batch["obj_tokens"][:, :, perm], batch["ee_token"], batch["slot_mask"][:, perm])
     torch.testing.assert_close(out, ref, rtol=1e-4, atol=1e-5)
+
+
+def test_skipping_slots_empty_in_the_whole_batch_changes_nothing(smoke_cfg, batch):
+    enc = _enc(smoke_cfg).train()
+    mask = batch["slot_mask"].clone()
+    mask[:, 3:] = False  # columns 3-5 empty everywhere: skipped
+    mask[0, 1] = False  # column 1 partly occupied: kept, masked where empty
+    assert mask[:, 1].any() and not mask[:, 3:].any()
+
+    def run(drop: bool):
+        enc.zero_grad()
+        enc.drop_empty_slots = drop
+        tokens = batch["obj_tokens"].clone().requires_grad_(True)
+        z = enc(tokens, batch["ee_token"], mask)
+        (z * torch.linspace(-1, 1, z.shape[-1])).sum().backward()
+        return z, tokens.grad, [p.grad.clone() for p in enc.parameters()]
+
+    (z_fast, g_fast, p_fast), (z_full, g_full, p_full) = run(True), run(False)
+    torch.testing.assert_close(z_fast, z_full, rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(g_fast, g_full, rtol=1e-5, atol=1e-7)
+    # Tolerance on the scale of the whole gradient: some entries are zero in exact arithmetic
+    # (attention's key biases: softmax ignores a shift) and both paths hold rounding noise there.
+    scale = max(float(g.abs().max()) for g in p_full)
+    for a, b in zip(p_fast, p_full, strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5 * scale)
+    assert g_full[:, :, 3:].abs().max() == 0  # empty slots never had a gradient

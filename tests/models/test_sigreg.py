@@ -64,3 +64,38 @@ def test_two_gloo_ranks_equal_one_process_on_the_concatenated_batch(tmp_path):
         assert abs(value - ref) < 1e-5 * max(1.0, abs(ref))
         # Each rank gets world x its samples' gradient; DDP's averaging divides it back out.
         torch.testing.assert_close(grad / world, full.grad[:, rank::world], rtol=1e-4, atol=1e-7)
+
+
+def _reference_sigreg(reg: SIGReg, z: torch.Tensor, call: int) -> torch.Tensor:
+    """SIGReg written as plain autograd (LeWM's formula), for the fused kernel to match."""
+    x = z @ reg.directions(z.shape[-1], call).to(z.dtype)
+    xt = x.unsqueeze(-1) * reg.t.to(z.dtype)
+    n = z.shape[1]
+    err = (xt.cos().mean(1) - reg.phi.to(z.dtype)).square() + xt.sin().mean(1).square()
+    return ((err @ reg.weights.to(z.dtype)) * n).mean()
+
+
+def test_fused_characteristic_function_matches_autograd_value_and_gradient():
+    g = torch.Generator().manual_seed(0)
+    # Latents of a half-trained model: correlated, off-centre, one wide direction.
+    z = torch.randn(3, 96, 16, generator=g) @ torch.randn(16, 16, generator=g) + 0.5
+    z[..., 0] *= 4.0
+    reg = SIGReg(num_proj=64, seed=2)
+    mine = z.clone().requires_grad_(True)
+    ref = z.clone().requires_grad_(True)
+    value = reg(mine)
+    expected = _reference_sigreg(reg, ref, call=0)
+    value.backward()
+    expected.backward()
+    torch.testing.assert_close(value, expected, rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(mine.grad, ref.grad, rtol=1e-4, atol=1e-6)
+    assert mine.grad.abs().max() > 0
+
+
+def test_fused_characteristic_function_gradcheck():
+    from jepax.models.sigreg import _ECFSums
+
+    g = torch.Generator().manual_seed(1)
+    x = torch.randn(2, 5, 3, generator=g, dtype=torch.float64, requires_grad=True)
+    t = torch.linspace(0.0, 3.0, 7, dtype=torch.float64)
+    assert torch.autograd.gradcheck(lambda x: _ECFSums.apply(x, t), (x,))

@@ -85,6 +85,11 @@ class WindowDataset(Dataset):
             read from a fixed partner episode: a derangement of this split's episodes drawn
             once from this seed, at the same relative position within the partner.
         with_pixels: False skips frames (privileged-only consumers).
+        frame_cache_mb: keep the split's inflated frames in memory after their first read when
+            they take at most this many MiB (``frame_cache_bytes``; 0: never). Every window of
+            an episode then slices one array instead of reading and inflating its frames
+            again: each frame belongs to ``T`` windows and is read every epoch. Each DataLoader
+            worker holds its own copy.
     """
 
     def __init__(
@@ -94,6 +99,7 @@ class WindowDataset(Dataset):
         history: int = 3,
         partner_seed: int | None = None,
         with_pixels: bool = True,
+        frame_cache_mb: float = 0,
     ):
         self.root = Path(corpus)
         self.manifest = open_corpus(self.root)
@@ -134,7 +140,12 @@ class WindowDataset(Dataset):
                 derangement(len(eligible), np.random.default_rng(partner_seed))
             ]
         self._files: dict[int, h5py.File] = {}
+        self._pixels: dict[int, h5py.Dataset] = {}
         self._pid = None
+        if frame_cache_mb < 0:
+            raise ValueError(f"frame_cache_mb must be >= 0, got {frame_cache_mb}")
+        self.cache_frames = with_pixels and 0 < self.frame_cache_bytes() <= frame_cache_mb * 2**20
+        self._frame_cache: dict[int, np.ndarray] = {}
 
     # ---------------------------------------------------------------- loading
     def _load_privileged(self, eps) -> None:
@@ -166,21 +177,37 @@ class WindowDataset(Dataset):
                     **{c: cols[c][r] for c in _PRIV_COLUMNS},
                 }
 
+    def frame_cache_bytes(self) -> int:
+        """Bytes of this split's inflated frames (every row of its episodes, uint8)."""
+        size = int(self.manifest["image_size"])
+        return sum(int(e["length"]) for e in self.ep) * size * size * 3
+
     def episode_frames(self, j: int, start: int, stop: int) -> np.ndarray:
         """Rows [start, stop) of the ``j``-th episode of this split: (stop - start, S, S, 3)
-        uint8, read (and inflated) in one HDF5 read."""
+        uint8, read (and inflated) in one HDF5 read, or sliced from the frame cache."""
+        if self.cache_frames:
+            return self._cached_episode(j)[start:stop].copy()
         ep = self.ep[j]
         return self._frames(ep["shard"], ep["offset"] + start, ep["offset"] + stop)
 
+    def _cached_episode(self, j: int) -> np.ndarray:
+        frames = self._frame_cache.get(j)
+        if frames is None:
+            ep = self.ep[j]
+            frames = self._frames(ep["shard"], ep["offset"], ep["offset"] + ep["length"])
+            self._frame_cache[j] = frames
+        return frames
+
     def _frames(self, shard: int, start: int, stop: int) -> np.ndarray:
         if self._pid != os.getpid():  # fresh handles after a DataLoader fork
-            self._files, self._pid = {}, os.getpid()
-        f = self._files.get(shard)
-        if f is None:
+            self._files, self._pixels, self._pid = {}, {}, os.getpid()
+        pixels = self._pixels.get(shard)
+        if pixels is None:  # h5py's name lookup costs as much as a small read: once per shard
             f = self._files[shard] = h5py.File(
                 self.root / self.manifest["shards"][shard]["file"], "r"
             )
-        return f["pixels"][start:stop]
+            pixels = self._pixels[shard] = f["pixels"]
+        return pixels[start:stop]
 
     # ---------------------------------------------------------------- items
     def __len__(self) -> int:
@@ -234,9 +261,7 @@ class WindowDataset(Dataset):
         if frames is not None:
             item["pixels"] = frames
         elif self.with_pixels:
-            item["pixels"] = self._frames(
-                ep["shard"], ep["offset"] + rows.start, ep["offset"] + rows.stop
-            )
+            item["pixels"] = self.episode_frames(j, rows.start, rows.stop)
         src = ep
         if self.partner is not None:  # shuffle arm: same relative position in the partner
             src = self.ep[self.partner[j]]

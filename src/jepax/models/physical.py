@@ -67,6 +67,32 @@ class MaskedAttention(nn.Module):
         return self.to_out(rearrange(out, "n h q d -> n q (h d)"))
 
 
+def _without_empty_slots(
+    obj_tokens: torch.Tensor, slot_mask: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Drop the object slots that no window of the batch occupies.
+
+    An empty slot takes no part in the encoder's output: its key is masked in every attention
+    (so no token reads it), its own output is never pooled, and the encoder has no slot-index
+    embedding, so removing a slot column changes nothing but the work (a one-object scene such
+    as Two-Room computes 3 tokens per frame instead of 8). The result equals the full
+    computation up to float rounding (tests/models/test_physical.py). Only on a CPU: finding the
+    empty columns reads the mask on the host, a device sync that costs a GPU more than the
+    padding it saves.
+
+    Args:
+        obj_tokens: (B, T, K, F) object tokens.
+        slot_mask: bool (B, K).
+
+    Returns:
+        (obj_tokens (B, T, K', F), slot_mask (B, K')) with K' <= K the occupied columns.
+    """
+    used = slot_mask.any(dim=0)
+    if bool(used.all()):
+        return obj_tokens, slot_mask
+    return obj_tokens[:, :, used], slot_mask[:, used]
+
+
 class MaskedBlock(nn.Module):
     """Pre-norm transformer block over a token set with masked keys."""
 
@@ -124,6 +150,9 @@ class PhysicalEncoder(nn.Module):
             nn.GELU(),
             nn.Linear(cfg.head_hidden, embed_dim),
         )
+        self.drop_empty_slots = True
+        """Skip slots that are empty in every window of a batch (CPU only; see
+        ``_without_empty_slots``). False computes all K slots (the reference path in tests)."""
         self.reset_parameters()
 
     @torch.no_grad()
@@ -159,6 +188,8 @@ class PhysicalEncoder(nn.Module):
             f"got {slot_mask.dtype} {tuple(slot_mask.shape)}"
         )
         N = B * T
+        if self.drop_empty_slots and slot_mask.device.type == "cpu":
+            obj_tokens, slot_mask = _without_empty_slots(obj_tokens, slot_mask)
         occupied = repeat(slot_mask, "b k -> (b t) k", t=T)
         obj = self.obj_embed(rearrange(obj_tokens, "b t k f -> (b t) k f"))
         # Zero the embeddings of unoccupied slots: masking their keys already hides them from

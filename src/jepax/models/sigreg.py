@@ -47,6 +47,34 @@ def _all_reduce_sum(x: torch.Tensor) -> torch.Tensor:
     return all_reduce(x, op=dist.ReduceOp.SUM)
 
 
+class _ECFSums(torch.autograd.Function):
+    """Sums over the samples of cos(t x) and sin(t x): the empirical characteristic function's
+    real and imaginary parts, unnormalised.
+
+    Forward: x (T, N, P), t (K,) -> (2, T, P, K) = [sum_n cos(t_k x_n), sum_n sin(t_k x_n)].
+    Autograd through ``(x[..., None] * t).cos().sum(1)`` would evaluate the sine and cosine of
+    the (T, N, P, K) arguments again in the backward pass (d cos = -sin, d sin = cos); here both
+    are kept from the forward, which halves the transcendental work, the largest elementwise
+    cost of a small model's training step (measured in the README). Same value; the gradient
+    equals autograd's up to float rounding (tests/models/test_sigreg.py).
+    """
+
+    @staticmethod
+    def forward(ctx, x: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+        xt = x.unsqueeze(-1) * t  # (T, N, P, K)
+        cos, sin = xt.cos(), xt.sin()
+        ctx.save_for_backward(cos, sin, t)
+        return torch.stack([cos.sum(dim=1), sin.sum(dim=1)])
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor) -> tuple[torch.Tensor, None]:
+        cos, sin, t = ctx.saved_tensors
+        # d/dx_n sum_k [g_c,k cos(t_k x_n) + g_s,k sin(t_k x_n)]
+        #     = sum_k t_k [g_s,k cos(t_k x_n) - g_c,k sin(t_k x_n)]
+        g_cos, g_sin = (g.unsqueeze(1) * t for g in grad)  # (T, 1, P, K) each
+        return (cos * g_sin - sin * g_cos).sum(dim=-1), None
+
+
 class SIGReg(nn.Module):
     """Sketched isotropic Gaussian regularizer (Epps-Pulley over random 1-D projections).
 
@@ -120,11 +148,9 @@ class SIGReg(nn.Module):
         # cos/sin of large arguments are meaningless in bf16: always compute in float32.
         with torch.autocast(device_type=z.device.type, enabled=False):
             x = z.float() @ a  # (T, N, P)
-            xt = x.unsqueeze(-1) * self.t  # (T, N, P, K)
-            cos_sum = xt.cos().sum(dim=1)  # (T, P, K)
-            sin_sum = xt.sin().sum(dim=1)
+            sums = _ECFSums.apply(x, self.t)  # (2, T, P, K): sums of cos and sin over N
             n = x.new_full((), float(z.shape[1]))  # a fill on the device, not a host copy
-            stacked = _all_reduce_sum(torch.stack([cos_sum, sin_sum]))
+            stacked = _all_reduce_sum(sums)
             n = _all_reduce_sum(n)
             cos_mean, sin_mean = stacked[0] / n, stacked[1] / n
             err = (cos_mean - self.phi).square() + sin_mean.square()  # (T, P, K)
