@@ -12,7 +12,7 @@ import time
 import pytest
 
 from jepax.stages import Stages
-from jepax.testing import toy_command, toy_job
+from jepax.testing import toy_chain, toy_command, toy_job
 
 
 def test_jobs_run_in_their_own_processes_and_return_in_order(tmp_path, capfd, monkeypatch):
@@ -39,6 +39,21 @@ def test_threads_are_shared_between_the_jobs(tmp_path, monkeypatch):
     jobs = [(n, toy_job, (n, ["ok", str(tmp_path / f"{n}.txt")])) for n in ("a", "b")]
     s.parallel(jobs, 2)
     assert [(tmp_path / f"{n}.txt").read_text().split()[1] for n in "ab"] == ["2", "2"]
+
+
+def test_a_job_left_alone_takes_the_threads_of_the_finished_ones(tmp_path, monkeypatch):
+    import torch
+
+    monkeypatch.setattr(torch, "get_num_threads", lambda: 4)
+    s = Stages(tmp_path, toy_command)
+    short = ("short", toy_job, ("short", ["ok", str(tmp_path / "short.txt")]))
+    # The long job's first stage outlasts the short job; its second starts after it ended.
+    first, second = (str(tmp_path / f"long-{k}.txt") for k in range(2))
+    long = ("long", toy_chain, ("long", ["sleep", first, "8"], ["ok", second]))
+    s.parallel([short, long], 2)
+    threads = {f: (tmp_path / f).read_text().split()[1] for f in ("short.txt", "long-0.txt")}
+    assert threads == {"short.txt": "2", "long-0.txt": "2"}  # side by side: 4 // 2 each
+    assert (tmp_path / "long-1.txt").read_text().split()[1] == "4"  # alone: all four
 
 
 def test_one_worker_runs_the_jobs_here(tmp_path):
@@ -82,7 +97,7 @@ import sys
 from pathlib import Path
 from jepax import signals
 from jepax.stages import Stages
-from jepax.testing import toy_command, toy_job
+from jepax.testing import toy_chain, toy_command, toy_job
 signals.install()
 d = Path(sys.argv[1])
 jobs = [(n, toy_job, (n, ["sleep", str(d / f"{n}.txt"), "120"])) for n in ("a", "b")]

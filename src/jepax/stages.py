@@ -65,6 +65,7 @@ class Stages:
         fresh: bool = False,
         t0: float | None = None,
         whole_lines: bool = False,
+        thread_share: Callable[[], int] | None = None,
     ):
         self.t0 = time.time() if t0 is None else t0
         self.out = out
@@ -74,6 +75,9 @@ class Stages:
         self.whole_lines = whole_lines
         """One whole console line at a stage's start and one at its end, no live ticker: what
         a job of `parallel` prints, so that the lines of concurrent jobs do not interleave."""
+        self.thread_share = thread_share
+        """Torch threads for the next stage (a job of ``parallel``: its share of the cores
+        among the jobs still running); None leaves the count alone."""
         self.timings: dict[str, float] = {}
 
     def run(
@@ -95,6 +99,10 @@ class Stages:
             print(f"{stamp} {name}: reusing {done}", flush=True)
             return
         t = time.time()
+        if self.thread_share is not None:
+            import torch
+
+            torch.set_num_threads(self.thread_share())
         if _verbose():
             print(f"{stamp} {name}: jepax {' '.join(argv)}", flush=True)
             self.command(argv)
@@ -144,7 +152,9 @@ class Stages:
         commands, skipped and resumed the same way, so a stopped parallel run continues with
         any ``workers``. Why: the tiny preset's step does not use two cores fully (one process
         at 2 threads keeps ~1.3 busy), so two runs side by side at one thread each finish
-        sooner than one after the other (README, "The demo's wall time"). Only thread-count
+        sooner than one after the other (README, "The demo's wall time"). When fewer jobs
+        than ``workers`` remain, each starts its next stage with the threads the finished
+        ones left (a job's training keeps the count it started with). Only thread-count
         rounding differs from ``workers=1``.
 
         The first job that fails stops the others (SIGTERM: training keeps its checkpoint)
@@ -158,7 +168,8 @@ class Stages:
 
         import torch
 
-        threads = max(1, torch.get_num_threads() // workers)
+        total = torch.get_num_threads()
+        threads = max(1, total // workers)
         stamp = f"[{self.label} {time.time() - self.t0:6.0f}s]"
         print(
             f"{stamp} {len(jobs)} jobs, {workers} at a time, {threads} torch thread(s) each",
@@ -166,6 +177,7 @@ class Stages:
         )
         ctx = multiprocessing.get_context("spawn")  # no fork of a process holding torch threads
         messages = ctx.Queue()
+        active = ctx.Value("i", 0)  # jobs running now: each job's thread share is total // it
         results: list = [None] * len(jobs)
         pending, running = list(range(len(jobs))), {}
         try:
@@ -174,10 +186,13 @@ class Stages:
                     i = pending.pop(0)
                     name, fn, args = jobs[i]
                     spec = _JobSpec(
-                        i, fn, args, self.out, self.command, self.label, self.t0, threads
+                        i, fn, args, self.out, self.command, self.label, self.t0, threads, total
                     )
-                    running[i] = ctx.Process(target=_job_main, args=(spec, messages), name=name)
+                    running[i] = ctx.Process(
+                        target=_job_main, args=(spec, messages, active), name=name
+                    )
                     running[i].start()
+                active.value = len(running)
                 try:
                     i, kind, value, timings = messages.get(timeout=1.0)
                 except queue.Empty:
@@ -192,7 +207,7 @@ class Stages:
                                 f"{p.exitcode}); the same command resumes it"
                             ) from None
                     continue
-                running.pop(i).join()
+                running.pop(i).join()  # the next pass refills, then updates ``active``
                 self.timings.update(timings)
                 if kind == "ok":
                     results[i] = value
@@ -389,17 +404,27 @@ class _JobSpec:
     label: str
     t0: float
     threads: int
+    total_threads: int
 
 
-def _job_main(spec: _JobSpec, messages) -> None:
+def _job_main(spec: _JobSpec, messages, active=None) -> None:
     """A job process: ``spec.fn(stages, *spec.args)``, then one message (index, kind, value,
     stage timings) with kind ``ok`` (value: the result), ``stopped`` (the signal number) or
-    ``error`` (one line)."""
+    ``error`` (one line). ``active``: the parent's count of running jobs (a shared integer),
+    from which every stage takes its share of ``spec.total_threads``."""
     import torch
 
     torch.set_num_threads(spec.threads)
     signals.install()
-    s = Stages(spec.out, spec.command, spec.label, t0=spec.t0, whole_lines=True)
+
+    def share() -> int:
+        return (
+            max(spec.threads, spec.total_threads // max(1, active.value))
+            if active
+            else spec.threads
+        )
+
+    s = Stages(spec.out, spec.command, spec.label, t0=spec.t0, whole_lines=True, thread_share=share)
     try:
         messages.put((spec.index, "ok", spec.fn(s, *spec.args), s.timings))
     except signals.Interrupted as e:

@@ -130,3 +130,10 @@ def toy_job(stages, name: str, argv: list[str]) -> str:
     """One stage ``name`` running ``toy_command(argv)``; returns ``name``."""
     stages.run(name, None, argv)
     return name
+
+
+def toy_chain(stages, name: str, *argvs: list[str]) -> str:
+    """Stages ``name-0``, ``name-1``, ... running ``toy_command`` on each argv in turn."""
+    for k, argv in enumerate(argvs):
+        stages.run(f"{name}-{k}", None, argv)
+    return name
