@@ -30,3 +30,20 @@ def test_show_needs_exactly_one_target(tmp_path):
         main(["show"])
     with pytest.raises(SystemExit, match="not a `jepax train` run directory"):
         main(["show", f"run={tmp_path}"])
+
+
+def test_library_code_raises_an_exception_and_only_the_cli_exits():
+    from jepax.errors import UsageError
+    from jepax.show import ShowConfig, show
+    from jepax.sweep import SweepConfig, run_sweep
+
+    # A notebook or a launcher catches these like any exception (no SystemExit from a library).
+    with pytest.raises(UsageError, match="jepax show needs one of run="):
+        show(ShowConfig())
+    with pytest.raises(UsageError, match="jepax sweep needs data="):
+        run_sweep(SweepConfig(), main)
+    assert not issubclass(UsageError, SystemExit)
+    # The command line turns them into one line and exit status 1.
+    with pytest.raises(SystemExit) as e:
+        main(["show"])
+    assert e.value.code.startswith("jepax show needs one of run=")

@@ -11,6 +11,7 @@ import time
 
 import pytest
 
+from jepax.errors import JobFailedError, UsageError
 from jepax.stages import Stages
 from jepax.testing import toy_chain, toy_command, toy_job
 
@@ -61,7 +62,7 @@ def test_one_worker_runs_the_jobs_here(tmp_path):
     jobs = [(n, toy_job, (n, ["ok", str(tmp_path / f"{n}.txt")])) for n in ("a", "b")]
     assert s.parallel(jobs, 1) == ["a", "b"]
     assert {(tmp_path / f"{n}.txt").read_text().split()[0] for n in "ab"} == {str(os.getpid())}
-    with pytest.raises(SystemExit, match="jobs must be >= 1"):
+    with pytest.raises(UsageError, match="jobs must be >= 1"):
         s.parallel(jobs, 0)
 
 
@@ -74,7 +75,7 @@ def test_a_failing_job_stops_the_others_and_is_one_line(tmp_path, capfd, monkeyp
         ("never", toy_job, ("never", ["ok", str(tmp_path / "never.txt")])),
     ]
     t = time.time()
-    with pytest.raises(SystemExit, match="job bad failed: data= is missing"):
+    with pytest.raises(JobFailedError, match="job bad failed: data= is missing"):
         s.parallel(jobs, 2)
     assert time.time() - t < 60  # the sleeping job was stopped, not waited for
     assert not (tmp_path / "never.txt").exists()  # nothing new starts after a failure
@@ -88,7 +89,7 @@ def test_a_failing_job_stops_the_others_and_is_one_line(tmp_path, capfd, monkeyp
 def test_a_job_killed_without_a_word_is_reported(tmp_path):
     s = Stages(tmp_path, toy_command)
     jobs = [(n, toy_job, (n, ["kill"])) for n in ("k1", "k2")]
-    with pytest.raises(SystemExit, match=r"job k\d died \(exit code -9\)"):
+    with pytest.raises(JobFailedError, match=r"job k\d died \(exit code -9\)"):
         s.parallel(jobs, 2)
 
 
@@ -96,6 +97,7 @@ _STOPPABLE = """
 import sys
 from pathlib import Path
 from jepax import signals
+from jepax.errors import JobFailedError, UsageError
 from jepax.stages import Stages
 from jepax.testing import toy_chain, toy_command, toy_job
 signals.install()

@@ -478,6 +478,7 @@ def main(argv: list[str] | None = None) -> None:
     check_out(command, cfg)
     from jepax import signals
     from jepax.data.corpus import CorpusError
+    from jepax.errors import JobFailedError, UsageError
     from jepax.eval.probes.latents import LatentsFileError
     from jepax.identity import RunMismatchError
     from jepax.locks import LockedError
@@ -495,6 +496,12 @@ def main(argv: list[str] | None = None) -> None:
             flush=True,
         )
         raise SystemExit(e.exit_code) from None
+    except (UsageError, JobFailedError) as e:
+        if _debug():
+            raise
+        text = str(e)  # most messages name their command already
+        prefix = "" if text.startswith("jepax ") else f"jepax {command}: "
+        raise SystemExit(prefix + text) from None
     except (
         CorpusError,
         LatentsFileError,

@@ -19,6 +19,7 @@ from jepax.curves import convergence, probe_settling, read_metrics, run_verdict,
 from jepax.data.corpus import read_manifest
 from jepax.data.plan import PLAN_FILE
 from jepax.envs.suites import suite_name
+from jepax.errors import UsageError
 from jepax.identity import corpus_fingerprint
 
 
@@ -118,5 +119,5 @@ def describe_corpus(corpus: str | Path) -> list[str]:
 
 def show(c: ShowConfig) -> list[str]:
     if bool(c.run) == bool(c.corpus):
-        raise SystemExit("jepax show needs one of run=<run dir> or corpus=<corpus dir>")
+        raise UsageError("jepax show needs one of run=<run dir> or corpus=<corpus dir>")
     return describe_run(c.run) if c.run else describe_corpus(c.corpus)

@@ -30,6 +30,7 @@ from typing import Any
 
 from jepax import signals
 from jepax.curves import check_snapshot_fractions
+from jepax.errors import JobFailedError, UsageError
 from jepax.locks import DirLock
 
 Command = Callable[[list[str]], None]
@@ -42,7 +43,7 @@ def check_snapshots(command: str, fractions: Sequence[float]) -> None:
     try:
         check_snapshot_fractions(fractions, "snapshots")
     except ValueError as e:
-        raise SystemExit(f"{command}: {e}") from None
+        raise UsageError(f"{command}: {e}") from None
 
 
 def run_finished(run: Path) -> bool:
@@ -161,7 +162,7 @@ class Stages:
         and is raised as one line; a stop signal here stops every job the same way.
         """
         if workers < 1:
-            raise SystemExit(f"jepax {self.label}: jobs must be >= 1, got {workers}")
+            raise UsageError(f"jepax {self.label}: jobs must be >= 1, got {workers}")
         if workers == 1 or len(jobs) <= 1:
             return [fn(self, *args) for _, fn, args in jobs]
         import multiprocessing
@@ -202,7 +203,7 @@ class Stages:
                     for i, p in list(running.items()):
                         if p.exitcode not in (None, 0):
                             running.pop(i)
-                            raise SystemExit(
+                            raise JobFailedError(
                                 f"jepax {self.label}: job {jobs[i][0]} died (exit code "
                                 f"{p.exitcode}); the same command resumes it"
                             ) from None
@@ -214,7 +215,7 @@ class Stages:
                 elif kind == "stopped":
                     raise signals.Interrupted(value)
                 else:
-                    raise SystemExit(f"jepax {self.label}: job {jobs[i][0]} failed: {value}")
+                    raise JobFailedError(f"jepax {self.label}: job {jobs[i][0]} failed: {value}")
         finally:
             for p in running.values():  # a failure or a stop: the others stop as well
                 p.terminate()
@@ -429,6 +430,8 @@ def _job_main(spec: _JobSpec, messages, active=None) -> None:
         messages.put((spec.index, "ok", spec.fn(s, *spec.args), s.timings))
     except signals.Interrupted as e:
         messages.put((spec.index, "stopped", e.signum, s.timings))
+    except (UsageError, JobFailedError) as e:  # a job's own code refused or failed
+        messages.put((spec.index, "error", str(e), s.timings))
     except SystemExit as e:  # a stage's command failed (its log's tail is printed) or stopped
         code = e.code
         if isinstance(code, int) and code > 128:

@@ -35,6 +35,7 @@ from pathlib import Path
 
 from jepax.data.corpus import read_manifest, write_json_atomic
 from jepax.envs.suites import suite_of
+from jepax.errors import UsageError
 from jepax.stages import Command, Stages, check_snapshots
 
 
@@ -82,11 +83,11 @@ def _check_plan(c: SweepConfig, out: Path) -> None:
 
     unknown = [a for a in c.arms if a not in ARMS]
     if unknown:
-        raise SystemExit(f"jepax sweep: unknown arms {unknown}; arms: {', '.join(ARMS)}")
+        raise UsageError(f"jepax sweep: unknown arms {unknown}; arms: {', '.join(ARMS)}")
     if not c.seeds or any(s < 0 for s in c.seeds):
-        raise SystemExit(f"jepax sweep: seeds must be a non-empty list of ints >= 0, got {c.seeds}")
+        raise UsageError(f"jepax sweep: seeds must be a non-empty list of ints >= 0, got {c.seeds}")
     if c.steps is not None and (not c.steps or any(n < 1 for n in c.steps)):
-        raise SystemExit(f"jepax sweep: steps must be a list of ints >= 1, got {c.steps}")
+        raise UsageError(f"jepax sweep: steps must be a list of ints >= 1, got {c.steps}")
     check_snapshots("jepax sweep", c.snapshots)
     plan = {
         "data": str(Path(c.data).resolve()),
@@ -101,7 +102,7 @@ def _check_plan(c: SweepConfig, out: Path) -> None:
         old = json.loads(path.read_text())
         for key in ("data", "preset", "train_overrides"):
             if old.get(key) != plan[key]:
-                raise SystemExit(
+                raise UsageError(
                     f"jepax sweep: {out} is a sweep with {key}={old.get(key)!r}, not "
                     f"{plan[key]!r}; use another out= or fresh=true"
                 )
@@ -111,7 +112,7 @@ def _check_plan(c: SweepConfig, out: Path) -> None:
 def run_sweep(c: SweepConfig, command: Command) -> Path:
     """Train, probe, evaluate and report every (arm, seed, budget); returns report.md."""
     if not c.data:
-        raise SystemExit("jepax sweep needs data=<corpus dir> (made by `jepax collect`)")
+        raise UsageError("jepax sweep needs data=<corpus dir> (made by `jepax collect`)")
     manifest = read_manifest(Path(c.data))
     corpus = Path(c.data).resolve()
     with Stages.start(c.out, c.fresh, command, label="sweep") as s:

@@ -28,6 +28,7 @@ from typing import TYPE_CHECKING, Any, ClassVar
 import numpy as np
 
 from jepax.envs.suites import CollectDefaults, ControlDefaults
+from jepax.errors import UsageError
 
 if TYPE_CHECKING:
     from jepax.envs.lewm.base import LeWMEnv
@@ -137,7 +138,7 @@ class SingleTaskSuite:
 
         c = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(LeWMControlConfig), cfg))
         if not c.data:
-            raise SystemExit("jepax control needs data=<corpus dir>")
+            raise UsageError("jepax control needs data=<corpus dir>")
         c.out = c.out or default_out(f"control-{c.planner.name}")
         print(f"jepax control (LeWM protocol): planner={c.planner.name} run={c.run} -> {c.out}")
         path = run_lewm_control(c)

@@ -19,6 +19,7 @@ import numpy as np
 from jepax.data.batch import ACTION_DIM
 from jepax.envs.suites import ControlDefaults
 from jepax.envs.tabletop.assets import asset_descriptor
+from jepax.errors import UsageError
 from jepax.state.schema import GEOM_DIM, NUM_SLOTS
 
 _STATIC = ("slot_mask", "obj_geom", "obj_extent")
@@ -120,7 +121,7 @@ class TabletopSuite:
         try:
             collect(c)
         except ValueError as e:  # a bad tier, stage or split: nothing was written
-            raise SystemExit(f"jepax collect: {e}") from None
+            raise UsageError(f"jepax collect: {e}") from None
         if c.stage in ("all", "merge"):
             print(f"corpus written to {c.out} (manifest: {Path(c.out) / 'manifest.json'})")
         return Path(c.out)
@@ -134,7 +135,7 @@ class TabletopSuite:
 
         c = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(ControlConfig), cfg))
         if not c.data:
-            raise SystemExit("jepax control needs data=<corpus dir>")
+            raise UsageError("jepax control needs data=<corpus dir>")
         c.out = c.out or default_out(f"control-{c.planner.name}")
         print(f"jepax control: planner={c.planner.name} preset={c.preset} run={c.run} -> {c.out}")
         path = run_control(c)

@@ -38,6 +38,7 @@ import numpy as np
 
 from jepax.data.corpus import open_corpus, write_json_atomic
 from jepax.envs.suites import suite_of
+from jepax.errors import UsageError
 from jepax.eval.control.config import ControlRunConfig
 from jepax.eval.control.scenarios import Scenario
 from jepax.eval.control.tabletop import MPCRun, drive, keep_record, make_planner, outcome
@@ -88,16 +89,16 @@ def sample_lewm_scenarios(
     candidates (the draw goes on from the same stream, so it stays a function of the seed)."""
     f = int(manifest["action"]["frameskip"])
     if sc.goal_offset % f or sc.budget % f:
-        raise SystemExit(
+        raise UsageError(
             f"goal_offset ({sc.goal_offset}) and budget ({sc.budget}) must be multiples of the "
             f"corpus's frameskip {f}"
         )
     off, budget = sc.goal_offset // f, sc.budget // f
     if sc.split not in manifest["splits"]:
-        raise SystemExit(f"unknown split {sc.split!r}; the corpus has {sorted(manifest['splits'])}")
+        raise UsageError(f"unknown split {sc.split!r}; the corpus has {sorted(manifest['splits'])}")
     eligible = [i for i in manifest["splits"][sc.split] if manifest["episodes"][i]["length"] > off]
     if not eligible:
-        raise SystemExit(
+        raise UsageError(
             f"no {sc.split}-split episode has more than {off} rows (goal offset {sc.goal_offset} "
             "env steps); collect longer episodes"
         )
@@ -113,7 +114,7 @@ def sample_lewm_scenarios(
         if accept is None or accept(cand):
             out.append(cand)
     if len(out) < sc.n:
-        raise SystemExit(
+        raise UsageError(
             f"only {len(out)} of {sc.n} scenarios found whose start does not already meet the "
             f"goal in {MAX_DRAWS_PER_SCENARIO * sc.n} draws; lower scenarios.n"
         )
@@ -212,7 +213,7 @@ def evaluate_lewm_control(c: LeWMControlConfig, log=print) -> dict:
     env_suite = suite_of(m)
     suite = env_suite.name
     if c.suite not in (None, suite):
-        raise SystemExit(f"{corpus} was collected in {suite!r}, not suite={c.suite!r}")
+        raise UsageError(f"{corpus} was collected in {suite!r}, not suite={c.suite!r}")
     layout = m["action"]
     if c.planner.action_block != layout["frameskip"]:
         log(
@@ -242,7 +243,7 @@ def evaluate_lewm_control(c: LeWMControlConfig, log=print) -> dict:
         )
         model = getattr(getattr(planner, "cost", None), "model", None)
         if model is not None and model.cfg.action_dim != layout["chunk_dim"]:
-            raise SystemExit(
+            raise UsageError(
                 f"the model's action encoder takes {model.cfg.action_dim}-wide chunks, the "
                 f"corpus's are {layout['chunk_dim']} ({layout['frameskip']} x {layout['dim']})"
             )

@@ -30,6 +30,7 @@ from jepax.data.corpus import check_finite, open_corpus, write_json_atomic
 from jepax.envs.tabletop.env import TabletopEnv
 from jepax.envs.tabletop.tasks import get_config
 from jepax.envs.tabletop.tasks.base import Scenario as TaskScenario
+from jepax.errors import UsageError
 from jepax.eval.control.scenarios import Scenario, sample_scenarios
 from jepax.eval.probes.encode import load_deployed, pick_device
 from jepax.identity import check_evaluable
@@ -263,10 +264,10 @@ def make_planner(planner_cfg, run: str | None, device: str, history: int, image_
     if cfg.name == "random":
         return build_planner(cfg), 1, cfg.receding_horizon, settings
     if not run:
-        raise SystemExit(f"jepax control planner={cfg.name} needs run=<run dir>")
+        raise UsageError(f"jepax control planner={cfg.name} needs run=<run dir>")
     model = load_deployed(run, device)
     if image_size != model.cfg.vision.image_size:
-        raise SystemExit(
+        raise UsageError(
             f"the corpus has {image_size} px frames, the model expects "
             f"{model.cfg.vision.image_size} px"
         )
@@ -290,7 +291,7 @@ def evaluate_control(c, log=print) -> dict:
         list(c.scenarios.families) or None,
     )
     if not scenarios:
-        raise SystemExit(f"{corpus}: no {c.scenarios.split}-split segment the expert completed")
+        raise UsageError(f"{corpus}: no {c.scenarios.split}-split segment the expert completed")
     device = pick_device(c.device)
     if c.run and c.planner.name not in ("random", "expert"):
         check_evaluable(c.run, c.data, c.allow_partial)

@@ -24,6 +24,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from jepax.envs.suites import corpus_suite_name, suite_named
+from jepax.errors import UsageError
 from jepax.eval.probes.config import ProbeConfig, resolve_fit
 from jepax.eval.probes.latents import Latents, load_latents, resolve_split
 from jepax.identity import check_evaluable
@@ -32,7 +33,7 @@ from jepax.identity import check_evaluable
 def load_inputs(c: ProbeConfig) -> tuple[Latents, np.ndarray, dict]:
     """Load ``c.latents`` and its split; return ``(latents, split (N,), protocol record)``."""
     if not c.latents:
-        raise SystemExit(f"jepax probe {c.kind}: latents=<file> is required")
+        raise UsageError(f"jepax probe {c.kind}: latents=<file> is required")
     lat = load_latents(c.latents)
     split, split_info = resolve_split(lat, c.split.eval_fraction, c.split.seed)
     protocol = {
@@ -89,7 +90,7 @@ def probe_decode(c: ProbeConfig) -> dict:
 
     lat, split, protocol = load_inputs(c)
     if lat.target is None:
-        raise SystemExit(f"{lat.path}: the decoding probe needs `target` and `target_groups`")
+        raise UsageError(f"{lat.path}: the decoding probe needs `target` and `target_groups`")
     fit = resolve_fit(c.probe, "decode")
     t0 = time.perf_counter()
     r = decode_probe(lat.z, lat.target, lat.target_groups, split, fit, progress=c.progress)
@@ -133,7 +134,7 @@ def probe_latents(c: ProbeConfig) -> dict:
     from jepax.eval.probes.encode import encode_corpus
 
     if not c.run or not c.data or not c.out:
-        raise SystemExit("jepax probe latents needs run=<run dir> data=<corpus> out=<file.npz>")
+        raise UsageError("jepax probe latents needs run=<run dir> data=<corpus> out=<file.npz>")
     check_evaluable(c.run, c.data, c.allow_partial)
     e = c.encode
     return encode_corpus(c.run, c.data, c.out, tuple(e.splits), e.batch, e.device, e.max_episodes)
@@ -146,7 +147,7 @@ def probe_imagine(c: ProbeConfig) -> dict:
     from jepax.eval.probes.imagine import imagine_probe
 
     if not c.run or not c.data or not c.out:
-        raise SystemExit("jepax probe imagine needs run=<run dir> data=<corpus> out=<dir>")
+        raise UsageError("jepax probe imagine needs run=<run dir> data=<corpus> out=<dir>")
     check_evaluable(c.run, c.data, c.allow_partial)
     fit = resolve_fit(c.probe, "decode")
     device = pick_device(c.encode.device)
@@ -234,7 +235,7 @@ def run_probe(cfg: DictConfig | ProbeConfig, default_out: str | None = None) -> 
     if not isinstance(cfg, ProbeConfig):
         cfg = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(ProbeConfig), cfg))
     if cfg.kind not in PROBES:
-        raise SystemExit(f"jepax probe: unknown probe {cfg.kind!r}; probes: {', '.join(PROBES)}")
+        raise UsageError(f"jepax probe: unknown probe {cfg.kind!r}; probes: {', '.join(PROBES)}")
     out = Path(cfg.out or default_out or Path("runs") / f"probe-{time.strftime('%Y%m%d-%H%M%S')}")
     by_run = cfg.kind in ("latents", "imagine")
     source = f"run={cfg.run} data={cfg.data}" if by_run else f"latents={cfg.latents}"
@@ -242,7 +243,7 @@ def run_probe(cfg: DictConfig | ProbeConfig, default_out: str | None = None) -> 
     try:
         result = PROBES[cfg.kind](cfg)
     except ValueError as e:  # bad data or settings: report without a traceback
-        raise SystemExit(f"jepax probe {cfg.kind}: {e}") from e
+        raise UsageError(f"jepax probe {cfg.kind}: {e}") from e
     if cfg.kind == "latents":  # the protocol goes beside the latents file
         out = out if out.suffix == ".npz" else out.with_name(out.name + ".npz")
         path = write_json(out.with_suffix(".json"), result)
