@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -119,3 +120,20 @@ def test_train_throughput(smoke_corpus, tmp_path):
         assert swm["ratio_vs_swm"] > 0
     else:
         assert "skipped" in swm
+
+
+@pytest.mark.slow
+def test_train_ab(smoke_corpus, tmp_path):
+    repo = BENCH.parent
+    proc = subprocess.run(
+        ["bash", str(BENCH / "train_ab.sh"), str(repo), str(repo), str(smoke_corpus), "2"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=600,
+        env={**os.environ, "PRESET": "smoke"},
+    )
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    lines = proc.stdout.splitlines()
+    assert [ln.split()[0] for ln in lines] == ["visual", "jepax"], proc.stdout
+    assert all("B/A" in ln for ln in lines)
