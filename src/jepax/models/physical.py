@@ -87,9 +87,7 @@ def _without_empty_slots(
     Returns:
         (obj_tokens (B, T, K', F), slot_mask (B, K')) with K' <= K the occupied columns.
     """
-    used = slot_mask.any(dim=0)
-    if bool(used.all()):
-        return obj_tokens, slot_mask
+    used = slot_mask.any(dim=0)  # boolean indexing, no Python branch on a tensor value
     return obj_tokens[:, :, used], slot_mask[:, used]
 
 
