@@ -186,3 +186,31 @@ def test_evaluation_refuses_a_partial_run_and_warns_on_another_corpus(
     main(["probe", "latents", f"run={run}", f"data={other}", f"out={z}", "allow_partial=true"])
     err = capsys.readouterr().err
     assert "WARNING" in err and "was trained on corpus" in err and z.is_file()
+
+
+def test_frame_cache_budget_is_shared_by_the_loader_workers(smoke_corpus, tmp_path, monkeypatch):
+    from jepax.data import windows
+
+    asked = []
+    original = windows.WindowDataset.__init__
+
+    def recording(self, *args, frame_cache_mb=0, **kwargs):
+        asked.append(frame_cache_mb)
+        original(self, *args, frame_cache_mb=frame_cache_mb, **kwargs)
+        if len(asked) == 2:  # train and val datasets built: enough, stop before training
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(windows.WindowDataset, "__init__", recording)
+    argv = ["train", "arm=visual", f"data={smoke_corpus}", "preset=smoke", "train.steps=1"]
+    for workers, expected in ((0, 100.0), (4, 25.0)):
+        asked.clear()
+        with pytest.raises(KeyboardInterrupt):
+            main(
+                [
+                    *argv,
+                    f"out={tmp_path / str(workers)}",
+                    "train.frame_cache_mb=100",
+                    f"train.num_workers={workers}",
+                ]
+            )
+        assert asked == [expected, expected]

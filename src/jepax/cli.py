@@ -268,7 +268,8 @@ def cmd_train(cfg: DictConfig) -> None:
         )
         cfg.model.action_dim = chunk
     partner = cfg.seed if get_arm(cfg.arm).partner else None
-    cache = cfg.train.frame_cache_mb
+    # The cache budget is for all processes: every DataLoader worker holds its own copy.
+    cache = cfg.train.frame_cache_mb / max(1, cfg.train.num_workers)
     train_ds = WindowDataset(
         cfg.data, "train", history=cfg.model.history, partner_seed=partner, frame_cache_mb=cache
     )

@@ -126,9 +126,10 @@ class TrainConfig:
     num_workers: int = 8
     """DataLoader worker processes per device."""
     frame_cache_mb: float = 1024
-    """Hold a split's inflated frames in memory after their first read when they take at most
-    this many MiB (per DataLoader worker; 0: never): a small corpus (Two-Room tiny: 61 MiB) is
-    then read from disk once instead of once per window per epoch (``WindowDataset``)."""
+    """Hold a split's inflated frames in memory after their first read when all the copies
+    (one per DataLoader worker, ``num_workers``) take at most this many MiB; 0: never. A small
+    corpus (Two-Room tiny: 61 MiB) is then read from disk once instead of once per window per
+    epoch (``WindowDataset``)."""
     accelerator: str = "auto"
     """Lightning accelerator: auto | cpu | gpu."""
     devices: Any = 1
