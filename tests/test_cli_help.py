@@ -31,3 +31,23 @@ def test_help_shows_nested_keys_with_their_docstrings(capsys):
 def test_help_of_an_unknown_command_is_one_line():
     with pytest.raises(SystemExit, match="unknown command 'trian'"):
         main(["trian", "--help"])
+
+
+def test_presets_are_listed_once_and_every_preset_group_has_each():
+    """`jepax.conf.PRESETS` is the one list: every group a command's `preset=` selects holds
+    exactly one file per preset, so a preset is added in one place per group."""
+    from importlib.resources import files
+
+    from jepax.cli import COMMANDS
+    from jepax.conf import PRESETS
+
+    conf = files("jepax.conf")
+    from jepax.pipelines import pipelines
+
+    variants = [*COMMANDS.values()]
+    variants += [v for p in pipelines().values() for c in COMMANDS if (v := p.config(c))]
+    groups = {g for _, gs in variants for g in gs}
+    assert {"demo", "collect_single_task", "control_single_task"} <= groups
+    for g in sorted(groups):
+        have = sorted(p.name.removesuffix(".yaml") for p in conf.joinpath(g).iterdir())
+        assert have == sorted(PRESETS), (g, have)

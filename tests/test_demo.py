@@ -121,15 +121,15 @@ def test_lewm_demo_end_to_end(tmp_path, capfd, monkeypatch):
 
 
 def test_lewm_demo_trains_its_arms_side_by_side(tmp_path, capfd, monkeypatch):
-    """`jobs=2` (the tiny preset's default, DEMO_JOBS): each arm's train, probes and control in
-    its own process; whole console lines; the same report."""
-    from jepax.demo import DEMO_JOBS
+    """`jobs=2` (the tiny preset's default, conf/demo/tiny.yaml): each arm's train, probes and
+    control in its own process; whole console lines; the same report."""
+    from jepax.cli import compose
     from jepax.envs.lewm.swm import swm_available
 
     ok, why = swm_available()
     if not ok:
         pytest.skip(why)
-    assert DEMO_JOBS["tiny"] == 2
+    assert compose("demo", ["preset=tiny"]).jobs == 2
     monkeypatch.delenv("JEPAX_DEBUG", raising=False)
     argv = ["demo", "preset=smoke", f"out={tmp_path}", "steps=2", "snapshots=[]", "jobs=2"]
     main(argv)
@@ -238,9 +238,17 @@ def test_report_html_opens_in_a_headless_browser(demo, tmp_path):
 def test_demo_budget_reaches_every_training_run():
     """`steps=` / `batch_size=` (else the preset's demo defaults) become each run's train
     overrides, and the scale note says them."""
-    from jepax.demo import DEMO_STEPS, DemoConfig, _train_overrides
+    from omegaconf import OmegaConf
 
-    assert _train_overrides(DemoConfig(preset="tiny"))[0] == f"train.steps={DEMO_STEPS['tiny']}"
-    assert _train_overrides(DemoConfig(preset="smoke")) == []
+    from jepax.cli import compose
+    from jepax.demo import DemoConfig, _train_overrides
+
+    def demo_config(*overrides: str) -> DemoConfig:
+        return OmegaConf.to_object(compose("demo", list(overrides)))
+
+    assert _train_overrides(demo_config("preset=tiny"))[0] == "train.steps=912"
+    assert demo_config().steps == 912 and demo_config().preset == "tiny"
+    assert _train_overrides(demo_config("preset=smoke")) == []
+    assert demo_config("preset=tiny", "steps=100").steps == 100  # the command line wins
     both = _train_overrides(DemoConfig(preset="smoke", steps=5, batch_size=4))
     assert both == ["train.steps=5", "train.batch_size=4"]

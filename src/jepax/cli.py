@@ -31,19 +31,22 @@ key overrides one field. The resolved config is printed and saved beside the res
 
 from __future__ import annotations
 
+import functools
 import os
 import sys
-import time
 from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
 
+from jepax.conf import PRESETS
 from jepax.envs.suites import (
     DEFAULT_SUITE,
     UnknownSuiteError,
     corpus_suite,
+    record_suite,
     suite_named,
 )
+from jepax.pipelines import default_out, pipeline_of
 
 COMMANDS = {
     # command: (primary config name, config groups that `preset=` selects)
@@ -53,7 +56,7 @@ COMMANDS = {
     "control": ("control", ("search", "control")),
     "stats": ("stats", ()),
     "report": ("report", ()),
-    "demo": ("demo", ()),
+    "demo": ("demo", ("demo",)),
     "sweep": ("sweep", ()),
     "probe": ("probe", ("probe",)),
     "train-action-prior": ("action_prior", ("prior",)),
@@ -77,8 +80,8 @@ def compose(command: str, overrides: list[str]) -> DictConfig:
             raise SystemExit(f"arguments are key=value overrides, got {o!r}")
         key, value = o.split("=", 1)
         if key == "preset":
-            if value not in ("smoke", "tiny", "paper"):
-                raise SystemExit(f"preset must be smoke, tiny or paper, got {value!r}")
+            if value not in PRESETS:
+                raise SystemExit(f"preset must be {', '.join(PRESETS)}, got {value!r}")
             out += [f"{g}={value}" for g in groups]
             if command == "train" or not groups:  # a plain `preset` field of the schema
                 out.append(f"preset={value}")
@@ -111,14 +114,15 @@ def _explain(e: BaseException) -> str:
 
 
 def _variant(command: str, overrides: list[str]) -> tuple[str, tuple[str, ...]]:
-    """(primary config, preset groups) of `command`: the suite's own (`Suite.config`) where it
-    has one (the single-task envs' `collect` and `control`), else the command's."""
+    """(primary config, preset groups) of `command`: its suite's pipeline's own
+    (`jepax.pipelines.Pipeline.config`) where it has one (the single-task envs' `collect` and
+    `control`), else the command's."""
     values = dict(o.split("=", 1) for o in overrides if "=" in o)
     try:
         suite = command_suite(command, values)
     except UnknownSuiteError as e:
         raise SystemExit(str(e)) from None
-    return suite.config(command) or COMMANDS[command]
+    return pipeline_of(suite).config(command) or COMMANDS[command]
 
 
 def command_suite(command: str, values: dict):
@@ -163,8 +167,8 @@ def _register_schemas() -> None:
     cs.store(name="import_lewm_schema", node=ImportLeWMConfig)
     cs.store(name="show_schema", node=ShowConfig)
     cs.store(name="export_schema", node=ExportConfig)
-    cs.store(name="collect_lewm_schema", node=LeWMCollectConfig)
-    cs.store(name="control_lewm_schema", node=LeWMControlConfig)
+    cs.store(name="collect_single_task_schema", node=LeWMCollectConfig)
+    cs.store(name="control_single_task_schema", node=LeWMControlConfig)
 
 
 POSITIVE_KEYS = frozenset(
@@ -216,29 +220,18 @@ def check_out(command: str, cfg) -> None:
         raise SystemExit(f"jepax {command}: out={out} is not writable ({probe} is read-only)")
 
 
-def default_out(kind: str) -> str:
-    return str(Path("runs") / f"{kind}-{time.strftime('%Y%m%d-%H%M%S')}")
-
-
 def cmd_collect(cfg: DictConfig) -> None:
-    command_suite("collect", dict(cfg)).collect(cfg)
-
-
-def _known_configs(names: list[str]) -> list[str]:
-    from jepax.envs.tabletop.tasks import REGISTRY
-
-    unknown = [n for n in names if n not in REGISTRY]
-    if unknown:
-        raise SystemExit(f"unknown configurations {unknown}; known: {sorted(REGISTRY)}")
-    return list(names) or sorted(REGISTRY)
+    suite = command_suite("collect", dict(cfg))
+    pipeline_of(suite).collect(suite, cfg)
 
 
 def cmd_experts(cfg: DictConfig) -> None:
     from jepax.collect.config import ExpertsConfig
     from jepax.envs.tabletop.evaluate import run
+    from jepax.envs.tabletop.tasks import known_configs
 
     c = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(ExpertsConfig), cfg))
-    path = run(_known_configs(c.configs), c.episodes, c.k, c.seed, c.out or default_out("experts"))
+    path = run(known_configs(c.configs), c.episodes, c.k, c.seed, c.out or default_out("experts"))
     print(f"expert results written to {path}")
 
 
@@ -246,7 +239,7 @@ def cmd_train(cfg: DictConfig) -> None:
     from jepax.data.corpus import open_corpus
     from jepax.data.windows import WindowDataset
     from jepax.objectives import get_arm
-    from jepax.train import resolve_config, train
+    from jepax.train import Derived, resolve_config, train
 
     try:
         cfg = resolve_config(cfg)
@@ -261,12 +254,15 @@ def cmd_train(cfg: DictConfig) -> None:
             f"{cfg.model.vision.image_size} px (model.vision.image_size); collect with the same "
             "preset or override one of them"
         )
+    # The corpus fixes the action encoder's input width: a derived value, recorded in the run's
+    # resolved.yaml and meta.json, not written into its config.yaml.
     chunk = manifest.get("action", {}).get("chunk_dim", cfg.model.action_dim)
-    if chunk != cfg.model.action_dim:  # the corpus fixes the action encoder's input width
+    derived = []
+    if chunk != cfg.model.action_dim:
         print(
             f"jepax train: model.action_dim {cfg.model.action_dim} -> {chunk} (the corpus's chunk)"
         )
-        cfg.model.action_dim = chunk
+        derived.append(Derived("model.action_dim", chunk, "the corpus's action chunk width"))
     partner = cfg.seed if get_arm(cfg.arm).partner else None
     # The cache budget is for all processes: every DataLoader worker holds its own copy.
     cache = cfg.train.frame_cache_mb / max(1, cfg.train.num_workers)
@@ -296,7 +292,9 @@ def cmd_train(cfg: DictConfig) -> None:
     )
     from jepax.identity import corpus_fingerprint
 
-    run_dir = train(cfg, train_ds, val_ds, corpus_fingerprint=corpus_fingerprint(manifest))
+    run_dir = train(
+        cfg, train_ds, val_ds, corpus_fingerprint=corpus_fingerprint(manifest), derived=derived
+    )
     print(f"run directory: {run_dir} (deployed model: {run_dir / 'deploy'})")
 
 
@@ -320,7 +318,8 @@ def cmd_train_action_prior(cfg: DictConfig) -> None:
 
 
 def cmd_control(cfg: DictConfig) -> None:
-    command_suite("control", dict(cfg)).control(cfg)
+    suite = command_suite("control", dict(cfg))
+    pipeline_of(suite).control(suite, cfg)
 
 
 def cmd_stats(cfg: DictConfig) -> None:
@@ -348,7 +347,15 @@ def cmd_stats(cfg: DictConfig) -> None:
     if c.rollouts:
         from jepax.eval.control.paired import paired_rollouts
 
-        res["paired_rollouts"] = paired_rollouts(a, b, out, tuple(c.labels), c.rollouts)
+        suite = record_suite(a)
+        res["paired_rollouts"] = paired_rollouts(
+            a,
+            b,
+            out,
+            functools.partial(pipeline_of(suite).replay, suite),
+            tuple(c.labels),
+            c.rollouts,
+        )
     write_json_atomic(out / "stats.json", res)
     for name, r in res["comparisons"].items():
         print(
@@ -382,7 +389,7 @@ def cmd_demo(cfg: DictConfig) -> None:
         raise SystemExit(f"jepax demo: steps must be >= 1 (or null), got {c.steps}")
     suite = command_suite("demo", {"suite": c.suite})
     c.out = c.out or f"runs/demo-{suite.name}"
-    suite.demo(c, main)
+    pipeline_of(suite).demo(suite, c, main)
 
 
 def cmd_sweep(cfg: DictConfig) -> None:

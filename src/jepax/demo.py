@@ -48,10 +48,10 @@ class DemoConfig:
     data_seed: int = 0
     """Seed of the corpus (collection, splits) and so of the control scenarios."""
     steps: int | None = None
-    """Training budget of every arm in optimizer steps (null: the preset's, see
-    ``DEMO_STEPS``)."""
+    """Training budget of every arm in optimizer steps (null: the train preset's own). The
+    command line's default is the preset's, conf/demo/<preset>.yaml (tiny: 912)."""
     batch_size: int | None = None
-    """Training batch of every arm (null: the preset's, see ``DEMO_BATCH``)."""
+    """Training batch of every arm (null: the train preset's own)."""
     seed: int = 0
     """Training seed of every arm (the corpus is fixed by ``data_seed``)."""
     snapshots: list[float] = field(default_factory=lambda: [0.8])
@@ -59,7 +59,8 @@ class DemoConfig:
     probed like the final one, the probe test of convergence (``jepax.curves``); [] skips it."""
     jobs: int | None = None
     """Arms trained and evaluated side by side, each in its own process with an equal share of
-    the torch threads (null: the preset's, see ``DEMO_JOBS``: 2 at tiny on a CPU)."""
+    the torch threads (null: 1). The command line's default is the preset's,
+    conf/demo/<preset>.yaml (tiny: 2 on a CPU)."""
 
 
 TABLETOP_ARMS = ["visual", "jepax", "regress", "shuffle"]
@@ -67,26 +68,11 @@ TABLETOP_ARMS = ["visual", "jepax", "regress", "shuffle"]
 LEWM_ARMS = ["visual", "jepax"]
 """Arms of `jepax demo suite=<env>` unless `arms=` is given: the comparison the demo is for
 (add shuffle, regress, ... with `arms=`; each costs another training run)."""
-DEMO_STEPS = {"smoke": None, "tiny": 912, "paper": None}
-"""Training budget (optimizer steps) of the demo's runs per preset (None: the preset's own
-budget). tiny: 912 = 4x the old 3-epoch budget on Two-Room, chosen from the budget sweep in the
-README (`jepax sweep ... steps=[228,456,912,1824]`): from 912 steps on, doubling the budget
-leaves Visual's drift and R² unchanged and moves JEPA-x's by 0.005 and 0.001."""
-
-
-DEMO_BATCH = {"smoke": None, "tiny": None, "paper": None}
-"""Training batch of the demo's runs per preset (None: the preset's own)."""
-DEMO_JOBS = {"smoke": 1, "tiny": 2, "paper": 1}
-"""Arms trained side by side per preset (``jobs=``; ``Stages.parallel``): on a 2-core CPU two
-tiny runs at one torch thread each finish sooner than one after the other at two; one on a
-GPU."""
 
 
 def _budget(c: DemoConfig) -> tuple[int | None, int | None]:
-    """(steps, batch) of the demo's runs: the config's, else the preset's demo defaults."""
-    steps = c.steps if c.steps is not None else DEMO_STEPS.get(c.preset)
-    batch = c.batch_size if c.batch_size is not None else DEMO_BATCH.get(c.preset)
-    return steps, batch
+    """(steps, batch) of the demo's runs (None: the train preset's own)."""
+    return c.steps, c.batch_size
 
 
 def _train_overrides(c: DemoConfig) -> list[str]:
@@ -104,7 +90,7 @@ def _train_and_probe(c: DemoConfig, s: Stages, arm: str, corpus: Path) -> Path:
 
 
 def _jobs(c: DemoConfig) -> int:
-    return c.jobs if c.jobs is not None else DEMO_JOBS.get(c.preset, 1)
+    return c.jobs or 1
 
 
 def _scale_note(c: DemoConfig, corpus: Path, arms: list[str]) -> str:

@@ -15,7 +15,10 @@ partner=<derangement> if get_arm(cfg.arm).partner else None)``).
 
 The run directory::
 
-    config.yaml       the resolved RunConfig
+    config.yaml       the RunConfig as composed from the command line (the user's config)
+    resolved.yaml     the RunConfig the run is built from: config.yaml with the values taken
+                      from the inputs (``Derived``: the corpus's action width) applied; meta.json
+                      ``derived`` lists each with its composed value and its source
     meta.json         seed, git commit, arm, world size, start time, resume history
     metrics.jsonl     one row per optimizer step (every loss term, total, lr) and per validation
     tensorboard/      the same rows for `tensorboard --logdir runs/` (train/<term>, val/<term>, lr)
@@ -34,6 +37,7 @@ uninterrupted one would.
 
 from __future__ import annotations
 
+import copy
 import importlib.util
 import json
 import math
@@ -950,6 +954,28 @@ HARDWARE_KEYS = (
 ``_validation_mode``), so a run may be resumed with other values of them."""
 
 
+@dataclass(frozen=True)
+class Derived:
+    """A config value a run takes from its inputs rather than from the user's config (the
+    action encoder's width from the corpus): kept in the run's resolved record
+    (``resolved.yaml``, meta.json ``derived``), never written back into ``config.yaml``."""
+
+    key: str
+    """Dotted config key, e.g. ``model.action_dim``."""
+    value: Any
+    """The value the run is built with."""
+    source: str
+    """Where the value comes from, in words."""
+
+
+def apply_derived(cfg: DictConfig, derived: Sequence[Derived] = ()) -> DictConfig:
+    """A copy of `cfg` with every derived value set (`cfg` itself is not modified)."""
+    out = copy.deepcopy(cfg)
+    for d in derived:
+        OmegaConf.update(out, d.key, d.value, merge=False)
+    return out
+
+
 def training_identity(cfg: DictConfig) -> dict:
     """What makes a run this run: arm, seed, model sizes and every train setting that changes
     the trajectory (budget, batch, precision, optimiser, loss), as a plain dict."""
@@ -969,7 +995,12 @@ def _flat(d: dict, prefix: str = "") -> dict:
 def check_run_dir(run_dir: Path, cfg: DictConfig, corpus_fingerprint: str | None) -> None:
     """Refuse, before anything is written, to continue a run made with another corpus or
     another training config in ``run_dir`` (one line naming what differs and what to do)."""
-    old_cfg, meta = run_dir / "config.yaml", run_dir / "meta.json"
+    meta = run_dir / "meta.json"
+    # What the run was built from (runs written before resolved.yaml saved it as config.yaml).
+    old_cfg = next(
+        (p for p in (run_dir / "resolved.yaml", run_dir / "config.yaml") if p.is_file()),
+        run_dir / "config.yaml",
+    )
     how = f"use another out=, or delete {run_dir} to start it over"
     if old_cfg.is_file():
         try:
@@ -1001,6 +1032,7 @@ def train(
     train_dataset: Dataset,
     val_dataset: Dataset | None = None,
     corpus_fingerprint: str | None = None,
+    derived: Sequence[Derived] = (),
 ) -> Path:
     """Train one arm and return its run directory.
 
@@ -1011,6 +1043,8 @@ def train(
         val_dataset: window-dict dataset of the validation split, or None.
         corpus_fingerprint: ``jepax.identity.corpus_fingerprint`` of the corpus the datasets
             read; recorded in meta.json, and a run of another corpus in the directory is refused.
+        derived: values taken from the inputs (``Derived``); the run is built from `cfg` with
+            them applied, `cfg` itself is saved as config.yaml.
 
     Returns:
         The run directory (see the module docstring for its layout).
@@ -1019,17 +1053,20 @@ def train(
         RunMismatchError: the directory holds a run of another corpus or config (and
             ``train.resume`` is true); nothing is written then.
     """
-    cfg = resolve_config(cfg)
+    composed = resolve_config(cfg)
+    cfg = resolve_config(apply_derived(composed, derived))
+    record = (composed, derived)
     run_dir = _run_dir(cfg).resolve()
     if _env_rank() != 0:  # DDP children write into the directory their rank 0 holds
-        return _train(cfg, run_dir, train_dataset, val_dataset, corpus_fingerprint)
+        return _train(cfg, run_dir, train_dataset, val_dataset, corpus_fingerprint, record)
     with DirLock(run_dir):
         if cfg.train.resume:
             check_run_dir(run_dir, cfg, corpus_fingerprint)
-        return _train(cfg, run_dir, train_dataset, val_dataset, corpus_fingerprint)
+        return _train(cfg, run_dir, train_dataset, val_dataset, corpus_fingerprint, record)
 
 
-def _train(cfg, run_dir: Path, train_dataset, val_dataset, corpus_fingerprint) -> Path:
+def _train(cfg, run_dir: Path, train_dataset, val_dataset, corpus_fingerprint, record=None) -> Path:
+    composed, derived = record or (cfg, ())
     os.environ[RUN_DIR_ENV] = str(run_dir)
     ckpt = run_dir / "ckpt" / "last.ckpt"
     resume = ckpt if cfg.train.resume and ckpt.is_file() else None
@@ -1038,7 +1075,8 @@ def _train(cfg, run_dir: Path, train_dataset, val_dataset, corpus_fingerprint) -
         run_dir.mkdir(parents=True, exist_ok=True)
         if resume is None and (run_dir / "metrics.jsonl").exists():
             (run_dir / "metrics.jsonl").unlink()  # a fresh start owns the directory
-        OmegaConf.save(cfg, run_dir / "config.yaml")
+        OmegaConf.save(composed, run_dir / "config.yaml")
+        OmegaConf.save(cfg, run_dir / "resolved.yaml")
         meta_path = run_dir / "meta.json"
         meta = json.loads(meta_path.read_text()) if resume and meta_path.exists() else {}
         meta.update(
@@ -1049,6 +1087,14 @@ def _train(cfg, run_dir: Path, train_dataset, val_dataset, corpus_fingerprint) -
             git_commit=git_commit(),
             torch=torch.__version__,
             lightning=L.__version__,
+            derived={
+                d.key: {
+                    "value": d.value,
+                    "composed": OmegaConf.select(composed, d.key),
+                    "source": d.source,
+                }
+                for d in derived
+            },
         )
         meta.setdefault("started", [])
         meta["started"].append({"time": time.strftime("%Y-%m-%dT%H:%M:%S"), "resume": bool(resume)})

@@ -5,6 +5,7 @@ import json
 import h5py
 import numpy as np
 import pytest
+from omegaconf import OmegaConf
 
 from jepax.envs.lewm.swm import swm_available
 
@@ -155,6 +156,14 @@ def test_forecast_protocol_is_singletask_on_lewm_latents(corpora, tmp_path):
             "train.progress=false",
         ]
     )
+    # The corpus's action width is a derived value: in the resolved record, not in config.yaml.
+    composed, resolved = (OmegaConf.load(run / f) for f in ("config.yaml", "resolved.yaml"))
+    assert resolved.model.action_dim == 10 != composed.model.action_dim
+    derived = json.loads((run / "meta.json").read_text())["derived"]
+    assert derived["model.action_dim"]["value"] == 10
+    assert derived["model.action_dim"]["composed"] == composed.model.action_dim
+    # ... and a second call resumes that run (compared as built, not as composed).
+    main(["train", "arm=visual", f"data={data}", "preset=smoke", f"out={run}"])
     z = tmp_path / "z.npz"
     main(["probe", "latents", f"run={run}", f"data={data}", f"out={z}"])
     assert auto_protocol(z) == "singletask"
@@ -162,6 +171,14 @@ def test_forecast_protocol_is_singletask_on_lewm_latents(corpora, tmp_path):
     main(["probe", "forecast", f"latents={z}", "preset=smoke", f"out={tmp_path / 'f'}"])
     f = json.loads((tmp_path / "f" / "forecast.json").read_text())
     assert f["protocol"]["protocol"] == "singletask" and f["protocol"]["head"] == "residual"
+    # `probe.protocol=auto` resolves into the result's record; the config stays as given.
+    from jepax.eval.probes.config import ProbeConfig
+    from jepax.eval.probes.dispatch import probe_forecast
+
+    c = ProbeConfig(kind="forecast", latents=str(z), preset="smoke")
+    c.probe.steps, c.probe.horizon, c.progress = 5, 5, False
+    assert probe_forecast(c)["protocol"]["protocol"] == "singletask"
+    assert c.probe.protocol == "auto"
 
 
 def test_merge_refuses_shards_of_two_environments(corpora, tmp_path):

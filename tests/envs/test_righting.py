@@ -12,10 +12,10 @@ from jepax.envs.tabletop.assets import get_asset
 from jepax.envs.tabletop.env import TabletopEnv
 from jepax.envs.tabletop.rollout import run_episode
 from jepax.envs.tabletop.rotations import quat_mul, quat_to_mat, quat_yaw
+from jepax.envs.tabletop.scenarios import sample_scenarios
 from jepax.envs.tabletop.tasks import EVALUATED_FAMILIES, FAMILIES, REGISTRY, get_config
 from jepax.envs.tabletop.tasks.base import TABLE_HI, TABLE_LO
 from jepax.envs.tabletop.tasks.righting import lying_quat
-from jepax.eval.control.scenarios import sample_scenarios
 from jepax.eval.report.build import FAMILY_ORDER
 
 CONFIGS = ["stand-up-can", "stand-up-thermos", "topple-battery", "topple-can", "topple-thermos"]

@@ -15,6 +15,7 @@ from jepax.envs.suites import (
     suite_named,
     suite_of,
 )
+from jepax.pipelines import Pipeline, pipeline_of, pipelines
 
 SRC = Path(__file__).resolve().parents[2] / "src" / "jepax"
 
@@ -30,9 +31,13 @@ def test_every_registered_suite_implements_the_protocol(name):
     assert s.name == name and s.report_section in ("multitask", "singletask")
     assert s.probe_protocol in ("multitask", "singletask")
     assert s.control_defaults.planner in ("cem", "zcem")
+    assert s.pipeline in pipelines()
     if s.collect_defaults is not None:
         assert s.collect_defaults.policy in s.policies
-        assert s.config("collect") == ("collect_lewm", ("collect_lewm",))
+        assert pipeline_of(s).config("collect") == (
+            "collect_single_task",
+            ("collect_single_task",),
+        )
 
 
 def test_unknown_suite_is_one_line_naming_the_known_ones():
@@ -58,10 +63,13 @@ def test_manifest_and_records_are_read_by_the_registry(tmp_path):
 def test_the_cli_picks_configs_from_the_suite(tmp_path):
     from jepax.cli import _variant
 
-    assert _variant("collect", ["suite=tworoom"]) == ("collect_lewm", ("collect_lewm",))
+    assert _variant("collect", ["suite=tworoom"]) == (
+        "collect_single_task",
+        ("collect_single_task",),
+    )
     assert _variant("collect", []) == ("collect", ("collect",))
     (tmp_path / "manifest.json").write_text('{"suite": "cube"}')
-    assert _variant("control", [f"data={tmp_path}"])[0] == "control_lewm"
+    assert _variant("control", [f"data={tmp_path}"])[0] == "control_single_task"
     assert _variant("control", [f"data={tmp_path / 'none'}"])[0] == "control"
     with pytest.raises(SystemExit, match="unknown suite 'atari'; suites: tabletop"):
         _variant("demo", ["suite=atari"])
@@ -92,3 +100,20 @@ def test_the_suite_is_decided_in_one_place():
 
 def test_suite_protocol_is_runtime_checkable():
     assert isinstance(suite_named("tabletop"), Suite)
+
+
+def test_every_pipeline_implements_its_protocol():
+    assert set(pipelines()) == {"single_task", "tabletop"}
+    for name, p in pipelines().items():
+        assert isinstance(p, Pipeline) and p.name == name
+
+
+def test_a_suite_naming_an_unknown_pipeline_is_one_line():
+    from dataclasses import replace
+
+    from jepax.errors import UsageError
+
+    odd = replace(suite_named("tworoom"), name="odd")
+    object.__setattr__(odd, "pipeline", "nope")  # a ClassVar on the frozen dataclass
+    with pytest.raises(UsageError, match="suite 'odd' names pipeline 'nope'; pipelines: single"):
+        pipeline_of(odd)

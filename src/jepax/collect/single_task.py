@@ -47,7 +47,7 @@ from jepax.locks import DirLock
 
 @dataclass
 class LeWMCollectConfig:
-    """`jepax collect suite=<env>`; sizes per preset in conf/collect_lewm/*.yaml."""
+    """`jepax collect suite=<env>`; sizes per preset in conf/collect_single_task/*.yaml."""
 
     suite: str = "tworoom"
     """A single-task suite: pusht | tworoom | cube | reacher, or a registered one

@@ -2,11 +2,12 @@
 
 LeWM's four environments (`jepax.envs.lewm`) and any env written against the same small
 surface (`jepax.envs.lewm.base.LeWMEnv`: reset / step / frame / columns / sim_state / restore /
-set_goal / success / make_policy, plus the `privileged_episode` mapping) share one pipeline:
-the single-task collector (`jepax.collect.single_task`), LeWM's control protocol
-(`jepax.eval.control.single_task`: CEM, a goal `goal_offset` env steps ahead, a `budget`), the
-single-task forecast protocol, the Table 1-2 report section, and `jepax demo`'s single-task
-stages. `SingleTaskSuite` is that pipeline, parameterised by the env class and a few labels.
+set_goal / success / make_policy, plus the `privileged_episode` mapping) share one pipeline
+(`jepax.pipelines.SingleTaskPipeline`: the single-task collector, LeWM's control protocol with
+CEM, a goal `goal_offset` env steps ahead and a `budget`, the single-task demo), the
+single-task forecast protocol and the Table 1-2 report section. `SingleTaskSuite` is the
+environment side of that: the env class and a few labels, and LeWM's scenario sampler
+(`sample_lewm_scenarios`).
 
     JEPAX_SUITES = (
         SingleTaskSuite(
@@ -27,17 +28,12 @@ from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
+from jepax.envs.scenarios import Scenario
 from jepax.envs.suites import CollectDefaults, ControlDefaults
 from jepax.errors import UsageError
 
 if TYPE_CHECKING:
     from jepax.envs.lewm.base import LeWMEnv
-
-CONFIGS = {
-    "collect": ("collect_lewm", ("collect_lewm",)),
-    "control": ("control_lewm", ("search", "control_lewm")),
-}
-"""The Hydra configs of the single-task collector and control protocol (conf/*_lewm*)."""
 
 
 @dataclass(frozen=True)
@@ -49,8 +45,8 @@ class SingleTaskSuite:
         env_class: "module:Class" of the env (a `LeWMEnv` subclass), imported on first use.
         label: the report's name of the environment.
         report_order: position of its rows in the report's tables.
-        seed_key: keys its episode seeds (`collect_lewm.episode_seed`); LeWM's envs keep their
-            indices 0-3 so their corpora are unchanged.
+        seed_key: keys its episode seeds (`jepax.collect.single_task.episode_seed`); LeWM's
+            envs keep their indices 0-3 so their corpora are unchanged.
         collect_defaults: policy, noise, episode length, stop_on_success of `jepax collect`.
         corpus_config, corpus_group: the configuration and group labels of its corpora.
         control_defaults: the planner `jepax demo` / `sweep` evaluate trained runs with.
@@ -65,6 +61,7 @@ class SingleTaskSuite:
     corpus_config: str
     corpus_group: str
     control_defaults: ControlDefaults = ControlDefaults(planner="cem", action_prior=False)
+    pipeline: ClassVar[str] = "single_task"
     report_section: ClassVar[str] = "singletask"
     probe_protocol: ClassVar[str] = "singletask"
 
@@ -94,58 +91,55 @@ class SingleTaskSuite:
 
     # ---------------------------------------------------------------- control
     def sample_scenarios(self, corpus: Path, manifest: dict, settings, accept=None) -> list:
-        from jepax.eval.control.single_task import sample_lewm_scenarios
-
         return sample_lewm_scenarios(manifest, settings, self.name, accept=accept)
 
     def success(self, env, **scenario: Any) -> bool:
         return env.success()
 
-    def replay(self, result, scenario, corpus, manifest, planner, history, receding):
-        from jepax.eval.control.single_task import _ScenarioRows, run_lewm_scenario
 
-        p = result["protocol"]
-        env = self.make_env(manifest["image_size"], seed=p["scenarios"]["seed"])
-        rows = _ScenarioRows(corpus, manifest, scenario, history)
-        try:
-            rec = run_lewm_scenario(scenario, rows, env, planner, history, receding, record=True)
-        finally:
-            env.close()
-        return rec, rows.goal_frame
+MAX_DRAWS_PER_SCENARIO = 50
+"""With `unsolved_only`, candidates drawn per wanted scenario before giving up."""
 
-    # ---------------------------------------------------------------- commands
-    def config(self, command: str) -> tuple[str, tuple[str, ...]] | None:
-        return CONFIGS.get(command)
 
-    def collect(self, cfg) -> Path:
-        from omegaconf import OmegaConf
-
-        from jepax.cli import default_out
-        from jepax.collect.single_task import LeWMCollectConfig, collect_lewm
-
-        c = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(LeWMCollectConfig), cfg))
-        c.out = c.out or default_out(f"corpus-{c.suite}")
-        print(f"jepax collect: suite={c.suite} preset={c.preset} -> {c.out}")
-        collect_lewm(c)
-        print(f"corpus written to {c.out} (manifest: {Path(c.out) / 'manifest.json'})")
-        return Path(c.out)
-
-    def control(self, cfg) -> Path:
-        from omegaconf import OmegaConf
-
-        from jepax.cli import default_out
-        from jepax.eval.control.single_task import LeWMControlConfig, run_lewm_control
-
-        c = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(LeWMControlConfig), cfg))
-        if not c.data:
-            raise UsageError("jepax control needs data=<corpus dir>")
-        c.out = c.out or default_out(f"control-{c.planner.name}")
-        print(f"jepax control (LeWM protocol): planner={c.planner.name} run={c.run} -> {c.out}")
-        path = run_lewm_control(c)
-        print(f"control results written to {path}")
-        return path
-
-    def demo(self, cfg, command: Callable[[list[str]], None]) -> Path:
-        from jepax.demo import run_lewm_demo
-
-        return run_lewm_demo(cfg, command, self.control_defaults.planner)  # CEM: LeWM's
+def sample_lewm_scenarios(
+    manifest: dict, sc: Any, suite: str, accept: Callable | None = None
+) -> list[Scenario]:
+    """LeWM's protocol: `sc.n` scenarios (`sc`: `jepax control`'s `scenarios`, i.e.
+    `jepax.eval.control.single_task.LeWMScenarioConfig`): an eligible episode drawn
+    uniformly, then a start row uniformly among the rows with a goal `goal_offset` env steps
+    later inside the episode (seeded). A scenario's `family` is the environment's name, so
+    per-family tables and `jepax stats` read these results as the tabletop harness's.
+    `accept(scenario) -> bool`, when given, rejects candidates (the draw goes on from the same
+    stream, so it stays a function of the seed)."""
+    f = int(manifest["action"]["frameskip"])
+    if sc.goal_offset % f or sc.budget % f:
+        raise UsageError(
+            f"goal_offset ({sc.goal_offset}) and budget ({sc.budget}) must be multiples of the "
+            f"corpus's frameskip {f}"
+        )
+    off, budget = sc.goal_offset // f, sc.budget // f
+    if sc.split not in manifest["splits"]:
+        raise UsageError(f"unknown split {sc.split!r}; the corpus has {sorted(manifest['splits'])}")
+    eligible = [i for i in manifest["splits"][sc.split] if manifest["episodes"][i]["length"] > off]
+    if not eligible:
+        raise UsageError(
+            f"no {sc.split}-split episode has more than {off} rows (goal offset {sc.goal_offset} "
+            "env steps); collect longer episodes"
+        )
+    rng = np.random.default_rng(sc.seed)
+    out: list[Scenario] = []
+    for _ in range(sc.n * (MAX_DRAWS_PER_SCENARIO if accept else 1)):
+        if len(out) == sc.n:
+            break
+        ep = int(eligible[rng.integers(len(eligible))])
+        e = manifest["episodes"][ep]
+        start = int(rng.integers(e["length"] - off))
+        cand = Scenario(len(out), ep, e["config"], suite, start, start + off, budget)
+        if accept is None or accept(cand):
+            out.append(cand)
+    if len(out) < sc.n:
+        raise UsageError(
+            f"only {len(out)} of {sc.n} scenarios found whose start does not already meet the "
+            f"goal in {MAX_DRAWS_PER_SCENARIO * sc.n} draws; lower scenarios.n"
+        )
+    return out

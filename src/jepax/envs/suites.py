@@ -10,6 +10,7 @@ branches on a suite's name itself:
     suite = suite_of(open_corpus(path))      # the manifest's `suite`, decided here
     env = suite.make_env(image_size=64, seed=0)
     suite.report_section                     # "multitask" | "singletask"
+    suite.pipeline                           # its commands: jepax.pipelines
 
 Registration is discovery: every module or package directly under `jepax.envs` that defines
 ``JEPAX_SUITES`` (an iterable of Suite objects) contributes them, and so does every entry point
@@ -76,13 +77,16 @@ class Suite(Protocol):
     """What a suite provides to every command (see the module docstring).
 
     The members come in the groups of the pipeline: the env and its privileged state
-    (collection, planning), the data policies, the control scenarios and success test, the
-    probe / control / report protocols, and the commands whose code differs per suite family
-    (`collect`, `control`, `demo`, `replay`; `config` picks their Hydra configs).
+    (collection, planning), the data policies, the control scenarios and success test, and the
+    probe / control / report protocols. The commands whose code differs per suite family
+    (collect, control, demo, re-running a scenario) live above the environments, in the
+    `jepax.pipelines.Pipeline` that `pipeline` names.
     """
 
     name: str
     """The manifest's ``suite`` value and the ``suite=`` of the command line."""
+    pipeline: str
+    """Which `jepax.pipelines.Pipeline` runs its commands: ``single_task`` | ``tabletop``."""
     label: str
     """How reports name the suite (``Two-Room``)."""
     report_order: int
@@ -124,7 +128,7 @@ class Suite(Protocol):
     def sample_scenarios(
         self, corpus: Path, manifest: dict, settings: Any, accept: Callable | None = None
     ) -> list:
-        """The control scenarios (`jepax.eval.control.scenarios.Scenario`) of a corpus, a
+        """The control scenarios (`jepax.envs.scenarios.Scenario`) of a corpus, a
         function of the corpus and `settings` (the control config's ``scenarios``) alone, so
         every method gets the same ones; `accept(scenario) -> bool` rejects candidates."""
         ...
@@ -133,37 +137,6 @@ class Suite(Protocol):
         """The success test of a scenario on `env`'s current state (single-task envs: their
         own predicate against the goal `env.set_goal` set; tabletop: the family predicate of
         `scenario` = config, task, family on the env's logged trajectory)."""
-        ...
-
-    def config(self, command: str) -> tuple[str, tuple[str, ...]] | None:
-        """(primary Hydra config, groups `preset=` selects) of `command` for this suite, or
-        None for the command's default (`jepax.cli.COMMANDS`)."""
-        ...
-
-    def collect(self, cfg: Any) -> Path:
-        """`jepax collect` from its composed config; returns the corpus directory."""
-        ...
-
-    def control(self, cfg: Any) -> Path:
-        """`jepax control` from its composed config; returns control.json."""
-        ...
-
-    def demo(self, cfg: Any, command: Callable[[list[str]], None]) -> Path:
-        """`jepax demo` (`jepax.demo.DemoConfig`), every stage a `command`."""
-        ...
-
-    def replay(
-        self,
-        result: dict,
-        scenario: Any,
-        corpus: Path,
-        manifest: dict,
-        planner: Any,
-        history: int,
-        receding: int,
-    ) -> tuple[dict, np.ndarray]:
-        """Re-run one scenario of a control result in a fresh env with `planner`; returns its
-        outcome record (with frames) and the goal frame (S, S, 3) (`jepax.eval.control.paired`)."""
         ...
 
 

@@ -9,8 +9,8 @@ import numpy as np
 from jepax.cli import main
 from jepax.data.corpus import read_manifest
 from jepax.envs.tabletop.env import TabletopEnv
+from jepax.envs.tabletop.scenarios import sample_scenarios, segments
 from jepax.envs.tabletop.tasks import get_config
-from jepax.eval.control.scenarios import sample_scenarios, segments
 
 
 def test_segments():

@@ -1,15 +1,16 @@
 """The multi-task tabletop suite as a `jepax.envs.suites.Suite`.
 
-Its pipeline is its own: the tiered waypoint-expert collector (`jepax.collect.tabletop`, noise
-calibration, configurations x tiers), per-family control scenarios from the experts' subtask
-segments with z-CEM through an action prior (`jepax.eval.control.tabletop`), the multi-task forecast
-protocol, the Table 4-5 report section and `jepax demo suite=tabletop` with imagination.
+Its pipeline is its own (`jepax.pipelines.TabletopPipeline`): the tiered waypoint-expert
+collector (noise calibration, configurations x tiers), per-family control with z-CEM through an
+action prior, and `jepax demo suite=tabletop` with imagination. Here: the scene, its privileged
+state, the per-family control scenarios from the experts' subtask segments
+(`jepax.envs.tabletop.scenarios`) and the family predicates; the multi-task forecast protocol
+and the Table 4-5 report section.
 Heavy modules (MuJoCo, Meta-World) are imported only when a member needs them.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -19,7 +20,6 @@ import numpy as np
 from jepax.data.batch import ACTION_DIM
 from jepax.envs.suites import ControlDefaults
 from jepax.envs.tabletop.assets import asset_descriptor
-from jepax.errors import UsageError
 from jepax.state.schema import GEOM_DIM, NUM_SLOTS
 
 _STATIC = ("slot_mask", "obj_geom", "obj_extent")
@@ -31,6 +31,7 @@ class TabletopSuite:
     name = "tabletop"
     label = "tabletop"  # as the reports have always named it
     report_order = -1  # before the single-task environments
+    pipeline = "tabletop"
     report_section = "multitask"
     probe_protocol = "multitask"
     action_dim = ACTION_DIM
@@ -73,9 +74,9 @@ class TabletopSuite:
 
     # ---------------------------------------------------------------- control
     def sample_scenarios(self, corpus: Path, manifest: dict, settings, accept=None) -> list:
-        """`jepax.eval.control.scenarios.sample_scenarios` with the control config's `scenarios`
+        """`jepax.envs.tabletop.scenarios.sample_scenarios` with the control config's `scenarios`
         (per_family, seed, split, families); `accept` filters the draw (ids renumbered)."""
-        from jepax.eval.control.scenarios import sample_scenarios
+        from jepax.envs.tabletop.scenarios import sample_scenarios
 
         families = list(settings.families) or None
         drawn = sample_scenarios(
@@ -91,58 +92,3 @@ class TabletopSuite:
 
         cfg = get_config(scenario["config"])
         return bool(cfg.success(env.log.arrays(), scenario["task"], scenario["family"]))
-
-    def replay(self, result, scenario, corpus, manifest, planner, history, receding):
-        from jepax.eval.control.tabletop import _ScenarioData, run_scenario
-
-        env = self.make_env(manifest["image_size"], config=scenario.config)
-        data = _ScenarioData(corpus, manifest, scenario, history)
-        try:
-            rec = run_scenario(scenario, data, env, planner, history, receding, record=True)
-        finally:
-            env.close()
-        return rec, data.goal_frame
-
-    # ---------------------------------------------------------------- commands
-    def config(self, command: str) -> tuple[str, tuple[str, ...]] | None:
-        return None  # the commands' own configs (jepax.cli.COMMANDS)
-
-    def collect(self, cfg) -> Path:
-        from omegaconf import OmegaConf
-
-        from jepax.cli import _known_configs, default_out
-        from jepax.collect.config import CollectConfig
-        from jepax.collect.tabletop import collect
-
-        c = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(CollectConfig), cfg))
-        c.configs = _known_configs(c.configs)
-        c.out = c.out or default_out("corpus")
-        print(f"jepax collect: preset={c.preset} -> {c.out}")
-        try:
-            collect(c)
-        except ValueError as e:  # a bad tier, stage or split: nothing was written
-            raise UsageError(f"jepax collect: {e}") from None
-        if c.stage in ("all", "merge"):
-            print(f"corpus written to {c.out} (manifest: {Path(c.out) / 'manifest.json'})")
-        return Path(c.out)
-
-    def control(self, cfg) -> Path:
-        from omegaconf import OmegaConf
-
-        from jepax.cli import default_out
-        from jepax.eval.control.config import ControlConfig
-        from jepax.eval.control.tabletop import run_control
-
-        c = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(ControlConfig), cfg))
-        if not c.data:
-            raise UsageError("jepax control needs data=<corpus dir>")
-        c.out = c.out or default_out(f"control-{c.planner.name}")
-        print(f"jepax control: planner={c.planner.name} preset={c.preset} run={c.run} -> {c.out}")
-        path = run_control(c)
-        print(f"control results written to {path}")
-        return path
-
-    def demo(self, cfg, command: Callable[[list[str]], None]) -> Path:
-        from jepax.demo import run_demo
-
-        return run_demo(cfg, command)

@@ -1,7 +1,7 @@
 """Closed-loop control, `jepax control` (Appendix C): a planner in an MPC loop in the simulator.
 
 - :mod:`jepax.eval.control.tabletop`: the tabletop suite's harness (per-family scenarios from
-  :mod:`jepax.eval.control.scenarios`, z-CEM through an action prior).
+  :mod:`jepax.envs.tabletop.scenarios`, z-CEM through an action prior).
 - :mod:`jepax.eval.control.single_task`: LeWM's protocol on a single-task suite (CEM, a goal a
   fixed number of env steps ahead, a budget).
 - :mod:`jepax.eval.control.paired`: re-running scenarios where one method succeeded and the

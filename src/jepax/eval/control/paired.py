@@ -3,32 +3,36 @@
 For scenarios on which run a succeeded and run b failed, both controllers are re-run from the
 same restored state (planners are seeded per scenario, so a re-run reproduces the recorded
 outcome on the same machine; a mismatch is reported), and one PNG per family shows a's frames
-above b's with the shared goal image at the end of both rows. Each suite re-runs its own
-scenarios (`Suite.replay`: the tabletop suite per family, single-task envs whose "family" is
-the env).
+above b's with the shared goal image at the end of both rows. Each suite family re-runs its
+own scenarios (`jepax.pipelines.Pipeline.replay`, handed in by `jepax stats`: the tabletop suite
+per family, single-task envs whose "family" is the env).
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
 from jepax.data.corpus import open_corpus
-from jepax.envs.suites import record_suite
-from jepax.eval.control.scenarios import Scenario
+from jepax.envs.scenarios import Scenario
 from jepax.eval.control.tabletop import make_planner
 
 _FIELDS = ("id", "episode", "config", "family", "start_row", "goal_row", "budget_rows")
 
 
-def _rerun(result: dict, sc: Scenario, image_size: int, corpus: Path, manifest: dict):
+Replay = Callable[..., tuple[dict, np.ndarray]]
+"""(result, scenario, corpus, manifest, planner, history, receding) -> (outcome record with
+frames, goal frame (S, S, 3)): `jepax.pipelines.Pipeline.replay` bound to the result's suite."""
+
+
+def _rerun(result: dict, sc: Scenario, image_size: int, corpus: Path, manifest: dict, replay):
     p = result["protocol"]
     planner, history, receding, _ = make_planner(
         p["planner_settings"], p.get("run"), "cpu", p["history"], image_size
     )
-    suite = record_suite(result)  # the control record's protocol.suite
-    return suite.replay(result, sc, corpus, manifest, planner, history, receding)
+    return replay(result, sc, corpus, manifest, planner, history, receding)
 
 
 def _strip(frames: list[np.ndarray], n: int) -> list[np.ndarray]:
@@ -37,9 +41,16 @@ def _strip(frames: list[np.ndarray], n: int) -> list[np.ndarray]:
 
 
 def paired_rollouts(
-    a: dict, b: dict, out: Path, labels=("a", "b"), per_family: int = 1, n_frames: int = 6
+    a: dict,
+    b: dict,
+    out: Path,
+    replay: Replay,
+    labels=("a", "b"),
+    per_family: int = 1,
+    n_frames: int = 6,
 ) -> dict:
-    """Re-run and draw up to `per_family` scenarios per family where a succeeded and b failed.
+    """Re-run and draw up to `per_family` scenarios per family where a succeeded and b failed;
+    `replay` re-runs one scenario in the suite's env (`Replay`).
 
     Returns:
         {"figures": {family: png path}, "scenarios": [{id, family, a_success, b_success,
@@ -68,7 +79,7 @@ def paired_rollouts(
         for k, s in enumerate(scs):
             sc = Scenario(**{f: s[f] for f in _FIELDS})
             for j, (res, label) in enumerate(zip((a, b), labels, strict=True)):
-                rec, goal = _rerun(res, sc, m["image_size"], corpus, m)
+                rec, goal = _rerun(res, sc, m["image_size"], corpus, m, replay)
                 expected = res is a
                 rows.append(
                     {

@@ -37,10 +37,10 @@ import h5py
 import numpy as np
 
 from jepax.data.corpus import open_corpus, write_json_atomic
+from jepax.envs.scenarios import Scenario
 from jepax.envs.suites import suite_of
 from jepax.errors import UsageError
 from jepax.eval.control.config import ControlRunConfig
-from jepax.eval.control.scenarios import Scenario
 from jepax.eval.control.tabletop import MPCRun, drive, keep_record, make_planner, outcome
 from jepax.eval.probes.encode import pick_device
 from jepax.identity import check_evaluable
@@ -73,52 +73,6 @@ class LeWMControlConfig(ControlRunConfig):
     suite: str | None = None
     """The environment (default: the corpus's)."""
     scenarios: LeWMScenarioConfig = field(default_factory=LeWMScenarioConfig)
-
-
-MAX_DRAWS_PER_SCENARIO = 50
-"""With `unsolved_only`, candidates drawn per wanted scenario before giving up."""
-
-
-def sample_lewm_scenarios(
-    manifest: dict, sc: LeWMScenarioConfig, suite: str, accept=None
-) -> list[Scenario]:
-    """N scenarios: an eligible episode drawn uniformly, then a start row uniformly among the
-    rows with a goal `goal_offset` env steps later inside the episode (seeded). A scenario's
-    `family` is the environment's name, so per-family tables and `jepax stats` read these
-    results as the tabletop harness's. `accept(scenario) -> bool`, when given, rejects
-    candidates (the draw goes on from the same stream, so it stays a function of the seed)."""
-    f = int(manifest["action"]["frameskip"])
-    if sc.goal_offset % f or sc.budget % f:
-        raise UsageError(
-            f"goal_offset ({sc.goal_offset}) and budget ({sc.budget}) must be multiples of the "
-            f"corpus's frameskip {f}"
-        )
-    off, budget = sc.goal_offset // f, sc.budget // f
-    if sc.split not in manifest["splits"]:
-        raise UsageError(f"unknown split {sc.split!r}; the corpus has {sorted(manifest['splits'])}")
-    eligible = [i for i in manifest["splits"][sc.split] if manifest["episodes"][i]["length"] > off]
-    if not eligible:
-        raise UsageError(
-            f"no {sc.split}-split episode has more than {off} rows (goal offset {sc.goal_offset} "
-            "env steps); collect longer episodes"
-        )
-    rng = np.random.default_rng(sc.seed)
-    out: list[Scenario] = []
-    for _ in range(sc.n * (MAX_DRAWS_PER_SCENARIO if accept else 1)):
-        if len(out) == sc.n:
-            break
-        ep = int(eligible[rng.integers(len(eligible))])
-        e = manifest["episodes"][ep]
-        start = int(rng.integers(e["length"] - off))
-        cand = Scenario(len(out), ep, e["config"], suite, start, start + off, budget)
-        if accept is None or accept(cand):
-            out.append(cand)
-    if len(out) < sc.n:
-        raise UsageError(
-            f"only {len(out)} of {sc.n} scenarios found whose start does not already meet the "
-            f"goal in {MAX_DRAWS_PER_SCENARIO * sc.n} draws; lower scenarios.n"
-        )
-    return out
 
 
 def _start_and_goal_states(corpus: Path, manifest: dict, sc: Scenario):

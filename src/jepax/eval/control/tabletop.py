@@ -1,7 +1,7 @@
 """Closed-loop control evaluation in the simulator (paper Section 4 "Deployment", Appendix A).
 
-For every scenario (`jepax.eval.control.scenarios`) the simulator is restored to the segment's start
-state, the goal image is the segment's end frame, and an MPC loop plans with the deployed
+For every scenario (`jepax.envs.tabletop.scenarios`) the simulator is restored to the segment's
+start state, the goal image is the segment's end frame, and an MPC loop plans with the deployed
 visual world model: each plan covers `horizon` macro-steps, the first `receding_horizon` of them
 (all 5 = 25 environment actions by default) are executed open loop, and planning repeats from
 the resulting observation until the scenario's budget of rows is spent. Success is the family's
@@ -27,11 +27,12 @@ import torch
 
 from jepax.data.batch import ACTION_DIM, CHUNK
 from jepax.data.corpus import check_finite, open_corpus, write_json_atomic
+from jepax.envs.scenarios import Scenario
 from jepax.envs.tabletop.env import TabletopEnv
+from jepax.envs.tabletop.scenarios import sample_scenarios
 from jepax.envs.tabletop.tasks import get_config
 from jepax.envs.tabletop.tasks.base import Scenario as TaskScenario
 from jepax.errors import UsageError
-from jepax.eval.control.scenarios import Scenario, sample_scenarios
 from jepax.eval.probes.encode import load_deployed, pick_device
 from jepax.identity import check_evaluable
 from jepax.plan.config import PlannerConfig

@@ -183,12 +183,17 @@ class ResolvedFit:
         return asdict(self)
 
 
-def resolve_fit(cfg: ProbeFitConfig, task: str = "forecast") -> ResolvedFit:
+def resolve_fit(
+    cfg: ProbeFitConfig, task: str = "forecast", protocol: str | None = None
+) -> ResolvedFit:
     """Fill the protocol-dependent ``None`` fields of ``cfg`` from :data:`FIT_DEFAULTS`.
 
     Args:
-        cfg: the `probe` node (a dataclass or an OmegaConf node with the same fields).
+        cfg: the `probe` node (a dataclass or an OmegaConf node with the same fields); never
+            modified.
         task: ``"forecast"`` (protocol from ``cfg.protocol``) or ``"decode"``.
+        protocol: the forecast protocol to use instead of ``cfg.protocol`` (what ``auto``
+            resolved to, `jepax.eval.probes.dispatch.auto_protocol`).
 
     Returns:
         The resolved, validated fit settings.
@@ -199,7 +204,7 @@ def resolve_fit(cfg: ProbeFitConfig, task: str = "forecast") -> ResolvedFit:
     if task == "decode":
         protocol = "decode"
     elif task == "forecast":
-        protocol = str(cfg.protocol)
+        protocol = str(protocol or cfg.protocol)
         if protocol == "auto":  # no latents file to look at here (see `probe.auto_protocol`)
             protocol = "multitask"
         if protocol not in ("multitask", "singletask"):

@@ -25,7 +25,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from jepax.envs.suites import corpus_suite_name, suite_named
 from jepax.errors import UsageError
-from jepax.eval.probes.config import ProbeConfig, resolve_fit
+from jepax.eval.probes.config import ProbeConfig, ResolvedFit, resolve_fit
 from jepax.eval.probes.latents import Latents, load_latents, resolve_split
 from jepax.identity import check_evaluable
 
@@ -66,9 +66,11 @@ def auto_protocol(latents: str | Path) -> str:
     return suite_named(name).probe_protocol if name else "multitask"
 
 
-def _resolve_protocol(c: ProbeConfig) -> None:
-    if c.probe.protocol == "auto":
-        c.probe.protocol = auto_protocol(c.latents)
+def _forecast_fit(c: ProbeConfig) -> ResolvedFit:
+    """The forecast fit settings with ``probe.protocol=auto`` resolved from the latents' suite:
+    a resolved record (``protocol`` in the result), the config itself left as given."""
+    asked = str(c.probe.protocol)
+    return resolve_fit(c.probe, "forecast", auto_protocol(c.latents) if asked == "auto" else None)
 
 
 def probe_forecast(c: ProbeConfig) -> dict:
@@ -76,8 +78,7 @@ def probe_forecast(c: ProbeConfig) -> dict:
     from jepax.eval.probes.forecast import forecast_probe
 
     lat, split, protocol = load_inputs(c)
-    _resolve_protocol(c)
-    fit = resolve_fit(c.probe, "forecast")
+    fit = _forecast_fit(c)
     t0 = time.perf_counter()
     r = forecast_probe(lat.z, lat.action, lat.episode, split, fit, progress=c.progress)
     protocol.update(fit.to_dict(), **r.pop("data"), wall_s=time.perf_counter() - t0)
@@ -106,8 +107,7 @@ def probe_rank(c: ProbeConfig) -> dict:
     from jepax.eval.probes.rank import rank_probe
 
     lat, split, protocol = load_inputs(c)
-    _resolve_protocol(c)
-    fit = resolve_fit(c.probe, "forecast")
+    fit = _forecast_fit(c)
     t0 = time.perf_counter()
     r = rank_probe(
         lat.z,

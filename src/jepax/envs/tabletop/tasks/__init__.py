@@ -17,3 +17,14 @@ from jepax.envs.tabletop.tasks.base import (  # noqa: F401
     REGISTRY,
     get_config,
 )
+
+
+def known_configs(names: list[str]) -> list[str]:
+    """`names` checked against the registry (all configurations when empty), or a
+    `jepax.errors.UsageError` naming the unknown ones and the known."""
+    from jepax.errors import UsageError
+
+    unknown = [n for n in names if n not in REGISTRY]
+    if unknown:
+        raise UsageError(f"unknown configurations {unknown}; known: {sorted(REGISTRY)}")
+    return list(names) or sorted(REGISTRY)

@@ -1,4 +1,4 @@
-"""Held-out control scenarios (paper Appendix A, "Scenario sampling").
+"""Held-out control scenarios of the tabletop suite (paper Appendix A, "Scenario sampling").
 
 A scenario is one subtask segment of a test-split episode: the simulator is restored to the
 segment's first row, the goal image is the frame of the row where the segment ends, and success
@@ -16,43 +16,18 @@ the same scenarios; each records its source episode for the clustered statistics
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import h5py
 import numpy as np
 
 from jepax.data.corpus import open_corpus
+from jepax.envs.scenarios import Scenario
 from jepax.envs.tabletop.tasks.base import EVALUATED_FAMILIES
 
 BUDGET_FACTOR = 2.0
 """A scenario's budget is this many times the expert's segment length (LeWM: 50 steps for a
 25-step goal offset)."""
-
-
-@dataclass(frozen=True)
-class Scenario:
-    """One control scenario.
-
-    Attributes:
-        id: index in the scenario list.
-        episode: global episode id (manifest row), the cluster for paired tests.
-        config: configuration name.
-        family: evaluated family (subtask label).
-        start_row, goal_row: rows of the source episode (goal_row is where the segment ends).
-        budget_rows: model rows (5 env steps each) the controller may execute.
-    """
-
-    id: int
-    episode: int
-    config: str
-    family: str
-    start_row: int
-    goal_row: int
-    budget_rows: int
-
-    def to_json(self) -> dict:
-        return asdict(self)
 
 
 def segments(subtask: np.ndarray) -> list[tuple[int, int, int]]:

@@ -1,7 +1,0 @@
-# jepax collect suite=<env>: a corpus from a single-task suite (LeWM's pusht, tworoom, cube,
-# reacher, or any registered one: jepax.envs.suites). `preset=` selects conf/collect_lewm/<preset>.yaml; the schema (every field,
-# documented) is jepax.collect.single_task.LeWMCollectConfig.
-defaults:
-  - collect_lewm_schema
-  - collect_lewm: tiny
-  - _self_

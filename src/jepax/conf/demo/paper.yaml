@@ -1,0 +1,6 @@
+# @package _global_
+# The paper's sizes: the train preset's own budget, one arm at a time (one GPU).
+preset: paper
+steps: null
+batch_size: null
+jobs: 1

@@ -1,0 +1,6 @@
+# @package _global_
+# Seconds, for tests: the train preset's own (epoch) budget, one arm at a time.
+preset: smoke
+steps: null
+batch_size: null
+jobs: 1

@@ -1,0 +1,224 @@
+"""The commands whose code differs per suite family, above the environments they drive.
+
+A suite (`jepax.envs.suites.Suite`) says what an environment is: how to make it, its privileged
+state, its data policies, its control scenarios and success test, its protocols. Its
+``pipeline`` names the family of commands that run it, one of ``PIPELINES``:
+
+    suite = corpus_suite(data)                    # jepax.envs.suites: decided there only
+    pipeline_of(suite).control(suite, cfg)        # jepax control on that corpus
+
+- ``single_task``: LeWM's four environments and every env written against
+  `jepax.envs.lewm.base.LeWMEnv`: the single-task collector (`jepax.collect.single_task`),
+  LeWM's control protocol (`jepax.eval.control.single_task`), the single-task demo.
+- ``tabletop``: the tiered waypoint-expert collector (`jepax.collect.tabletop`), per-family
+  control with z-CEM (`jepax.eval.control.tabletop`), the tabletop demo with imagination.
+
+The split keeps the import direction one way: environments below, the collectors, evaluation
+harnesses and demo above them, and this module above those, asked by the CLI. A new environment
+of an existing family is one module under `jepax.envs` (README, "Adding your own
+environment"); a new family adds a `Pipeline` here or through the entry-point group
+``jepax.pipelines`` of an installed package.
+"""
+
+from __future__ import annotations
+
+import functools
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+from jepax.envs.suites import Suite
+from jepax.errors import UsageError
+
+ENTRY_POINT_GROUP = "jepax.pipelines"
+
+
+def default_out(kind: str) -> str:
+    """``runs/<kind>-<date>-<time>``: where a command writes when ``out=`` is not given."""
+    return str(Path("runs") / f"{kind}-{time.strftime('%Y%m%d-%H%M%S')}")
+
+
+@runtime_checkable
+class Pipeline(Protocol):
+    """The commands of one suite family; every method takes the suite it runs."""
+
+    name: str
+    """The value of `Suite.pipeline` that selects it."""
+
+    def config(self, command: str) -> tuple[str, tuple[str, ...]] | None:
+        """(primary Hydra config, groups ``preset=`` selects) of `command` in this family, or
+        None for the command's own (`jepax.cli.COMMANDS`)."""
+        ...
+
+    def collect(self, suite: Suite, cfg: Any) -> Path:
+        """`jepax collect` from its composed config; returns the corpus directory."""
+        ...
+
+    def control(self, suite: Suite, cfg: Any) -> Path:
+        """`jepax control` from its composed config; returns control.json."""
+        ...
+
+    def demo(self, suite: Suite, cfg: Any, command: Callable[[list[str]], None]) -> Path:
+        """`jepax demo` (`jepax.demo.DemoConfig`), every stage a `command`; returns the
+        report directory."""
+        ...
+
+    def replay(
+        self,
+        suite: Suite,
+        result: dict,
+        scenario: Any,
+        corpus: Path,
+        manifest: dict,
+        planner: Any,
+        history: int,
+        receding: int,
+    ) -> tuple[dict, np.ndarray]:
+        """Re-run one scenario (`jepax.envs.scenarios.Scenario`) of a control result in a fresh
+        env with `planner`; returns its outcome record (with frames) and the goal frame
+        (S, S, 3) (`jepax stats rollouts=`, `jepax.eval.control.paired`)."""
+        ...
+
+
+def _structured(schema: type, cfg: Any):
+    from omegaconf import OmegaConf
+
+    return OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(schema), cfg))
+
+
+class SingleTaskPipeline:
+    """Collect, control (LeWM's protocol) and demo of the single-task suites."""
+
+    name = "single_task"
+    CONFIGS = {
+        "collect": ("collect_single_task", ("collect_single_task",)),
+        "control": ("control_single_task", ("search", "control_single_task")),
+    }
+    """The Hydra configs of the single-task collector and control protocol."""
+
+    def config(self, command: str) -> tuple[str, tuple[str, ...]] | None:
+        return self.CONFIGS.get(command)
+
+    def collect(self, suite: Suite, cfg: Any) -> Path:
+        from jepax.collect.single_task import LeWMCollectConfig, collect_lewm
+
+        c = _structured(LeWMCollectConfig, cfg)
+        c.out = c.out or default_out(f"corpus-{c.suite}")
+        print(f"jepax collect: suite={c.suite} preset={c.preset} -> {c.out}")
+        collect_lewm(c)
+        print(f"corpus written to {c.out} (manifest: {Path(c.out) / 'manifest.json'})")
+        return Path(c.out)
+
+    def control(self, suite: Suite, cfg: Any) -> Path:
+        from jepax.eval.control.single_task import LeWMControlConfig, run_lewm_control
+
+        c = _structured(LeWMControlConfig, cfg)
+        if not c.data:
+            raise UsageError("jepax control needs data=<corpus dir>")
+        c.out = c.out or default_out(f"control-{c.planner.name}")
+        print(f"jepax control (LeWM protocol): planner={c.planner.name} run={c.run} -> {c.out}")
+        path = run_lewm_control(c)
+        print(f"control results written to {path}")
+        return path
+
+    def demo(self, suite: Suite, cfg: Any, command: Callable[[list[str]], None]) -> Path:
+        from jepax.demo import run_lewm_demo
+
+        return run_lewm_demo(cfg, command, suite.control_defaults.planner)  # CEM: LeWM's
+
+    def replay(self, suite, result, scenario, corpus, manifest, planner, history, receding):
+        from jepax.eval.control.single_task import _ScenarioRows, run_lewm_scenario
+
+        seed = result["protocol"]["scenarios"]["seed"]
+        env = suite.make_env(manifest["image_size"], seed=seed)
+        rows = _ScenarioRows(corpus, manifest, scenario, history)
+        try:
+            rec = run_lewm_scenario(scenario, rows, env, planner, history, receding, record=True)
+        finally:
+            env.close()
+        return rec, rows.goal_frame
+
+
+class TabletopPipeline:
+    """Collect (tiered experts, calibration), control (per family, z-CEM) and demo of the
+    multi-task tabletop suite."""
+
+    name = "tabletop"
+
+    def config(self, command: str) -> tuple[str, tuple[str, ...]] | None:
+        return None  # the commands' own configs (jepax.cli.COMMANDS)
+
+    def collect(self, suite: Suite, cfg: Any) -> Path:
+        from jepax.collect.config import CollectConfig
+        from jepax.collect.tabletop import collect
+        from jepax.envs.tabletop.tasks import known_configs
+
+        c = _structured(CollectConfig, cfg)
+        c.configs = known_configs(c.configs)
+        c.out = c.out or default_out("corpus")
+        print(f"jepax collect: preset={c.preset} -> {c.out}")
+        try:
+            collect(c)
+        except ValueError as e:  # a bad tier, stage or split: nothing was written
+            raise UsageError(f"jepax collect: {e}") from None
+        if c.stage in ("all", "merge"):
+            print(f"corpus written to {c.out} (manifest: {Path(c.out) / 'manifest.json'})")
+        return Path(c.out)
+
+    def control(self, suite: Suite, cfg: Any) -> Path:
+        from jepax.eval.control.config import ControlConfig
+        from jepax.eval.control.tabletop import run_control
+
+        c = _structured(ControlConfig, cfg)
+        if not c.data:
+            raise UsageError("jepax control needs data=<corpus dir>")
+        c.out = c.out or default_out(f"control-{c.planner.name}")
+        print(f"jepax control: planner={c.planner.name} preset={c.preset} run={c.run} -> {c.out}")
+        path = run_control(c)
+        print(f"control results written to {path}")
+        return path
+
+    def demo(self, suite: Suite, cfg: Any, command: Callable[[list[str]], None]) -> Path:
+        from jepax.demo import run_demo
+
+        return run_demo(cfg, command)
+
+    def replay(self, suite, result, scenario, corpus, manifest, planner, history, receding):
+        from jepax.eval.control.tabletop import _ScenarioData, run_scenario
+
+        env = suite.make_env(manifest["image_size"], config=scenario.config)
+        data = _ScenarioData(corpus, manifest, scenario, history)
+        try:
+            rec = run_scenario(scenario, data, env, planner, history, receding, record=True)
+        finally:
+            env.close()
+        return rec, data.goal_frame
+
+
+@functools.cache
+def pipelines() -> dict[str, Pipeline]:
+    """name -> Pipeline: the two built in, then those of the ``jepax.pipelines`` entry points."""
+    from importlib.metadata import entry_points
+
+    out: dict[str, Pipeline] = {p.name: p for p in (SingleTaskPipeline(), TabletopPipeline())}
+    for ep in entry_points(group=ENTRY_POINT_GROUP):
+        p = ep.load()
+        if not isinstance(p, Pipeline):
+            raise TypeError(f"entry point {ep.name}: {p!r} does not implement Pipeline")
+        if p.name in out:
+            raise ValueError(f"entry point {ep.name}: a pipeline named {p.name!r} exists")
+        out[p.name] = p
+    return out
+
+
+def pipeline_of(suite: Suite) -> Pipeline:
+    """The pipeline that runs `suite`'s commands (its `Suite.pipeline`)."""
+    known = pipelines()
+    if suite.pipeline not in known:
+        raise UsageError(
+            f"suite {suite.name!r} names pipeline {suite.pipeline!r}; pipelines: {', '.join(known)}"
+        )
+    return known[suite.pipeline]
