@@ -81,7 +81,7 @@ def compose(command: str, overrides: list[str]) -> DictConfig:
         key, value = o.split("=", 1)
         if key == "preset":
             if value not in PRESETS:
-                raise SystemExit(f"preset must be {', '.join(PRESETS)}, got {value!r}")
+                raise SystemExit(f"preset must be one of {', '.join(PRESETS)}, got {value!r}")
             out += [f"{g}={value}" for g in groups]
             if command == "train" or not groups:  # a plain `preset` field of the schema
                 out.append(f"preset={value}")
