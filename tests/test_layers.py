@@ -4,8 +4,6 @@ runs from a higher layer to a lower one (the layers `farm-studio look` draws).""
 import ast
 from pathlib import Path
 
-import pytest
-
 SRC = Path(__file__).resolve().parents[1] / "src" / "jepax"
 
 LAYERS = [
@@ -50,15 +48,15 @@ def test_every_top_level_module_has_a_layer():
     assert tops <= set(LAYER), sorted(tops - set(LAYER))
 
 
-@pytest.mark.parametrize("path", sorted(SRC.rglob("*.py")), ids=lambda p: str(p.relative_to(SRC)))
-def test_no_import_runs_up_a_layer(path):
-    here = _top("jepax." + ".".join(path.relative_to(SRC).with_suffix("").parts))
-    if here is None or here not in LAYER:
-        return  # jepax/__init__.py
+def test_no_import_runs_up_a_layer():
     up = []
-    for line, modules in _imports(path):
-        for m in modules:
-            there = _top(m)
-            if there in LAYER and LAYER[there] > LAYER[here]:
-                up.append(f"{path.relative_to(SRC)}:{line} imports {m}")
+    for path in sorted(SRC.rglob("*.py")):
+        here = _top("jepax." + ".".join(path.relative_to(SRC).with_suffix("").parts))
+        if here not in LAYER:
+            continue  # jepax/__init__.py
+        for line, modules in _imports(path):
+            for m in modules:
+                there = _top(m)
+                if there in LAYER and LAYER[there] > LAYER[here]:
+                    up.append(f"{path.relative_to(SRC)}:{line} imports {m}")
     assert not up, "\n".join(up)
