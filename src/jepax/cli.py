@@ -374,7 +374,13 @@ def cmd_report(cfg: DictConfig) -> None:
         raise SystemExit("jepax report needs runs=[<run dir>,...]")
     try:
         path = build_report(
-            c.runs, c.refs, c.out or default_out("report"), c.n_mc, c.note, c.convergence
+            c.runs,
+            c.refs,
+            c.out or default_out("report"),
+            c.n_mc,
+            c.note,
+            c.convergence,
+            baseline=c.baseline,
         )
     except FileNotFoundError as e:
         raise SystemExit(f"jepax report: {e}") from None

@@ -214,6 +214,38 @@ def test_paired_tests_per_environment(lewm):
     assert "| OGBench-Cube | JEPA-x − Visual | 1 | not comparable:" in tp
 
 
+def test_baseline_arm_of_the_paired_tests(tmp_path):
+    """`baseline=jepax`: every paired test is <arm> − JEPA-x (the same p-values as the default
+    JEPA-x − Visual, the difference negated); an arm that is not among the runs is refused."""
+    from jepax.errors import UsageError
+
+    corpus = _corpus(tmp_path, "tworoom")
+    runs = [
+        _run(
+            tmp_path / "runs",
+            "tworoom",
+            arm,
+            0,
+            corpus,
+            _control(OUTCOMES["tworoom"][arm][0], "tworoom"),
+        )
+        for arm in ("visual", "jepax")
+    ]
+    build_report(runs, [], tmp_path / "a", n_mc=999)
+    build_report(runs, [], tmp_path / "b", n_mc=999, baseline="jepax")
+    a, b = (json.loads((tmp_path / d / "report.json").read_text()) for d in ("a", "b"))
+    baselines = (a["protocol"]["paired_baseline"], b["protocol"]["paired_baseline"])
+    assert baselines == ("visual", "jepax")
+    va, vb = a["lewm"]["paired"]["tworoom"]["jepax"][0], b["lewm"]["paired"]["tworoom"]["visual"][0]
+    assert va["mcnemar"]["p_value"] == vb["mcnemar"]["p_value"]
+    assert va["success_a"] - va["success_b"] == -(vb["success_a"] - vb["success_b"])
+    md = (tmp_path / "b" / "report.md").read_text()
+    assert "| Two-Room | Visual − JEPA-x | 0 |" in md and "(arm : JEPA-x)" in md
+    assert "JEPA-x − Visual" not in md
+    with pytest.raises(UsageError, match="baseline='regress' is not an arm of these runs"):
+        build_report(runs, [], tmp_path / "c", n_mc=99, baseline="regress")
+
+
 def test_report_json_has_every_lewm_number(lewm):
     md, numbers = lewm
     lw = numbers["lewm"]

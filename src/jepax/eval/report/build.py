@@ -13,7 +13,8 @@ directory is read as:
 
 `refs` are control directories of the reference planners (random, expert) on the same
 scenarios. Runs of one arm with several seeds are aggregated as mean +- sample SD over seeds;
-paired comparisons (each arm vs `visual`, same seed) use the episode-clustered sign-flip test.
+paired comparisons (each arm vs `visual`, or the `baseline` arm, same seed) use the
+episode-clustered sign-flip test.
 Writes `report.md`, `report.json` (every number), `figures/*.png` and `report.html` (the same,
 self-contained, with the paired control rollouts: `jepax.eval.report.html`).
 
@@ -49,6 +50,7 @@ from jepax.curves import (
 from jepax.data.corpus import write_json_atomic
 from jepax.envs.suites import DEFAULT_SUITE, corpus_suite_name, record_suite, suite_named
 from jepax.envs.tabletop.tasks.base import EVALUATED_FAMILIES
+from jepax.errors import UsageError
 from jepax.eval.report import runs as report_runs
 from jepax.eval.report.html import write_html
 from jepax.eval.report.labels import ARM_LABEL, ARM_ORDER
@@ -204,22 +206,26 @@ def control_table(arms: dict[str, list[dict]], refs: dict[str, dict]) -> tuple[s
     return head + "\n" + "\n".join(lines), numbers
 
 
-def _vs_visual(arms: dict[str, list[dict]]):
-    """(arm, run, visual's control on the run's seed) for every non-visual run with control
-    results and a visual run of the same seed: the pairs every paired table compares."""
-    base = {r["seed"]: r["control"] for r in arms.get("visual", []) if r["control"]}
+def _vs_baseline(arms: dict[str, list[dict]], baseline: str = "visual"):
+    """(arm, run, the baseline's control on the run's seed) for every other run with control
+    results and a baseline run of the same seed: the pairs every paired table compares."""
+    base = {r["seed"]: r["control"] for r in arms.get(baseline, []) if r["control"]}
     for arm, rs in arms.items():
-        if arm == "visual":
+        if arm == baseline:
             continue
         for r in rs:
             if r["control"] is not None and r["seed"] in base:
                 yield arm, r, base[r["seed"]]
 
 
-def paired_tests(arms: dict[str, list[dict]], n_mc: int) -> tuple[str, dict]:
-    """Each arm vs visual on the same seed: clustered sign-flip p of the paired difference."""
+def paired_tests(
+    arms: dict[str, list[dict]], n_mc: int, baseline: str = "visual"
+) -> tuple[str, dict]:
+    """Each arm vs the baseline arm on the same seed: clustered sign-flip p of the paired
+    difference."""
     lines, numbers = [], {}
-    for arm, r, base in _vs_visual(arms):
+    vs = ARM_LABEL.get(baseline, baseline)
+    for arm, r, base in _vs_baseline(arms, baseline):
         try:
             cmp = compare_control(r["control"], base, n_mc=n_mc)["all"]
         except ValueError as e:  # different scenario sets: say so instead of comparing
@@ -229,7 +235,7 @@ def paired_tests(arms: dict[str, list[dict]], n_mc: int) -> tuple[str, dict]:
         diff = 100 * (cmp["success_a"] - cmp["success_b"])
         numbers.setdefault(arm, []).append({"seed": r["seed"], **cmp})
         lines.append(
-            f"| {ARM_LABEL.get(arm, arm)} − Visual | {r['seed']} | {diff:+.1f} pp | "
+            f"| {ARM_LABEL.get(arm, arm)} − {vs} | {r['seed']} | {diff:+.1f} pp | "
             f"{sf['p_value']:.2g} (resolution {sf['p_resolution']:.1g}) | "
             f"{cmp['mcnemar']['p_value']:.2g} |"
         )
@@ -494,27 +500,30 @@ def _paired(a: dict, b: dict, seed: int, n_mc: int) -> dict:
         return {"seed": seed, "not_comparable": str(e)}
 
 
-def lewm_paired_tests(envs: dict[str, dict[str, list[dict]]], n_mc: int) -> tuple[str, dict]:
-    """Per environment, each arm vs `visual` on the same seed: the exact McNemar p and the
-    episode-clustered sign-flip p of the paired success difference."""
+def lewm_paired_tests(
+    envs: dict[str, dict[str, list[dict]]], n_mc: int, baseline: str = "visual"
+) -> tuple[str, dict]:
+    """Per environment, each arm vs the baseline arm on the same seed: the exact McNemar p and
+    the episode-clustered sign-flip p of the paired success difference."""
     lines, numbers = [], {}
     for env, arms in envs.items():
-        for arm, r, base in _vs_visual(arms):
+        for arm, r, base in _vs_baseline(arms, baseline):
             cmp = _paired(r["control"], base, r["seed"], n_mc)
             numbers.setdefault(env, {}).setdefault(arm, []).append(cmp)
-            lines.append(_paired_line(env, arm, cmp))
+            lines.append(_paired_line(env, arm, cmp, baseline))
     if not lines:
         return "", numbers
     head = (
         "| Environment | Comparison | seed | difference | McNemar p (exact) | discordant "
-        "(arm : Visual) | clustered sign-flip p |\n|---|---|---|---|---|---|---|"
+        f"(arm : {ARM_LABEL.get(baseline, baseline)}) | clustered sign-flip p |\n"
+        "|---|---|---|---|---|---|---|"
     )
     return head + "\n" + "\n".join(lines), numbers
 
 
-def _paired_line(env: str, arm: str, cmp: dict) -> str:
+def _paired_line(env: str, arm: str, cmp: dict, baseline: str = "visual") -> str:
     """A row of the per-environment paired-tests table."""
-    name = f"{ARM_LABEL.get(arm, arm)} − Visual"
+    name = f"{ARM_LABEL.get(arm, arm)} − {ARM_LABEL.get(baseline, baseline)}"
     if "not_comparable" in cmp:
         why = cmp["not_comparable"]
         return f"| {_env_label(env)} | {name} | {cmp['seed']} | not comparable: {why} | | | |"
@@ -551,13 +560,15 @@ def _lewm_protocol_lines(protocols: dict[str, dict]) -> list[str]:
     ]
 
 
-def lewm_section(runs: list[dict], refs: dict[str, dict[str, dict]], n_mc: int):
+def lewm_section(
+    runs: list[dict], refs: dict[str, dict[str, dict]], n_mc: int, baseline: str = "visual"
+):
     """Markdown lines and report.json numbers (`lewm`) of the single-task environments."""
     envs = _by_env(runs)
     arms = list(_by_arm(runs))
     probe = lewm_probe_numbers(envs)
     control = lewm_control_numbers(envs, refs)
-    tp, paired = lewm_paired_tests(envs, n_mc)
+    tp, paired = lewm_paired_tests(envs, n_mc, baseline)
     protocols = {
         env: {
             k: v
@@ -594,12 +605,19 @@ def lewm_section(runs: list[dict], refs: dict[str, dict[str, dict]], n_mc: int):
     return md, numbers
 
 
-def tabletop_section(runs: list[dict], refs: dict[str, dict], n_mc: int, out: Path, show: bool):
+def tabletop_section(
+    runs: list[dict],
+    refs: dict[str, dict],
+    n_mc: int,
+    out: Path,
+    show: bool,
+    baseline: str = "visual",
+):
     """Markdown lines (when `show`), numbers and figures of the multi-task (tabletop) suite."""
     arms = _by_arm(runs)
     t5, n5 = forecast_table(arms)
     t4, n4 = control_table(arms, refs)
-    tp, np_ = paired_tests(arms, n_mc)
+    tp, np_ = paired_tests(arms, n_mc, baseline)
     figs = _figures(arms, n4, out)
     protocol = _protocol(runs, refs)
     fp, cp = protocol["forecast"] or {}, protocol["control"] or {}
@@ -652,21 +670,28 @@ def _header(loaded: list[dict], with_envs: bool) -> list[str]:
 
 
 def _runs_section(
-    every: list[dict], loaded: list[dict], budgets: bool, out: Path, numbers: dict, n_mc: int
+    every: list[dict],
+    loaded: list[dict],
+    budgets: bool,
+    out: Path,
+    numbers: dict,
+    n_mc: int,
+    baseline: str = "visual",
 ) -> list[str]:
     """Pooled paired tests, R² per axis, training / convergence of every run, loss curves,
     seed-dot bars and (with several budgets) the budget sweep; figures go to
     ``numbers["figures"]``."""
     figs = numbers["figures"]
     md: list[str] = []
-    tp, numbers["paired_pooled"] = report_runs.pooled_tests(loaded, n_mc)
+    tp, numbers["paired_pooled"] = report_runs.pooled_tests(loaded, n_mc, baseline)
     if tp:
         md += [
             "## Paired tests over all training seeds",
             "",
             tp,
             "",
-            "Per environment, arm vs Visual on the same scenarios: the per-scenario differences "
+            f"Per environment, arm vs {ARM_LABEL.get(baseline, baseline)} on the same scenarios: "
+            "the per-scenario differences "
             "of every seed both arms have are pooled and tested with the sign-flip test "
             "clustered by source episode (all scenarios of an episode, in every seed, share one "
             "sign); McNemar's exact test is per seed.",
@@ -708,8 +733,12 @@ def build_report(
     n_mc: int = 100_000,
     note: str | Path | None = None,
     rule: ConvergenceConfig | None = None,
+    baseline: str | None = None,
 ) -> Path:
     """Write report.md, report.json and figures/ for `runs` (and reference control dirs).
+
+    `baseline`: the arm every paired test compares the others with (None: visual, where there
+    is one; an arm given and absent from `runs` is a UsageError).
 
     Tabletop runs fill the multi-task tables; runs of single-task environments fill the
     single-task tables (rendered, and stored under `lewm` in report.json, only when there are
@@ -722,13 +751,20 @@ def build_report(
     # largest budget; the budget section shows them all.
     budgets = report_runs.has_budgets(every)
     loaded = report_runs.largest_budget(every) if budgets else every
+    arms_present = sorted({r["arm"] for r in loaded})
+    if baseline is not None and baseline not in arms_present:
+        raise UsageError(
+            f"jepax report: baseline={baseline!r} is not an arm of these runs "
+            f"(arms: {', '.join(arms_present)})"
+        )
+    baseline = baseline or "visual"
     section = {r["suite"]: suite_named(r["suite"]).report_section for r in loaded}
     tabletop = [r for r in loaded if section[r["suite"]] == MULTITASK]
     single = [r for r in loaded if section[r["suite"]] == SINGLETASK]
     multitask_envs = sorted({r["suite"] for r in tabletop}) or [DEFAULT_SUITE]
     table_refs = {p: c for env in multitask_envs for p, c in ref_ctl.get(env, {}).items()}
     md_t, numbers = tabletop_section(
-        tabletop, table_refs, n_mc, out, show=bool(tabletop) or not single
+        tabletop, table_refs, n_mc, out, show=bool(tabletop) or not single, baseline=baseline
     )
     md = _header(loaded, with_envs=bool(single))
     if note is not None:
@@ -737,10 +773,11 @@ def build_report(
         md += [Path(note).read_text().strip(), ""]
     md += md_t
     numbers["protocol"] = _protocol(tabletop, table_refs, listed=loaded)
+    numbers["protocol"]["paired_baseline"] = baseline  # the arm the paired tests compare with
     if single:
-        md_l, numbers["lewm"] = lewm_section(single, ref_ctl, n_mc)
+        md_l, numbers["lewm"] = lewm_section(single, ref_ctl, n_mc, baseline)
         md += md_l
-    md += _runs_section(every, loaded, budgets, out, numbers, n_mc)
+    md += _runs_section(every, loaded, budgets, out, numbers, n_mc, baseline)
     for name, path in numbers["figures"].items():
         md += [f"![{name}]({path})", ""]
     (out / "report.md").write_text("\n".join(md))

@@ -44,3 +44,6 @@ class ReportConfig:
     """A markdown file whose text goes under the report's title (the demo's scale note)."""
     convergence: ConvergenceConfig = field(default_factory=ConvergenceConfig)
     """The rule the report judges every finished run's convergence by (``jepax.curves``)."""
+    baseline: str | None = None
+    """The arm every paired test compares the other arms with (null: visual). E.g.
+    ``baseline=jepax`` tests each ablation against JEPA-x on the same seeds and scenarios."""

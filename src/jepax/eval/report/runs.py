@@ -359,19 +359,19 @@ def seed_bars_figure(runs: list[dict], path: Path, title: str) -> bool:
 # --------------------------------------------------------------------------- pooled tests
 
 
-def pooled_tests(runs: list[dict], n_mc: int) -> tuple[str, dict]:
-    """Each arm vs Visual per environment: the sign-flip test over the scenarios of all seeds
-    that both arms have (clustered by source episode), beside the per-seed McNemar p-values of
-    the per-seed table."""
+def pooled_tests(runs: list[dict], n_mc: int, baseline: str = "visual") -> tuple[str, dict]:
+    """Each arm vs the baseline arm (default Visual) per environment: the sign-flip test over
+    the scenarios of all seeds that both arms have (clustered by source episode), beside the
+    per-seed McNemar p-values of the per-seed table."""
     by_env: dict = defaultdict(lambda: defaultdict(dict))
     for r in runs:
         if r.get("control"):
             by_env[r["suite"]][r["arm"]][r["seed"]] = r["control"]
     lines, numbers = [], {}
     for env, arms in by_env.items():
-        base = arms.get("visual", {})
+        base = arms.get(baseline, {})
         for arm in _order(arms):
-            if arm == "visual":
+            if arm == baseline:
                 continue
             seeds = sorted(set(arms[arm]) & set(base))
             if not seeds:
@@ -381,14 +381,16 @@ def pooled_tests(runs: list[dict], n_mc: int) -> tuple[str, dict]:
 
             except ValueError as e:
                 lines.append(
-                    f"| {_env(env)} | {_label(arm)} − Visual | {seeds} | not comparable: {e} | | |"
+                    f"| {_env(env)} | {_label(arm)} − {_label(baseline)} | {seeds} | not "
+                    f"comparable: {e} | | |"
                 )
                 continue
             sf = pooled["sign_flip"]
             mcn = pooled["mcnemar_per_seed"]
             numbers.setdefault(env, {})[arm] = {**pooled, "seeds": seeds}
             lines.append(
-                f"| {_env(env)} | {_label(arm)} − Visual | {', '.join(map(str, seeds))} | "
+                f"| {_env(env)} | {_label(arm)} − {_label(baseline)} | "
+                f"{', '.join(map(str, seeds))} | "
                 f"{100 * pooled['mean_diff']:+.1f} pp | {sf['p_value']:.2g} ({sf['n_clusters']} "
                 f"episodes, {pooled['n']} scenario-seeds) | "
                 + ", ".join(f"{m['p_value']:.2g}" for m in mcn)
