@@ -70,9 +70,11 @@ def test_skipping_slots_empty_in_the_whole_batch_changes_nothing(smoke_cfg, batc
 
     (z_fast, g_fast, p_fast), (z_full, g_full, p_full) = run(True), run(False)
     torch.testing.assert_close(z_fast, z_full, rtol=1e-5, atol=1e-6)
-    torch.testing.assert_close(g_fast, g_full, rtol=1e-5, atol=1e-7)
-    # Tolerance on the scale of the whole gradient: some entries are zero in exact arithmetic
-    # (attention's key biases: softmax ignores a shift) and both paths hold rounding noise there.
+    # Tolerances on the scale of the whole gradient: the paths sum attention over different
+    # token sets (float32 rounding of ~1e-7 on entries near zero, measured in CI), and some
+    # entries are zero in exact arithmetic (attention's key biases: softmax ignores a shift).
+    g_scale = float(g_full.abs().max())
+    torch.testing.assert_close(g_fast, g_full, rtol=1e-4, atol=1e-5 * g_scale)
     scale = max(float(g.abs().max()) for g in p_full)
     for a, b in zip(p_fast, p_full, strict=True):
         torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5 * scale)
