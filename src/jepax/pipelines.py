@@ -89,6 +89,21 @@ def _structured(schema: type, cfg: Any):
     return OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(schema), cfg))
 
 
+def _control(c: Any, run: Callable[[Any], Path], protocol: str = "") -> Path:
+    """`jepax control` around a family's harness `run` (its control config `c` -> control.json):
+    the corpus is required, the output directory defaults, one line before and after."""
+    if not c.data:
+        raise UsageError("jepax control needs data=<corpus dir>")
+    c.out = c.out or default_out(f"control-{c.planner.name}")
+    print(
+        f"jepax control{protocol}: planner={c.planner.name} preset={c.preset} run={c.run} "
+        f"-> {c.out}"
+    )
+    path = run(c)
+    print(f"control results written to {path}")
+    return path
+
+
 class SingleTaskPipeline:
     """Collect, control (LeWM's protocol) and demo of the single-task suites."""
 
@@ -115,14 +130,7 @@ class SingleTaskPipeline:
     def control(self, suite: Suite, cfg: Any) -> Path:
         from jepax.eval.control.single_task import LeWMControlConfig, run_lewm_control
 
-        c = _structured(LeWMControlConfig, cfg)
-        if not c.data:
-            raise UsageError("jepax control needs data=<corpus dir>")
-        c.out = c.out or default_out(f"control-{c.planner.name}")
-        print(f"jepax control (LeWM protocol): planner={c.planner.name} run={c.run} -> {c.out}")
-        path = run_lewm_control(c)
-        print(f"control results written to {path}")
-        return path
+        return _control(_structured(LeWMControlConfig, cfg), run_lewm_control, " (LeWM protocol)")
 
     def demo(self, suite: Suite, cfg: Any, command: Callable[[list[str]], None]) -> Path:
         from jepax.demo import run_lewm_demo
@@ -172,14 +180,7 @@ class TabletopPipeline:
         from jepax.eval.control.config import ControlConfig
         from jepax.eval.control.tabletop import run_control
 
-        c = _structured(ControlConfig, cfg)
-        if not c.data:
-            raise UsageError("jepax control needs data=<corpus dir>")
-        c.out = c.out or default_out(f"control-{c.planner.name}")
-        print(f"jepax control: planner={c.planner.name} preset={c.preset} run={c.run} -> {c.out}")
-        path = run_control(c)
-        print(f"control results written to {path}")
-        return path
+        return _control(_structured(ControlConfig, cfg), run_control)
 
     def demo(self, suite: Suite, cfg: Any, command: Callable[[list[str]], None]) -> Path:
         from jepax.demo import run_demo

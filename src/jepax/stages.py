@@ -419,11 +419,9 @@ def _job_main(spec: _JobSpec, messages, active=None) -> None:
     signals.install()
 
     def share() -> int:
-        return (
-            max(spec.threads, spec.total_threads // max(1, active.value))
-            if active
-            else spec.threads
-        )
+        if active is None:
+            return spec.threads
+        return max(spec.threads, spec.total_threads // max(1, active.value))
 
     s = Stages(spec.out, spec.command, spec.label, t0=spec.t0, whole_lines=True, thread_share=share)
     try:

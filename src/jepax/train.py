@@ -1055,18 +1055,21 @@ def train(
     """
     composed = resolve_config(cfg)
     cfg = resolve_config(apply_derived(composed, derived))
-    record = (composed, derived)
     run_dir = _run_dir(cfg).resolve()
+    args = (cfg, run_dir, train_dataset, val_dataset, corpus_fingerprint, composed, derived)
     if _env_rank() != 0:  # DDP children write into the directory their rank 0 holds
-        return _train(cfg, run_dir, train_dataset, val_dataset, corpus_fingerprint, record)
+        return _train(*args)
     with DirLock(run_dir):
         if cfg.train.resume:
             check_run_dir(run_dir, cfg, corpus_fingerprint)
-        return _train(cfg, run_dir, train_dataset, val_dataset, corpus_fingerprint, record)
+        return _train(*args)
 
 
-def _train(cfg, run_dir: Path, train_dataset, val_dataset, corpus_fingerprint, record=None) -> Path:
-    composed, derived = record or (cfg, ())
+def _train(
+    cfg, run_dir: Path, train_dataset, val_dataset, corpus_fingerprint, composed, derived
+) -> Path:
+    """`train` once the run directory is held: `cfg` is what the run is built from, `composed`
+    the user's config (config.yaml), `derived` what turns one into the other."""
     os.environ[RUN_DIR_ENV] = str(run_dir)
     ckpt = run_dir / "ckpt" / "last.ckpt"
     resume = ckpt if cfg.train.resume and ckpt.is_file() else None
