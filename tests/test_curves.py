@@ -52,13 +52,17 @@ def _measured(values, budget):
     ]
 
 
-def test_annealing_fools_the_level_test_but_not_the_rule():
+def test_annealing_fools_the_level_test_and_the_share_test_separates_one_arms_budgets():
     """Under cosine annealing the tail's relative gain is as large at 912 steps as at 228
-    (level test: both unconverged); the share of the run's learning separates them."""
-    short, long = convergence(_measured(TWOROOM_228, 228)), convergence(_measured(TWOROOM_912, 912))
+    (level test, the default: both unconverged); within one arm, the share of the run's
+    learning separates them."""
+    either = ConvergenceConfig(measure="either")
+    short = convergence(_measured(TWOROOM_228, 228), either)
+    long = convergence(_measured(TWOROOM_912, 912), either)
     level = ConvergenceConfig(measure="level")
     assert convergence(_measured(TWOROOM_228, 228), level)["converged"] is False
     assert convergence(_measured(TWOROOM_912, 912), level)["converged"] is False
+    assert convergence(_measured(TWOROOM_912, 912))["converged"] is False  # default: level
     assert short["converged"] is False and long["converged"] is True
     assert short["share"] > 0.05 and long["share"] < 0.01
     plateau = convergence(_measured(TABLETOP_912, 912))  # flat early: the level test decides
@@ -69,6 +73,28 @@ def test_annealing_fools_the_level_test_but_not_the_rule():
     )
     with pytest.raises(ValueError, match="level, share or either"):
         convergence(_measured(TABLETOP_912, 912), ConvergenceConfig(measure="bogus"))
+
+
+# Two-Room, tiny, seed 0, 912 steps, one corpus (the README's four-arm sweep): JEPA-x and Visual.
+JEPAX_912 = [0.1961, 0.0897, 0.0706, 0.0659, 0.0544, 0.0487, 0.0461, 0.0442, 0.0414, 0.0403,
+             0.0377, 0.0373]  # fmt: skip
+VISUAL_912 = [0.4563, 0.2455, 0.1142, 0.0768, 0.0617, 0.0526, 0.0545, 0.0462, 0.0435, 0.0409,
+              0.0399, 0.0394]  # fmt: skip
+
+
+def test_the_share_test_favours_the_arm_that_starts_slowly_and_the_default_does_not():
+    """Same tail (gain 0.0039 in both), different first validations (0.196 vs 0.456): the
+    share test passes Visual and fails JEPA-x for learning faster early; the level test (the
+    default) judges the two curves alike."""
+    share = ConvergenceConfig(measure="share")
+    j, v = (convergence(_measured(c, 912), share) for c in (JEPAX_912, VISUAL_912))
+    assert j["loss_start"] - j["loss_end"] == pytest.approx(
+        v["loss_start"] - v["loss_end"], abs=2e-4
+    )
+    assert j["converged"] is False and v["converged"] is True
+    j, v = (convergence(_measured(c, 912)) for c in (JEPAX_912, VISUAL_912))
+    assert j["converged"] is v["converged"] is False
+    assert abs(j["improvement"] - v["improvement"]) < 0.01
 
 
 def test_a_loss_that_got_worse_counts_as_converged_with_negative_improvement():
@@ -148,6 +174,41 @@ def test_the_snapshot_nearest_the_tail_start_is_compared(tmp_path):
     (run / "eval" / "snapshots" / "step-000800").mkdir()  # no probes yet: ignored
     assert probe_settling(run, 912)["snapshot_step"] == 730
     assert probe_settling(run, 912, ConvergenceConfig(window=0.5))["snapshot_step"] == 456
+
+
+def _snapshot_record(run, step, cooldown):
+    import json
+
+    folder = run / "snapshots" / f"step-{step:06d}"
+    folder.mkdir(parents=True, exist_ok=True)
+    info = {"step": step, **({"cooldown_steps": cooldown} if cooldown else {})}
+    (folder / "config.json").write_text(json.dumps({"jepax": info}))
+
+
+def test_an_annealed_snapshot_of_half_the_budget_is_compared_when_there_is_one(tmp_path):
+    """The model of half the budget (step 365 + 91 annealed = 456 of 912) is the doubling test;
+    it is preferred to a raw snapshot nearer the tail, and the rule says what was compared."""
+    from jepax.curves import probe_settling
+
+    run = tmp_path / "run"
+    _probes(run / "eval", drift=0.10, r2=0.99)
+    _probes(run / "eval" / "snapshots" / "step-000730", drift=0.10, r2=0.99)
+    _snapshot_record(run, 730, 0)
+    _probes(run / "eval" / "snapshots" / "step-000365", drift=0.12, r2=0.99)
+    _snapshot_record(run, 365, 91)
+    _probes(run / "eval" / "snapshots" / "step-000600", drift=0.10, r2=0.99)
+    _snapshot_record(run, 600, 91)  # the model of 691 steps: further from 456
+    p = probe_settling(run, 912)
+    assert (p["snapshot_step"], p["snapshot_trained_steps"], p["snapshot_cooldown_steps"]) == (
+        365,
+        456,
+        91,
+    )
+    assert p["settled"] is False and p["drift_change"] == pytest.approx(-1 / 6)
+    assert "model of 50% of the budget" in p["rule"] and "91 more steps" in p["rule"]
+    (run / "snapshots" / "step-000365" / "config.json").unlink()  # unrecorded: a raw snapshot
+    (run / "snapshots" / "step-000600" / "config.json").unlink()
+    assert probe_settling(run, 912)["snapshot_step"] == 730
 
 
 def test_no_snapshot_or_no_final_probes_give_no_probe_verdict(tmp_path):

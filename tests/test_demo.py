@@ -103,15 +103,19 @@ def test_lewm_demo_end_to_end(tmp_path, capfd, monkeypatch):
     # print is in logs/, one file per stage.
     out, err = capfd.readouterr()
     stage_lines = [ln for ln in out.splitlines() if ln.startswith("[demo")]
-    # collect; per arm train, 3 probes, 3 probes of the snapshot at step 2, control; refs;
-    # report
+    # collect; per arm train, 3 probes, 3 probes of the snapshot at step 1 (0.4 of 3 steps,
+    # annealed over 1 more), control; refs; report
     stages = 1 + 3 * 8 + 2 + 1
     assert len(stage_lines) == stages + 1, stage_lines  # and the "done" line
-    assert sum("latents jepax@2 ..." in ln for ln in stage_lines) == 1
+    assert sum("latents jepax@1 ..." in ln for ln in stage_lines) == 1
     for arm in ("visual", "jepax", "shuffle"):  # the probe test judged every run
-        snap = tmp_path / "runs" / arm / "eval" / "snapshots" / "step-000002"
+        snap = tmp_path / "runs" / arm / "eval" / "snapshots" / "step-000001"
         assert {"latents.npz", "forecast.json", "decode.json"} <= {p.name for p in snap.iterdir()}
-    assert "Probe test: from the snapshot at 80% of the budget" in md
+        info = json.loads(
+            (tmp_path / "runs" / arm / "snapshots" / "step-000001" / "config.json").read_text()
+        )["jepax"]
+        assert (info["cooldown_steps"], info["trained_steps"]) == (1, 2)
+    assert "Probe test: from the model of 67% of the budget (the run at 33%, annealed" in md
     assert any("train jepax ..." in ln and "3/3 steps" in ln for ln in stage_lines)
     assert "jepax train:" not in out and "collect tworoom" not in out and not err.strip()
     assert "Table 1 layout" in out and "Table 2 layout" in out

@@ -280,6 +280,55 @@ def test_a_snapshot_is_the_model_of_its_step_and_changes_nothing(tmp_path):
     assert load_lewm(folder).cfg.embed_dim == load_lewm(snap / "deploy").cfg.embed_dim
 
 
+def test_a_cooled_snapshot_is_the_annealed_branch_of_its_step_and_changes_nothing(tmp_path):
+    """train.snapshot_cooldown: the snapshot of step 2 is the run's state at step 2 (weights and
+    AdamW moments, as its checkpoint holds them) trained 2 more steps with the learning rate
+    falling linearly to zero; the run itself trains exactly as one without snapshots."""
+    from jepax.train import cooldown_branch, cooldown_lrs, cooldown_seed
+
+    data = SyntheticWindows(16, 32, 3, seed=0), SyntheticWindows(8, 32, 3, seed=1)
+    args = ("arm=jepax", "train.steps=4")
+    cooled = train(
+        _cfg(tmp_path / "c", *args, "train.snapshots=[0.5]", "train.snapshot_cooldown=0.5"), *data
+    )
+    plain = train(_cfg(tmp_path / "p", *args), *data)
+    assert _rows(cooled) == _rows(plain)
+    final, final_plain = (torch.load(r / "deploy" / "weights.pt") for r in (cooled, plain))
+    assert all(torch.equal(final[k], final_plain[k]) for k in final)
+
+    folder = cooled / "snapshots" / "step-000002"
+    info = json.loads((folder / "config.json").read_text())["jepax"]
+    assert (info["step"], info["cooldown_steps"], info["trained_steps"]) == (2, 2, 4)
+    snap = torch.load(folder / "weights.pt")
+    # The same branch rebuilt from the checkpoint of a run stopped at step 2.
+    half = train(_cfg(tmp_path / "h", *args, "train.stop_after_epochs=1"), *data)
+    ckpt = torch.load(half / "ckpt" / "last.ckpt", weights_only=False)
+    assert ckpt["global_step"] == 2
+    module = JepaxModule.load_from_checkpoint(half / "ckpt" / "last.ckpt")
+    state = ckpt["optimizer_states"][0]
+    lr = state["param_groups"][0]["lr"]
+    assert info["cooldown_lr"] == pytest.approx(lr)
+    before = {k: v.clone() for k, v in module.system.state_dict().items()}
+    branch = cooldown_branch(
+        module.system,
+        state,
+        data[0],
+        steps=2,
+        lr=lr,
+        batch_size=module.cfg.train.batch_size,
+        weights=module.weights,
+        seed=cooldown_seed(0, 2),
+    )
+    expected = branch.deployed().state_dict()
+    assert snap.keys() == expected.keys()
+    assert all(torch.allclose(snap[k], expected[k], atol=1e-6) for k in snap)
+    raw = torch.load(half / "deploy" / "weights.pt")  # the un-annealed model of step 2
+    assert any(not torch.allclose(snap[k], raw[k]) for k in snap if snap[k].is_floating_point())
+    after = module.system.state_dict()
+    assert all(torch.equal(before[k], after[k]) for k in before)  # the caller's system untouched
+    assert cooldown_lrs(1.0, 4) == [1.0, 0.75, 0.5, 0.25]
+
+
 def test_budget_and_seed_errors_are_clear(tmp_path):
     from jepax.train import resolve_config
 
@@ -288,6 +337,7 @@ def test_budget_and_seed_errors_are_clear(tmp_path):
         ("train.epochs=0", "train.epochs must be >= 1"),
         ("seed=-1", "seed must be >= 0"),
         ("train.snapshots=[1.0]", "fractions of the budget in"),
+        ("train.snapshot_cooldown=1.0", "snapshot_cooldown is a fraction of the budget"),
     ):
         with pytest.raises(ValueError, match=match):
             resolve_config(_cfg(tmp_path, bad))

@@ -7,39 +7,52 @@ verdict is computed from the run's own validation curve (``metrics.jsonl`` rows 
     S(t)        = mean of the validation prediction loss over the points with step in (t - w T, t]
     improvement = (S(T - f T) - S(T)) / S(T - f T)      the tail's gain relative to the loss
     share       = (S(T - f T) - S(T)) / (V_1 - S(T))    the tail's part of all the run learned
-    converged  <=>  improvement < tol  or  share < share_tol       (measure = "either")
+    converged  <=>  improvement < tol                                 (measure = "level")
 
 with T the run's last step, V_1 the first validation value, f = ``window`` (20 %), w =
-``smooth`` (10 %), tol = share_tol = 2 %. ``measure="level"`` or ``"share"`` uses one test
-alone; both numbers are always recorded, so a reader can apply a stricter threshold.
+``smooth`` (10 %), tol = share_tol = 2 %. ``measure="share"`` (share < share_tol) or
+``"either"`` (one of the two) are available; both numbers are always recorded, so a reader can
+apply another threshold.
 
-Why two tests. Under a cosine schedule the learning rate anneals over the tail, and annealing
-lowers the loss of *any* run by several per cent there, so ``improvement`` alone cannot tell a
-short run from a long one. Measured on Two-Room (tiny, Visual, seed 0): 7.3 % at 228 steps and
-9.0 % at 912, while drift and R² settle only at 912 (the README's budget sweep). ``share``
-separates them (5.4 % vs 0.9 %): a run still on its descent makes a sizeable part of its
-progress in the tail, a trained one only the annealing's last polish. ``share`` in turn is
-noisy when a run's whole improvement is small (a curve flat from early on, as the tabletop
-slice's Visual: improvement 0.7 %, share 2.4 %), which ``improvement`` handles. A run is
-judged unconverged when its tail is both a sizeable gain and a sizeable part of its learning.
-The stronger evidence stays the budget sweep (``jepax sweep steps=[N, 2N, ...]``): ``jepax
-report`` shows how much each arm's loss, drift and R² still change when the budget doubles, and
-recomputes every run's verdict from its metrics.jsonl with its own rule (``report
-convergence.*``), so runs trained at different times are judged alike.
+What a loss test can and cannot tell. Under a cosine schedule the learning rate anneals over
+the tail, and annealing lowers the loss of *any* run by several per cent there (Two-Room, tiny,
+912 steps: 6.6-9.7 % for every Visual, JEPA-x and Regress seed; 7.3 % at 228 steps), so the
+level test fails a run that is still learning and a trained one alike, and passes only a curve
+that is flat even through its annealing (the tabletop slice: +0.7 %, or a loss that rose). The
+``share`` test was meant to separate them (Visual: 5.4 % at 228 steps, 0.9 % at 912), but it
+is biased between arms: its denominator is the loss at the first validation, T/12 into the run,
+where an arm that learns faster is already far lower. Measured on the twelve Two-Room runs at
+912 steps: the tail's gain in loss is the same for JEPA-x and Visual (0.0023-0.0039 vs
+0.0026-0.0039), their first validations are not (0.19 vs 0.46), so Visual passed the share test
+(0.6-0.9 %) and JEPA-x failed it (1.4-2.5 %) for starting faster. It is therefore no longer
+part of the default verdict.
 
 The probe test (``probe_settling``). A JEPA's prediction loss is a moving target: the encoder
 co-adapts with the predictor, so the loss can keep falling (measured on Two-Room: by 20-26 %
 per doubling of the budget up to 1824 steps, a power law) while what a comparison of arms
-compares, the fresh-predictor drift and the decoding R², no longer moves. A run trained with
-``train.snapshots=[0.8]`` keeps its deployed model at 80 % of the budget; probed with the same
-protocol as the final model (``<run>/eval/snapshots/step-<N>/{forecast,decode}.json``):
+compares, the fresh-predictor drift and the decoding R², no longer moves. So a run is judged
+trained when those quantities hold between a shorter budget and its own, with the final
+model's probe protocol on a snapshot (``<run>/eval/snapshots/step-<N>/{forecast,decode}.json``):
 
     settled  <=>  |drift(T) - drift(s)| / drift(s) < drift_tol  and  |R²(T) - R²(s)| < r2_tol
 
-with s the snapshot nearest (1 - window) T, drift_tol 5 % and r2_tol 0.01 (the budget sweep's
-tolerances, in ``jepax.eval.report.runs``). The report calls a run converged when either test
-passes (``ConvergenceConfig.probes``) and shows both, so a reader sees a falling loss beside
-settled probes.
+drift_tol 5 % and r2_tol 0.01 (the budget sweep's tolerances, in ``jepax.eval.report.runs``).
+The snapshot must be the model *of a shorter budget*, which a snapshot inside a cosine
+schedule is not: it lacks the annealing the final model had (Two-Room JEPA-x: drift falls by
+7.7 % over the last 20 % of every budget, averaged over 4 probe seeds, while the 912- and
+1824-step runs end at the same drift). ``train.snapshot_cooldown`` gives the snapshot its own
+annealing: a copy of the run at step s trains c more steps with the learning rate falling
+linearly to zero (the cooldown of a warmup-stable-decay schedule, which matches a cosine run of
+that length: Hägele et al. 2024). ``jepax demo`` and ``jepax sweep`` take s = 0.4 T and c = 0.1
+T, the model of half the budget, so the probe test is the budget sweep's doubling test inside
+one run, at 10 % more training. A run with annealed snapshots is compared at the one nearest
+T / 2; a run with raw ones (older runs) at the one nearest (1 - window) T.
+
+The report calls a run converged when either test passes (``ConvergenceConfig.probes``) and
+shows both. The strongest evidence stays a budget sweep (``jepax sweep steps=[N, 2N, ...]``):
+``jepax report`` shows how much each arm's loss, drift and R² change when the budget doubles,
+and recomputes every run's verdict from its metrics.jsonl with its own rule (``report
+convergence.*``), so runs trained at different times are judged alike.
 """
 
 from __future__ import annotations
@@ -66,9 +79,10 @@ class ConvergenceConfig:
     """Relative improvement over the tail below which the run counts as converged."""
     min_points: int = 5
     """Fewer validation points than this give no verdict (converged = None)."""
-    measure: str = "either"
-    """``level``: improvement < tol; ``share``: share < share_tol; ``either``: one of the two
-    (module docstring). Both numbers are always recorded."""
+    measure: str = "level"
+    """``level``: improvement < tol; ``share``: share < share_tol; ``either``: one of the two.
+    Both numbers are always recorded. ``share`` favours an arm that starts slowly (module
+    docstring), so it is not the default."""
     share_tol: float = 0.02
     """Largest share of the run's improvement since its first validation that the tail may
     still make."""
@@ -199,35 +213,67 @@ def _probe_numbers(ev: Path) -> tuple[float, float | None, str | None] | None:
     return drift, (None if value is None else float(value)), group
 
 
+def snapshot_training(run_dir: str | Path, step: int) -> tuple[int, int]:
+    """(trained steps, cooldown steps) of the run's snapshot of ``step``: its step plus the
+    annealing branch it was given (``train.snapshot_cooldown``), from
+    ``<run>/snapshots/step-<N>/config.json``; (step, 0) for an un-annealed or unrecorded one."""
+    path = Path(run_dir) / "snapshots" / f"step-{step:06d}" / "config.json"
+    try:
+        info = json.loads(path.read_text()).get("jepax", {})
+        cooldown = int(info.get("cooldown_steps") or 0)
+    except (OSError, ValueError, TypeError, AttributeError):
+        return step, 0
+    return step + cooldown, cooldown
+
+
 def probe_settling(
     run_dir: str | Path, last_step: int | None, rule: ConvergenceConfig | None = None
 ) -> dict:
     """The probe test of the module docstring for one run.
 
+    Which snapshot is compared: an annealed one (``train.snapshot_cooldown``: the model of a
+    shorter budget) when the run has any, the one whose trained steps are nearest half the
+    budget (the budget sweep's doubling); otherwise the snapshot nearest the loss test's tail
+    start, ``(1 - window) * last_step``.
+
     Args:
-        run_dir: the run (its ``eval/{forecast,decode}.json`` and ``eval/snapshots/``).
-        last_step: the run's final step (the snapshot nearest ``(1 - window) * last_step`` is
-            compared); None: the latest snapshot.
+        run_dir: the run (its ``eval/{forecast,decode}.json``, ``eval/snapshots/`` and
+            ``snapshots/``).
+        last_step: the run's final step; None: the latest snapshot is compared.
         rule: tolerances (default ``ConvergenceConfig()``).
 
     Returns:
         {"settled": bool | None (None: no probed snapshot or no final probes), "snapshot_step",
-        "drift_snapshot", "drift_final", "drift_change" (relative, signed), "r2_group",
-        "r2_snapshot", "r2_final", "r2_change" (absolute, signed), "rule": a sentence}.
+        "snapshot_trained_steps", "snapshot_cooldown_steps", "drift_snapshot", "drift_final",
+        "drift_change" (relative, signed), "r2_group", "r2_snapshot", "r2_final", "r2_change"
+        (absolute, signed), "rule": a sentence}.
     """
     rule = rule or ConvergenceConfig()
-    sentence = (
-        f"from the snapshot at {1 - rule.window:.0%} of the budget to the final model, the "
-        f"relative drift changes by < {rule.drift_tol:.0%} and the decoding R² by "
+    tolerances = (
+        f"the relative drift changes by < {rule.drift_tol:.0%} and the decoding R² by "
         f"< {rule.r2_tol}"
+    )
+    sentence = (
+        f"from the snapshot at {1 - rule.window:.0%} of the budget to the final model, {tolerances}"
     )
     out: dict = {"settled": None, "snapshot_step": None, "rule": sentence}
     snaps = snapshot_evals(run_dir)
     final = _probe_numbers(Path(run_dir) / "eval")
     if not snaps or final is None:
         return out
-    target = (1 - rule.window) * last_step if last_step else max(snaps)
-    step = min(snaps, key=lambda s: (abs(s - target), -s))
+    trained = {s: snapshot_training(run_dir, s) for s in snaps}
+    annealed = [s for s in snaps if trained[s][1] > 0]
+    if annealed and last_step:
+        step = min(annealed, key=lambda s: (abs(trained[s][0] - last_step / 2), -s))
+        steps, cooldown = trained[step]
+        out["rule"] = (
+            f"from the model of {steps / last_step:.0%} of the budget (the run at "
+            f"{step / last_step:.0%}, annealed to zero over {cooldown} more steps) to the final "
+            f"model, {tolerances}"
+        )
+    else:
+        target = (1 - rule.window) * last_step if last_step else max(snaps)
+        step = min(snaps, key=lambda s: (abs(s - target), -s))
     snap = _probe_numbers(snaps[step])
     if snap is None or snap[2] != final[2]:
         return out
@@ -240,6 +286,8 @@ def probe_settling(
     out.update(
         settled=bool(settled),
         snapshot_step=int(step),
+        snapshot_trained_steps=int(trained[step][0]),
+        snapshot_cooldown_steps=int(trained[step][1]),
         drift_snapshot=d0,
         drift_final=d1,
         drift_change=float(drift_change),

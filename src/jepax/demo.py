@@ -54,9 +54,13 @@ class DemoConfig:
     """Training batch of every arm (null: the train preset's own)."""
     seed: int = 0
     """Training seed of every arm (the corpus is fixed by ``data_seed``)."""
-    snapshots: list[float] = field(default_factory=lambda: [0.8])
+    snapshots: list[float] = field(default_factory=lambda: [0.4])
     """``train.snapshots`` of every run: the model kept at these fractions of the budget is
     probed like the final one, the probe test of convergence (``jepax.curves``); [] skips it."""
+    snapshot_cooldown: float = 0.1
+    """``train.snapshot_cooldown`` of every run: each snapshot annealed to zero over this
+    fraction of the budget, so [0.4] with 0.1 is the model of half the budget and the probe
+    test is a doubling test (``jepax.curves``); 0: raw snapshots."""
     jobs: int | None = None
     """Arms trained and evaluated side by side, each in its own process with an equal share of
     the torch threads (null: 1). The command line's default is the preset's,
@@ -85,12 +89,30 @@ def _train_overrides(c: DemoConfig) -> list[str]:
 def _train_and_probe(c: DemoConfig, s: Stages, arm: str, corpus: Path) -> Path:
     """One arm's training run (the demo's budget, batch and snapshots) and its probes."""
     return s.train_and_probe(
-        arm, corpus, c.preset, c.seed, train_overrides=_train_overrides(c), snapshots=c.snapshots
+        arm,
+        corpus,
+        c.preset,
+        c.seed,
+        train_overrides=_train_overrides(c),
+        snapshots=c.snapshots,
+        snapshot_cooldown=c.snapshot_cooldown,
     )
 
 
 def _jobs(c: DemoConfig) -> int:
     return c.jobs or 1
+
+
+def _probe_test_words(c: DemoConfig) -> str:
+    if not c.snapshots:
+        return "not run: `snapshots=[]`"
+    at = min(c.snapshots, key=lambda f: abs(f + c.snapshot_cooldown - 0.5))
+    if c.snapshot_cooldown:
+        return (
+            f"from the model of {at + c.snapshot_cooldown:.0%} of the budget, the run at "
+            f"{at:.0%} annealed over {c.snapshot_cooldown:.0%} more steps, to the final one"
+        )
+    return f"from the un-annealed model at {max(c.snapshots):.0%} of the budget to the final one"
 
 
 def _scale_note(c: DemoConfig, corpus: Path, arms: list[str]) -> str:
@@ -111,10 +133,11 @@ def _scale_note(c: DemoConfig, corpus: Path, arms: list[str]) -> str:
         "the variation over seeds (`jepax sweep seeds=[0,1,2]`), or the multi-task tabletop "
         "suite (`jepax demo suite=tabletop`). Convergence: each run's verdict below follows "
         "two stated tests (`jepax.curves`): the loss test (the last 20 % of steps gain < 2 % "
-        "of the loss or make < 2 % of the run's whole improvement; annealing alone lowers any "
-        "run's loss in its tail) and the probe test (from the model kept at 80 % of the budget "
-        "to the final one, drift moves < 5 % and R² < 0.01); a run passing either counts as "
-        "converged, and a run failing both is still learning what the comparison measures. "
+        "of the loss; annealing alone lowers any run's loss by several per cent in its tail, "
+        "so a JEPA whose loss keeps falling fails it) and the probe test "
+        f"({_probe_test_words(c)}: drift moves < 5 % and R² < 0.01); a run passing either "
+        "counts as converged, and a run failing both is still learning what the comparison "
+        "measures. "
         "The budget comes from the README's budget sweep, where doubling it moves neither "
         "arm's drift nor R² materially (`jepax sweep steps=[...]` shows it for your own "
         "corpus)."
@@ -126,7 +149,7 @@ def run_lewm_demo(c: DemoConfig, command: Command, planner: str) -> Path:
     forecast (single-task residual protocol), decode -> control with LeWM's protocol (CEM) and
     the random / expert references -> report (Tables 1-2 layout). `planner`: the suite's
     planner of trained runs (`Suite.control_defaults`)."""
-    check_snapshots("jepax demo", c.snapshots)
+    check_snapshots("jepax demo", c.snapshots, c.snapshot_cooldown)
     with Stages.start(c.out, c.fresh, command) as s:
         return _lewm_demo(c, s, c.arms or LEWM_ARMS, planner)
 
@@ -160,7 +183,7 @@ def _lewm_arm(s: Stages, c: DemoConfig, arm: str, corpus: Path, planner: list[st
 def run_demo(c: DemoConfig, command: Command) -> Path:
     """`jepax demo suite=tabletop`: the multi-task suite's whole pipeline (22 configurations at
     the tiny preset), z-CEM control with an action prior, imagination (Figure 9)."""
-    check_snapshots("jepax demo", c.snapshots)
+    check_snapshots("jepax demo", c.snapshots, c.snapshot_cooldown)
     with Stages.start(c.out, c.fresh, command) as s:
         return _tabletop_demo(c, s, c.arms or TABLETOP_ARMS)
 

@@ -37,13 +37,17 @@ Command = Callable[[list[str]], None]
 """Runs one `jepax` command from its argv (the CLI's ``jepax.cli.main``, handed in by it)."""
 
 
-def check_snapshots(command: str, fractions: Sequence[float]) -> None:
-    """Refuse ``snapshots=`` that are not fractions of the budget in (0, 1), before any stage
-    runs."""
+def check_snapshots(command: str, fractions: Sequence[float], cooldown: float = 0.0) -> None:
+    """Refuse ``snapshots=`` that are not fractions of the budget in (0, 1), or a
+    ``snapshot_cooldown=`` outside [0, 1), before any stage runs."""
     try:
         check_snapshot_fractions(fractions, "snapshots")
     except ValueError as e:
         raise UsageError(f"{command}: {e}") from None
+    if not 0 <= cooldown < 1:
+        raise UsageError(
+            f"{command}: snapshot_cooldown is a fraction of the budget in [0, 1), got {cooldown}"
+        )
 
 
 def run_finished(run: Path) -> bool:
@@ -268,6 +272,7 @@ class Stages:
         name: str | None = None,
         train_overrides: list[str] = (),
         snapshots: Sequence[float] = (),
+        snapshot_cooldown: float = 0.0,
     ) -> Path:
         """`jepax train`, `probe latents`, `probe forecast` and `probe decode` for one arm, and
         the same probes of each snapshot the run kept (``eval/snapshots/step-<N>/``: the probe
@@ -282,6 +287,8 @@ class Stages:
             train_overrides: extra ``jepax train`` overrides (``train.steps=912``, ...).
             snapshots: ``train.snapshots`` of the run (fractions of the budget; a run resumed
                 or reused without them is probed at its end only).
+            snapshot_cooldown: ``train.snapshot_cooldown`` (each snapshot annealed over this
+                fraction of the budget: the model of a shorter budget).
         """
         run = self.out / "runs" / (name or arm)
         p = f"preset={preset}"
@@ -294,6 +301,11 @@ class Stages:
             f"seed={seed}",
             "train.progress=false",
             *([f"train.snapshots=[{','.join(map(str, snapshots))}]"] if snapshots else []),
+            *(
+                [f"train.snapshot_cooldown={snapshot_cooldown}"]
+                if snapshots and snapshot_cooldown
+                else []
+            ),
             *train_overrides,
         ]
         self.run(

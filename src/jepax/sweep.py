@@ -7,16 +7,16 @@
 
 Every (arm, seed[, budget]) is trained with the same preset, budget and optimisation
 (``train_overrides=[...]`` adds overrides for all of them), then probed (latents, forecast,
-decode; also the model kept at 80 % of the budget, ``snapshots=[0.8]``, for the probe test of
-convergence) and, with ``with_control=true``, evaluated in closed loop on the same scenarios with
-the corpus's suite's planner (``Suite.control_defaults``: z-CEM with one action prior on the
-tabletop suite, CEM with LeWM's protocol on a single-task env), beside
-random and expert reference rows. Each stage is skipped when done and training resumes from its
-checkpoint, so an interrupted sweep continues where it stopped when run again. The report
-(``<out>/report``) aggregates seeds (mean ± SD, seed dots), runs the paired tests (episode-
-clustered sign-flip over the scenarios pooled across seeds, exact McNemar per seed), shows each
-run's loss curve and convergence verdict, and, with several budgets, drift and R² against the
-budget.
+decode; also the model of half the budget, the run at 40 % annealed over 10 % more steps,
+``snapshots=[0.4] snapshot_cooldown=0.1``, for the probe test of convergence) and, with
+``with_control=true``, evaluated in closed loop on the same scenarios with the corpus's suite's
+planner (``Suite.control_defaults``: z-CEM with one action prior on the tabletop suite, CEM with
+LeWM's protocol on a single-task env), beside random and expert reference rows. Each stage is
+skipped when done and training resumes from its checkpoint, so an interrupted sweep continues
+where it stopped when run again. The report (``<out>/report``) aggregates seeds (mean ± SD, seed
+dots), runs the paired tests (episode- clustered sign-flip over the scenarios pooled across
+seeds, exact McNemar per seed), shows each run's loss curve and convergence verdict, and, with
+several budgets, drift and R² against the budget.
 
 Layout::
 
@@ -60,10 +60,13 @@ class SweepConfig:
     """Sweep directory (default runs/sweep-<time>)."""
     with_control: bool = True
     """Also evaluate every run in closed loop (and the random / expert references)."""
-    snapshots: list[float] = field(default_factory=lambda: [0.8])
+    snapshots: list[float] = field(default_factory=lambda: [0.4])
     """``train.snapshots`` of every run: the deployed model kept at these fractions of the
     budget is probed like the final one (the probe test of convergence, ``jepax.curves``);
     [] skips it."""
+    snapshot_cooldown: float = 0.1
+    """``train.snapshot_cooldown`` of every run: each snapshot annealed to zero over this
+    fraction of the budget ([0.4] with 0.1: the model of half the budget); 0: raw snapshots."""
     jobs: int = 1
     """Runs trained and evaluated side by side, each in its own process with an equal share of
     the torch threads (``Stages.parallel``); 2 on a 2-core CPU finishes tiny sweeps sooner."""
@@ -88,7 +91,7 @@ def _check_plan(c: SweepConfig, out: Path) -> None:
         raise UsageError(f"jepax sweep: seeds must be a non-empty list of ints >= 0, got {c.seeds}")
     if c.steps is not None and (not c.steps or any(n < 1 for n in c.steps)):
         raise UsageError(f"jepax sweep: steps must be a list of ints >= 1, got {c.steps}")
-    check_snapshots("jepax sweep", c.snapshots)
+    check_snapshots("jepax sweep", c.snapshots, c.snapshot_cooldown)
     plan = {
         "data": str(Path(c.data).resolve()),
         "preset": c.preset,
@@ -160,7 +163,14 @@ def _sweep_run(
     ``Stages.parallel``)."""
     print(f"[sweep] {counter}: {name}", flush=True)
     run = s.train_and_probe(
-        arm, corpus, c.preset, seed, name=name, train_overrides=extra, snapshots=c.snapshots
+        arm,
+        corpus,
+        c.preset,
+        seed,
+        name=name,
+        train_overrides=extra,
+        snapshots=c.snapshots,
+        snapshot_cooldown=c.snapshot_cooldown,
     )
     if c.with_control:
         s.control(arm, run, corpus, c.preset, planner)

@@ -45,7 +45,7 @@ import os
 import shutil
 import time
 from collections.abc import Sequence
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -55,6 +55,7 @@ import torch
 from lightning.fabric.utilities.cloud_io import get_filesystem
 from lightning.pytorch.callbacks import TQDMProgressBar
 from lightning.pytorch.plugins.io import TorchCheckpointIO
+from lightning.pytorch.utilities import move_data_to_device
 from omegaconf import DictConfig, OmegaConf
 from torch.utils.data import DataLoader, Dataset, DistributedSampler
 
@@ -186,7 +187,19 @@ class TrainConfig:
     """Fractions of the budget (each in (0, 1)) at which the deployed model is also written to
     ``snapshots/step-<N>/`` (weights.pt + config.json, deploy/'s layout). Probing a snapshot
     beside the final model is the probe test of convergence (``jepax.curves.probe_settling``;
-    ``jepax demo`` and ``jepax sweep`` use [0.8]). Never changes training."""
+    ``jepax demo`` and ``jepax sweep`` use [0.4] with ``snapshot_cooldown=0.1``). Never
+    changes training."""
+    snapshot_cooldown: float = 0.0
+    """Length, as a fraction of the budget, of the annealing branch each snapshot gets before
+    it is written: a copy of the run (weights, optimizer moments) trains that many more steps
+    with the learning rate falling linearly from the run's to zero (``cooldown_branch``). 0:
+    the snapshot is the run's model at its step, un-annealed. Inside a cosine schedule such a
+    model is not the model of a shorter budget (the run's final model has had its annealing,
+    the snapshot not), so comparing them measures the annealing; with a cooldown the snapshot
+    at 0.4 of the budget plus 0.1 annealed is the model of half the budget, and the probe test
+    becomes the budget sweep's doubling test inside one run (``jepax.curves``). Never changes
+    the run's own trajectory (tested). Under DDP the branch runs on rank 0 while the other
+    ranks wait at their next step."""
 
 
 @dataclass
@@ -269,6 +282,11 @@ def resolve_config(cfg: RunConfig | DictConfig | dict) -> DictConfig:
             raise ValueError(f"train.{key} must be >= 1, got {t[key]}")
     optimizer_kernel(t.optimizer_kernel, torch.device("cpu"))  # an unknown name, before any write
     check_snapshot_fractions(t.snapshots)
+    if not 0 <= t.snapshot_cooldown < 1:
+        raise ValueError(
+            f"train.snapshot_cooldown is a fraction of the budget in [0, 1), got "
+            f"{t.snapshot_cooldown}"
+        )
     return merged
 
 
@@ -766,13 +784,105 @@ def snapshot_dir(run_dir: Path, step: int) -> Path:
     return Path(run_dir) / "snapshots" / f"step-{step:06d}"
 
 
+def cooldown_lrs(lr: float, steps: int) -> list[float]:
+    """The learning rates of a cooldown branch: linear from ``lr`` (its first step) to 0 (after
+    its last), ``steps`` values."""
+    return [lr * (1 - k / steps) for k in range(steps)]
+
+
+def cooldown_seed(seed: int, step: int) -> int:
+    """The seed of the cooldown branch a run of ``seed`` takes at ``step``."""
+    return (seed * 1_000_003 + step) * 7919
+
+
+def cooldown_branch(
+    system: TrainingSystem,
+    optimizer_state: dict,
+    dataset: Dataset,
+    *,
+    steps: int,
+    lr: float,
+    batch_size: int,
+    weights: dict[str, float],
+    seed: int,
+    grad_clip: float = 1.0,
+    autocast=None,
+) -> TrainingSystem:
+    """A copy of ``system`` annealed for ``steps`` more optimizer steps (``cooldown_lrs(lr,
+    steps)``), continuing from ``optimizer_state`` (an AdamW ``state_dict`` of ``system``'s
+    parameters, in order): the model a run would end with had its schedule decayed to zero from
+    here (the cooldown of a warmup-stable-decay schedule). Nothing of the caller is changed:
+    ``system``, ``optimizer_state`` and the global RNG streams are as they were.
+
+    Args:
+        system: the training system (the run's, not a DDP wrapper).
+        optimizer_state: ``torch.optim.AdamW.state_dict()`` of the run's optimizer.
+        dataset: the training windows; the branch draws ``batch_size`` windows per step
+            without replacement (reshuffled when used up) from its own generator seeded with
+            ``seed``.
+        weights: loss weights of the arm (``JepaxModule.weights``).
+        seed: seeds the branch's window order and its dropout masks.
+        grad_clip: gradient-norm clipping (the run's; <= 0: none).
+        autocast: a context manager factory for the forward pass (the run's precision), or
+            None.
+
+    Returns:
+        the annealed copy (train mode).
+    """
+    rng = (
+        torch.get_rng_state(),
+        torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None,
+    )
+    branch = copy.deepcopy(system)
+    branch.train()
+    params = list(branch.parameters())
+    opt = torch.optim.AdamW(params)
+    opt.load_state_dict(copy.deepcopy(optimizer_state))
+    device = params[0].device
+    order = torch.Generator().manual_seed(seed)
+    if len(dataset) < batch_size:
+        raise ValueError(
+            f"cooldown branch: {len(dataset)} windows, fewer than a batch of {batch_size}"
+        )
+    loader = DataLoader(
+        dataset, batch_size=batch_size, shuffle=True, drop_last=True, generator=order
+    )
+    batches = iter(loader)
+    try:
+        for k, step_lr in enumerate(cooldown_lrs(lr, steps)):
+            try:
+                batch = next(batches)
+            except StopIteration:
+                batches = iter(loader)
+                batch = next(batches)
+            batch = move_data_to_device(batch, device)
+            torch.manual_seed(seed * 1_000_003 + k)  # dropout masks
+            for group in opt.param_groups:
+                group["lr"] = step_lr
+            with autocast() if autocast is not None else nullcontext():
+                terms = compute_terms(branch, batch)
+            loss = combine(terms, weights, where=f"cooldown branch step {k + 1}/{steps}")
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            if grad_clip > 0:
+                torch.nn.utils.clip_grad_norm_(params, grad_clip)
+            opt.step()
+    finally:
+        torch.set_rng_state(rng[0])
+        if rng[1] is not None:
+            torch.cuda.set_rng_state_all(rng[1])
+    return branch
+
+
 class Snapshots(L.Callback):
     """Export the deployed model at ``snapshot_steps(budget, train.snapshots)`` into
     ``snapshot_dir(run, step)`` (rank 0; the files are renamed into place, so a snapshot is
-    whole or absent). A resumed run past a snapshot step keeps the one already written."""
+    whole or absent). With ``cooldown`` > 0 the model exported is that of a cooldown branch of
+    ``round(cooldown * budget)`` steps from the run's state at the step (``cooldown_branch``).
+    A resumed run past a snapshot step keeps the one already written."""
 
-    def __init__(self, run_dir: Path, fractions: Sequence[float]) -> None:
-        self.run_dir, self.fractions = run_dir, list(fractions)
+    def __init__(self, run_dir: Path, fractions: Sequence[float], cooldown: float = 0.0) -> None:
+        self.run_dir, self.fractions, self.cooldown = run_dir, list(fractions), cooldown
         self.steps: set[int] = set()
 
     def on_train_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
@@ -791,7 +901,25 @@ class Snapshots(L.Callback):
             "snapshot_of": str(self.run_dir),
             "seed": pl_module.cfg.seed,
         }
-        export_lewm(pl_module.system.deployed(), snapshot_dir(self.run_dir, step), extra=extra)
+        system = pl_module.system
+        if self.cooldown > 0:
+            steps = max(1, round(self.cooldown * budget))
+            optimizer = trainer.optimizers[0]
+            lr = float(optimizer.param_groups[0]["lr"])  # the run's next step's (scheduler stepped)
+            system = cooldown_branch(
+                system,
+                optimizer.state_dict(),
+                trainer.datamodule.train_dataset,
+                steps=steps,
+                lr=lr,
+                batch_size=pl_module.cfg.train.batch_size,
+                weights=pl_module.weights,
+                seed=cooldown_seed(pl_module.cfg.seed, step),
+                grad_clip=pl_module.cfg.train.grad_clip or 0.0,
+                autocast=trainer.precision_plugin.forward_context,
+            )
+            extra.update(cooldown_steps=steps, cooldown_lr=lr, trained_steps=step + steps)
+        export_lewm(system.deployed(), snapshot_dir(self.run_dir, step), extra=extra)
 
 
 class StopOnSignal(L.Callback):
@@ -949,6 +1077,7 @@ HARDWARE_KEYS = (
     "val_points",
     "convergence",
     "snapshots",
+    "snapshot_cooldown",
 )
 """Train settings that do not change what is learned (validation never changes the trajectory:
 ``_validation_mode``), so a run may be resumed with other values of them."""
@@ -1123,7 +1252,7 @@ def _train(
             log,
             Validation(log, t.val_points),
             EpochArtifacts(run_dir, cfg),
-            Snapshots(run_dir, t.snapshots),
+            Snapshots(run_dir, t.snapshots, t.snapshot_cooldown),
             StopOnSignal(),
             *([LossProgressBar(log)] if t.progress else []),
         ],
