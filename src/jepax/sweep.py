@@ -14,7 +14,7 @@ planner (``Suite.control_defaults``: z-CEM with one action prior on the tabletop
 LeWM's protocol on a single-task env), beside random and expert reference rows. Each stage is
 skipped when done and training resumes from its checkpoint, so an interrupted sweep continues
 where it stopped when run again. The report (``<out>/report``) aggregates seeds (mean ± SD, seed
-dots), runs the paired tests (episode- clustered sign-flip over the scenarios pooled across
+dots), runs the paired tests (episode-clustered sign-flip over the scenarios pooled across
 seeds, exact McNemar per seed), shows each run's loss curve and convergence verdict, and, with
 several budgets, drift and R² against the budget.
 
