@@ -32,6 +32,31 @@ def test_jobs_run_in_their_own_processes_and_return_in_order(tmp_path, capfd, mo
         assert any(f"] {n}: " in ln and ln.endswith("s") for ln in out.splitlines()), out
 
 
+def test_a_jobs_stage_line_is_one_write(tmp_path, monkeypatch):
+    """Jobs side by side share the terminal: each stage line, newline included, leaves in one
+    write (``print`` writes the text and its newline apart, and two jobs' lines ran into one:
+    "train jepax ...[demo 24s] train visual ...")."""
+    monkeypatch.delenv("JEPAX_DEBUG", raising=False)
+
+    class Recorder:
+        def __init__(self):
+            self.writes = []
+
+        def write(self, text):
+            self.writes.append(text)
+            return len(text)
+
+        def flush(self):
+            pass
+
+    rec = Recorder()
+    monkeypatch.setattr(sys, "stdout", rec)
+    s = Stages(tmp_path, toy_command, "demo", whole_lines=True)
+    s.run("a", None, ["ok", str(tmp_path / "a.txt")])
+    lines = [w for w in rec.writes if "] a" in w]
+    assert len(lines) == 2 and all(w.endswith("\n") and w.count("\n") == 1 for w in lines)
+
+
 def test_threads_are_shared_between_the_jobs(tmp_path, monkeypatch):
     import torch
 

@@ -37,6 +37,14 @@ Command = Callable[[list[str]], None]
 """Runs one `jepax` command from its argv (the CLI's ``jepax.cli.main``, handed in by it)."""
 
 
+def say(line: str, end: str = "\n") -> None:
+    """Print one console line in a single write: jobs side by side share the terminal, and
+    ``print`` writes the text and its newline separately, so two jobs' lines could run into
+    one."""
+    sys.stdout.write(line + end)
+    sys.stdout.flush()
+
+
 def check_snapshots(command: str, fractions: Sequence[float], cooldown: float = 0.0) -> None:
     """Refuse ``snapshots=`` that are not fractions of the budget in (0, 1), or a
     ``snapshot_cooldown=`` outside [0, 1), before any stage runs."""
@@ -101,7 +109,7 @@ class Stages:
             and done.exists()
             and (after is None or done.stat().st_mtime >= after.stat().st_mtime)
         ):
-            print(f"{stamp} {name}: reusing {done}", flush=True)
+            say(f"{stamp} {name}: reusing {done}")
             return
         t = time.time()
         if self.thread_share is not None:
@@ -109,12 +117,12 @@ class Stages:
 
             torch.set_num_threads(self.thread_share())
         if _verbose():
-            print(f"{stamp} {name}: jepax {' '.join(argv)}", flush=True)
+            say(f"{stamp} {name}: jepax {' '.join(argv)}")
             self.command(argv)
         else:
             log = self.out / "logs" / f"{re.sub(r'[^A-Za-z0-9_.-]+', '-', name)}.log"
             log.parent.mkdir(parents=True, exist_ok=True)
-            print(f"{stamp} {name} ...", end="\n" if self.whole_lines else "", flush=True)
+            say(f"{stamp} {name} ...", end="\n" if self.whole_lines else "")
             live = run_dir is not None and not self.whole_lines
             ticker = _Progress(f"{stamp} {name}", run_dir, argv) if live else None
             try:
@@ -125,18 +133,16 @@ class Stages:
             except BaseException:
                 if ticker:
                     ticker.stop()
-                print(
-                    f"{self._end_prefix(name)} failed after {time.time() - t:.0f}s; the end "
-                    f"of {log}:",
-                    flush=True,
-                )
                 lines = log.read_text(errors="replace").splitlines()
-                print("\n".join("    " + ln for ln in lines[-15:]), flush=True)
+                say(
+                    f"{self._end_prefix(name)} failed after {time.time() - t:.0f}s; the end "
+                    f"of {log}:\n" + "\n".join("    " + ln for ln in lines[-15:])
+                )
                 raise
             if ticker:
                 ticker.stop()
             result = _train_result(run_dir) if run_dir else ""
-            print(f"{self._end_prefix(name)} {time.time() - t:.0f}s{result}", flush=True)
+            say(f"{self._end_prefix(name)} {time.time() - t:.0f}s{result}")
         signals.check()  # never start the next stage after a stop signal
         self.timings[name] = time.time() - t
 

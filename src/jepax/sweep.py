@@ -36,7 +36,7 @@ from pathlib import Path
 from jepax.data.corpus import read_manifest, write_json_atomic
 from jepax.envs.suites import suite_of
 from jepax.errors import UsageError
-from jepax.stages import Command, Stages, check_snapshots
+from jepax.stages import Command, Stages, check_snapshots, say
 
 
 @dataclass
@@ -161,7 +161,7 @@ def _sweep_run(
 ) -> Path:
     """One (arm, seed, budget) of a sweep: train, probe, control (a job of
     ``Stages.parallel``)."""
-    print(f"[sweep] {counter}: {name}", flush=True)
+    say(f"[sweep] {counter}: {name}")
     run = s.train_and_probe(
         arm,
         corpus,
