@@ -807,6 +807,7 @@ def cooldown_branch(
     seed: int,
     grad_clip: float = 1.0,
     autocast=None,
+    num_workers: int = 0,
 ) -> TrainingSystem:
     """A copy of ``system`` annealed for ``steps`` more optimizer steps (``cooldown_lrs(lr,
     steps)``), continuing from ``optimizer_state`` (an AdamW ``state_dict`` of ``system``'s
@@ -825,6 +826,7 @@ def cooldown_branch(
         grad_clip: gradient-norm clipping (the run's; <= 0: none).
         autocast: a context manager factory for the forward pass (the run's precision), or
             None.
+        num_workers: DataLoader worker processes of the branch (the run's ``num_workers``).
 
     Returns:
         the annealed copy (train mode).
@@ -845,7 +847,13 @@ def cooldown_branch(
             f"cooldown branch: {len(dataset)} windows, fewer than a batch of {batch_size}"
         )
     loader = DataLoader(
-        dataset, batch_size=batch_size, shuffle=True, drop_last=True, generator=order
+        dataset,
+        batch_size=batch_size,
+        shuffle=True,
+        drop_last=True,
+        generator=order,
+        num_workers=num_workers,
+        pin_memory=device.type == "cuda",
     )
     batches = iter(loader)
     try:
@@ -887,6 +895,12 @@ class Snapshots(L.Callback):
 
     def on_train_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         self.steps = set(snapshot_steps(int(trainer.estimated_stepping_batches), self.fractions))
+        windows, batch = len(trainer.datamodule.train_dataset), pl_module.cfg.train.batch_size
+        if self.steps and self.cooldown > 0 and windows < batch:  # before any step, not at s
+            raise ValueError(
+                f"train.snapshot_cooldown: the cooldown branch draws batches of "
+                f"{batch} windows, the training set has {windows}"
+            )
 
     def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
         step = trainer.global_step
@@ -917,6 +931,7 @@ class Snapshots(L.Callback):
                 seed=cooldown_seed(pl_module.cfg.seed, step),
                 grad_clip=pl_module.cfg.train.grad_clip or 0.0,
                 autocast=trainer.precision_plugin.forward_context,
+                num_workers=pl_module.cfg.train.num_workers,
             )
             extra.update(cooldown_steps=steps, cooldown_lr=lr, trained_steps=step + steps)
         export_lewm(system.deployed(), snapshot_dir(self.run_dir, step), extra=extra)
