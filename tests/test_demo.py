@@ -250,9 +250,9 @@ def test_demo_budget_reaches_every_training_run():
     def demo_config(*overrides: str) -> DemoConfig:
         return OmegaConf.to_object(compose("demo", list(overrides)))
 
-    tiny = ["train.steps=1824", "train.batch_size=32"]  # conf/demo/tiny.yaml
+    tiny = ["train.steps=2736", "train.batch_size=32"]  # conf/demo/tiny.yaml
     assert _train_overrides(demo_config("preset=tiny")) == tiny
-    assert demo_config().steps == 1824 and demo_config().preset == "tiny"
+    assert demo_config().steps == 2736 and demo_config().preset == "tiny"
     assert (demo_config().snapshots, demo_config().snapshot_cooldown) == ([0.4], 0.1)
     assert _train_overrides(demo_config("preset=smoke")) == []
     assert demo_config("preset=tiny", "steps=100").steps == 100  # the command line wins
