@@ -37,16 +37,17 @@ model's probe protocol on a snapshot (``<run>/eval/snapshots/step-<N>/{forecast,
     settled  <=>  |drift(T) - drift(s)| / drift(s) < drift_tol  and  |R²(T) - R²(s)| < r2_tol
 
 drift_tol 5 % and r2_tol 0.01 (the budget sweep's tolerances, in ``jepax.eval.report.runs``).
-The snapshot must be the model *of a shorter budget*, which a snapshot inside a cosine
-schedule is not: it lacks the annealing the final model had (Two-Room JEPA-x: drift falls by
-7.7 % over the last 20 % of every budget, averaged over 4 probe seeds, while the 912- and
-1824-step runs end at the same drift). ``train.snapshot_cooldown`` gives the snapshot its own
-annealing: a copy of the run at step s trains c more steps with the learning rate falling
-linearly to zero (the cooldown of a warmup-stable-decay schedule, which matches a cosine run of
-that length: Hägele et al. 2024). ``jepax demo`` and ``jepax sweep`` take s = 0.4 T and c = 0.1
-T, the model of half the budget, so the probe test is the budget sweep's doubling test inside
-one run, at 10 % more training. A run with annealed snapshots is compared at the one nearest
-T / 2; a run with raw ones (older runs) at the one nearest (1 - window) T.
+The snapshot must be the model *of a shorter budget*, which a snapshot inside a cosine schedule
+is not: it lacks the annealing the final model had (Two-Room JEPA-x: drift falls by 7.7 % over
+the last 20 % of every budget, averaged over 4 probe seeds, while the 912- and 1824-step runs
+end at the same drift). ``train.snapshot_cooldown`` gives the snapshot its own annealing: a copy
+of the run at step s trains c more steps with the learning rate falling linearly to zero (the
+cooldown of a warmup-stable-decay schedule; measured on Two-Room, the branch of half the budget
+and a separate cosine run of that budget agree for JEPA-x, 0.096 vs 0.0965, and not for Visual,
+0.562 vs 0.621, whose drift depends on its trajectory). ``jepax demo`` and ``jepax sweep`` take
+s = 0.4 T and c = 0.1 T, the model of half the budget, so the probe test is the budget sweep's
+doubling test inside one run, at 10 % more training. A run with annealed snapshots is compared
+at the one nearest T / 2; a run with raw ones (older runs) at the one nearest (1 - window) T.
 
 The report calls a run converged when either test passes (``ConvergenceConfig.probes``) and
 shows both. The strongest evidence stays a budget sweep (``jepax sweep steps=[N, 2N, ...]``):
@@ -186,6 +187,12 @@ def check_snapshot_fractions(fractions, key: str = "train.snapshots") -> None:
     bad = [f for f in fractions if not 0 < f < 1]
     if bad:
         raise ValueError(f"{key} are fractions of the budget in (0, 1), got {bad}")
+
+
+def check_snapshot_cooldown(value: float, key: str = "train.snapshot_cooldown") -> None:
+    """Refuse a snapshot cooldown outside [0, 1) (ValueError naming ``key``)."""
+    if not 0 <= value < 1:
+        raise ValueError(f"{key} is a fraction of the budget in [0, 1), got {value}")
 
 
 def snapshot_evals(run_dir: str | Path) -> dict[int, Path]:

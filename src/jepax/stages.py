@@ -29,7 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from jepax import signals
-from jepax.curves import check_snapshot_fractions
+from jepax.curves import check_snapshot_cooldown, check_snapshot_fractions
 from jepax.errors import JobFailedError, UsageError
 from jepax.locks import DirLock
 
@@ -50,12 +50,9 @@ def check_snapshots(command: str, fractions: Sequence[float], cooldown: float = 
     ``snapshot_cooldown=`` outside [0, 1), before any stage runs."""
     try:
         check_snapshot_fractions(fractions, "snapshots")
+        check_snapshot_cooldown(cooldown, "snapshot_cooldown")
     except ValueError as e:
         raise UsageError(f"{command}: {e}") from None
-    if not 0 <= cooldown < 1:
-        raise UsageError(
-            f"{command}: snapshot_cooldown is a fraction of the budget in [0, 1), got {cooldown}"
-        )
 
 
 def run_finished(run: Path) -> bool:

@@ -62,6 +62,7 @@ from torch.utils.data import DataLoader, Dataset, DistributedSampler
 from jepax import signals
 from jepax.curves import (
     ConvergenceConfig,
+    check_snapshot_cooldown,
     check_snapshot_fractions,
     convergence,
     plot_loss_curve,
@@ -282,11 +283,7 @@ def resolve_config(cfg: RunConfig | DictConfig | dict) -> DictConfig:
             raise ValueError(f"train.{key} must be >= 1, got {t[key]}")
     optimizer_kernel(t.optimizer_kernel, torch.device("cpu"))  # an unknown name, before any write
     check_snapshot_fractions(t.snapshots)
-    if not 0 <= t.snapshot_cooldown < 1:
-        raise ValueError(
-            f"train.snapshot_cooldown is a fraction of the budget in [0, 1), got "
-            f"{t.snapshot_cooldown}"
-        )
+    check_snapshot_cooldown(t.snapshot_cooldown)
     return merged
 
 
