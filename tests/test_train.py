@@ -54,6 +54,22 @@ def test_presets_change_sizes_and_paper_preset_is_the_papers():
     assert compose_config("paper", ["preset=smoke"]).model.embed_dim == 32
 
 
+def test_tiny_budget_is_the_measured_one_and_an_epoch_override_replaces_it():
+    """The tiny preset trains the budget the batch-32 sweep and the demo runs chose (README);
+    ``train.epochs=N`` on the command line is an epoch budget, not outranked by the preset's
+    steps, through both composition paths (the CLI's and the library's)."""
+    from jepax.cli import compose
+
+    for make in (lambda o: compose_config("tiny", o).train, lambda o: compose("train", o).train):
+        base = ["preset=tiny", "arm=visual"]
+        assert (make(base).steps, make(base).batch_size) == (2736, 32)
+        by_epochs = make([*base, "train.epochs=5"])
+        assert (by_epochs.steps, by_epochs.epochs) == (None, 5)
+        both = make([*base, "train.epochs=5", "train.steps=100"])
+        assert (both.steps, both.epochs) == (100, 5)
+        assert make([*base, "train.steps=77"]).steps == 77
+
+
 @pytest.mark.parametrize("arm", sorted(ARMS))
 def test_every_arm_trains_and_writes_a_complete_run_dir(tmp_path, arm):
     run = train(

@@ -87,6 +87,10 @@ def compose(command: str, overrides: list[str]) -> DictConfig:
                 out.append(f"preset={value}")
         else:
             out.append(o)
+    if command == "train":
+        from jepax.train import epoch_budget
+
+        out = epoch_budget(out)
     _register_schemas()
     with initialize_config_module("jepax.conf", version_base=None):
         try:

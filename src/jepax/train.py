@@ -231,13 +231,24 @@ def register_configs() -> None:
     ConfigStore.instance().store(name="jepax_train_schema", node=RunConfig)
 
 
+def epoch_budget(overrides: Sequence[str]) -> list[str]:
+    """``overrides`` plus ``train.steps=null`` when they set ``train.epochs`` but not
+    ``train.steps``: an epoch budget on the command line replaces a preset's step budget (the
+    tiny preset's) instead of being silently outranked by it."""
+    keys = {o.split("=", 1)[0].lstrip("+~") for o in overrides}
+    if "train.epochs" in keys and "train.steps" not in keys:
+        return [*overrides, "train.steps=null"]
+    return list(overrides)
+
+
 def compose_config(preset: str = "tiny", overrides: Sequence[str] = ()) -> DictConfig:
     """Compose the training config from ``conf/jepax_train.yaml`` and a size preset.
 
     Args:
         preset: smoke | tiny | paper; selects ``model/<preset>`` and ``train/<preset>``
             (a ``preset=<name>`` entry in ``overrides`` wins).
-        overrides: Hydra overrides, e.g. ``["arm=jepax", "train.epochs=3"]``.
+        overrides: Hydra overrides, e.g. ``["arm=jepax", "train.epochs=3"]`` (``train.epochs``
+            without ``train.steps`` also sets ``train.steps=null``: an epoch budget).
 
     Returns:
         The composed, schema-checked config.
@@ -250,6 +261,7 @@ def compose_config(preset: str = "tiny", overrides: Sequence[str] = ()) -> DictC
             preset = o.split("=", 1)[1]
         else:
             rest.append(o)
+    rest = epoch_budget(rest)
     register_configs()
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
         return compose(
