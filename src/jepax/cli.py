@@ -385,6 +385,7 @@ def cmd_report(cfg: DictConfig) -> None:
             c.note,
             c.convergence,
             baseline=c.baseline,
+            allow_mixed=c.allow_mixed,
         )
     except FileNotFoundError as e:
         raise SystemExit(f"jepax report: {e}") from None

@@ -22,6 +22,95 @@ class RunMismatchError(ValueError):
     """A run directory holds a run of another corpus or config, or one not fit to evaluate."""
 
 
+HARDWARE_KEYS = (
+    "num_workers",
+    "logger",
+    "compile",
+    "compile_backend",
+    "optimizer_kernel",
+    "accelerator",
+    "devices",
+    "num_nodes",
+    "strategy",
+    "progress",
+    "resume",
+    "stop_after_epochs",
+    "val_points",
+    "convergence",
+    "snapshots",
+    "snapshot_cooldown",
+)
+"""Train settings that do not change what is learned (validation never changes the trajectory:
+``jepax.train``'s ``_validation_mode``), so a run may be resumed with other values of them, and
+runs that differ only in them are compared like for like."""
+
+_NOT_COMPARED = frozenset(
+    # where things are and what ran them, not what was trained or measured
+    {"latents", "data", "run", "out", "prior", "torch", "python", "threads", "device"}
+    # how fast, not what: batched control gives the sequential results (tests), eval batches
+    # are a memory setting
+    | {"plan_batch", "eval_batch", "wall_s", "units", "kind", "preset"}
+)
+
+
+def _flat(d: dict, prefix: str) -> dict:
+    out = {}
+    for k, v in d.items():
+        if k in _NOT_COMPARED:
+            continue
+        key = f"{prefix}.{k}"
+        out.update(_flat(v, key) if isinstance(v, dict) else {key: v})
+    return out
+
+
+def comparison_identity(config: dict, meta: dict | None, evals: dict[str, dict | None]) -> dict:
+    """What two runs of a comparison must share apart from their arm and seed, flattened to
+    ``{key: value}``: the corpus (fingerprint), the training budget in optimizer steps, the model
+    sizes, every train setting that changes the trajectory (batch, optimiser, loss, precision),
+    and the protocols of the probes and of control that produced their numbers. Keys a run's
+    records do not hold (an older run, a LeWM checkpoint) are left out.
+
+    Args:
+        config: the run's config.yaml as a dict.
+        meta: its meta.json (None: none).
+        evals: its eval records by name (``forecast``, ``decode``, ``control``; None: absent).
+    """
+    meta = meta or {}
+    out: dict = {}
+    if meta.get("corpus_fingerprint"):
+        out["corpus"] = meta["corpus_fingerprint"]
+    budget = (meta.get("training") or {}).get("budget_steps")
+    if budget is not None:  # the budget in steps, whichever of epochs / steps set it
+        out["budget (optimizer steps)"] = budget
+    if isinstance(config.get("model"), dict):
+        out.update(_flat(config["model"], "model"))
+    if isinstance(config.get("train"), dict):
+        train = {k: v for k, v in config["train"].items() if k not in HARDWARE_KEYS}
+        for key in ("epochs", "steps"):  # the budget above says it
+            train.pop(key, None)
+        out.update(_flat(train, "train"))
+    for name in ("forecast", "decode", "control"):
+        protocol = (evals.get(name) or {}).get("protocol")
+        if isinstance(protocol, dict):
+            out.update(_flat(protocol, f"{name} protocol"))
+    return out
+
+
+def identity_differences(identities: dict[str, dict]) -> dict[str, dict[str, object]]:
+    """The keys whose values differ between runs, as ``{key: {run label: value}}``, over the
+    keys every run records (a key only some runs hold is not a difference: older runs lack
+    newer fields)."""
+    if len(identities) < 2:
+        return {}
+    shared = set.intersection(*(set(i) for i in identities.values()))
+    out = {}
+    for key in sorted(shared):
+        values = {label: ident[key] for label, ident in identities.items()}
+        if len({json.dumps(v, sort_keys=True, default=str) for v in values.values()}) > 1:
+            out[key] = values
+    return out
+
+
 def corpus_fingerprint(manifest: dict) -> str:
     """A short hash of what makes a corpus this corpus: suite, configurations, tiers, image
     size, action layout, schema, every episode's (configuration, tier, seed, length, split)

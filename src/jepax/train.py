@@ -70,7 +70,7 @@ from jepax.curves import (
 )
 from jepax.data.segments import EpochPlan, GroupBatchSampler, SegmentBatches, cache_groups
 from jepax.data.windows import WindowDataset, nonfinite_input
-from jepax.identity import RunMismatchError
+from jepax.identity import HARDWARE_KEYS, RunMismatchError
 from jepax.locks import DirLock
 from jepax.models.config import ModelConfig
 from jepax.models.lewm_interop import export_lewm
@@ -1083,28 +1083,6 @@ def _run_dir(cfg: DictConfig) -> Path:
         return Path(os.environ[RUN_DIR_ENV])
     stamp = time.strftime("%Y%m%d-%H%M%S")
     return Path("runs") / f"{stamp}-{cfg.arm}-{cfg.preset}"
-
-
-HARDWARE_KEYS = (
-    "num_workers",
-    "logger",
-    "compile",
-    "compile_backend",
-    "optimizer_kernel",
-    "accelerator",
-    "devices",
-    "num_nodes",
-    "strategy",
-    "progress",
-    "resume",
-    "stop_after_epochs",
-    "val_points",
-    "convergence",
-    "snapshots",
-    "snapshot_cooldown",
-)
-"""Train settings that do not change what is learned (validation never changes the trajectory:
-``_validation_mode``), so a run may be resumed with other values of them."""
 
 
 @dataclass(frozen=True)

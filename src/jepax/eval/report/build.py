@@ -56,6 +56,7 @@ from jepax.eval.report.html import write_html
 from jepax.eval.report.labels import ARM_LABEL, ARM_ORDER
 from jepax.eval.report.runs import converged_text
 from jepax.eval.stats import compare_control, mean_sd
+from jepax.identity import comparison_identity
 
 FAMILY_ORDER = ("insertion", "grasping", "stacking", "placement", "tossing", "pushing")
 """The evaluated families (`EVALUATED_FAMILIES`) in the column order of the paper's Table 4; a
@@ -86,6 +87,12 @@ def load_run(run: Path, rule: ConvergenceConfig | None = None) -> dict:
     evals = {
         k: _load(ev / f"{k}.json") for k in ("forecast", "decode", "rank", "control", "imagine")
     }
+    # What the run was built from: resolved.yaml (config.yaml with the values taken from the
+    # corpus, such as the action width) where the run has one, else config.yaml (older runs
+    # wrote those values into it).
+    resolved = run / "resolved.yaml"
+    built = OmegaConf.to_container(OmegaConf.load(resolved)) if resolved.is_file() else cfg
+    identity = comparison_identity(built, meta, evals)
     rows = read_metrics(run)  # read once: the verdict and the loss-curves figure use it
     training = meta.get("training")
     if training and training.get("finished"):
@@ -111,6 +118,8 @@ def load_run(run: Path, rule: ConvergenceConfig | None = None) -> dict:
         "steps": (training or {}).get("steps"),
         "val_curve": val_curve(rows),
         **evals,
+        # what a like-for-like comparison with another arm needs shared (jepax.identity)
+        "identity": identity,
         "imagine_png": str(ev / "imagine.png") if (ev / "imagine.png").is_file() else None,
     }
 
@@ -734,23 +743,36 @@ def build_report(
     note: str | Path | None = None,
     rule: ConvergenceConfig | None = None,
     baseline: str | None = None,
+    allow_mixed: bool = False,
 ) -> Path:
     """Write report.md, report.json and figures/ for `runs` (and reference control dirs).
 
     `baseline`: the arm every paired test compares the others with (None: visual, where there
     is one; an arm given and absent from `runs` is a UsageError).
 
+    Runs compared in one environment must differ only in arm and seed (corpus, training budget,
+    model, optimisation, probe and control protocols shared: ``report_runs.mismatches``);
+    otherwise a UsageError names the differences, before anything is written, unless
+    `allow_mixed`, which reports them anyway with the differences stated at the top.
+
     Tabletop runs fill the multi-task tables; runs of single-task environments fill the
     single-task tables (rendered, and stored under `lewm` in report.json, only when there are
     some): each run's suite says which (`Suite.report_section`)."""
     out = Path(out)
-    (out / "figures").mkdir(parents=True, exist_ok=True)
     every = [load_run(Path(r), rule) for r in runs]
     ref_ctl = load_refs(refs)
     # Several budgets per arm (a budget sweep): the paper-layout tables compare each arm at its
     # largest budget; the budget section shows them all.
     budgets = report_runs.has_budgets(every)
     loaded = report_runs.largest_budget(every) if budgets else every
+    mixed = report_runs.mismatches(loaded, every)
+    if mixed and not allow_mixed:
+        raise UsageError(
+            "jepax report: the runs compared differ in more than arm and seed: "
+            f"{report_runs.mismatch_line(mixed)}; report runs trained and evaluated alike, or "
+            "pass allow_mixed=true to report them with the differences stated"
+        )
+    (out / "figures").mkdir(parents=True, exist_ok=True)
     arms_present = sorted({r["arm"] for r in loaded})
     if baseline is not None and baseline not in arms_present:
         raise UsageError(
@@ -771,9 +793,13 @@ def build_report(
         if not Path(note).is_file():
             raise FileNotFoundError(f"{note}: no such note file (report note=<markdown file>)")
         md += [Path(note).read_text().strip(), ""]
+    if mixed:
+        md += report_runs.mismatch_section(mixed)
     md += md_t
     numbers["protocol"] = _protocol(tabletop, table_refs, listed=loaded)
     numbers["protocol"]["paired_baseline"] = baseline  # the arm the paired tests compare with
+    # {environment: {key: {run: value}}}: what the compared runs do not share (empty: like for like)
+    numbers["protocol"]["mixed"] = mixed
     if single:
         md_l, numbers["lewm"] = lewm_section(single, ref_ctl, n_mc, baseline)
         md += md_l

@@ -47,3 +47,7 @@ class ReportConfig:
     baseline: str | None = None
     """The arm every paired test compares the other arms with (null: visual). E.g.
     ``baseline=jepax`` tests each ablation against JEPA-x on the same seeds and scenarios."""
+    allow_mixed: bool = False
+    """Compare runs that differ in more than arm and seed (corpus, training budget, model,
+    optimisation, probe or control protocol); the differences are then stated at the top of
+    the report. Without it such runs are refused with a line naming the differences."""

@@ -18,6 +18,7 @@ from jepax.curves import CURVE_TERM
 from jepax.envs.suites import suite_named
 from jepax.eval.report.labels import ARM_LABEL, ARM_ORDER
 from jepax.eval.stats import compare_control_pooled, mean_sd
+from jepax.identity import identity_differences
 
 AXES = ("x", "y", "z")
 
@@ -44,6 +45,67 @@ def _r2_group(run: dict) -> str | None:
         return None
     g = next((g for g in ("object_pos", "effector_pos") if g in d["r2"]), None)
     return g if g is not None and d["r2"][g] is not None else None  # null: undefined R²
+
+
+# ---------------------------------------------------------------------------- like for like
+
+BUDGET_KEY = "budget (optimizer steps)"
+
+
+def _run_label(r: dict, taken: set[str]) -> str:
+    label = f"{_label(r['arm'])} seed {r['seed']}"
+    return label if label not in taken else f"{label} ({Path(r['dir']).name})"
+
+
+def mismatches(compared: list[dict], every: list[dict]) -> dict[str, dict[str, dict]]:
+    """What the runs of each environment's comparison do not share (``identity`` of
+    ``load_run``: corpus, budget, model, training settings, probe and control protocols), as
+    ``{environment: {key: {run label: value}}}``; empty when every comparison is like for like.
+
+    ``compared`` are the runs the paper-layout tables and paired tests put side by side (each
+    arm at its largest budget); ``every`` adds the other budgets of a budget sweep, which must
+    share everything but the budget."""
+    out: dict[str, dict[str, dict]] = {}
+    for env in sorted({r["suite"] for r in every}):
+        found: dict[str, dict] = {}
+        for runs, skip in ((compared, ()), (every, (BUDGET_KEY,))):
+            identities: dict[str, dict] = {}
+            for r in (r for r in runs if r["suite"] == env):
+                identities[_run_label(r, set(identities))] = r["identity"]
+            for key, values in identity_differences(identities).items():
+                if key not in skip:
+                    found.setdefault(key, values)
+        if found:
+            out[env] = found
+    return out
+
+
+def _values_text(values: dict[str, object]) -> str:
+    return "; ".join(f"{label}: {value}" for label, value in values.items())
+
+
+def mismatch_line(found: dict[str, dict[str, dict]], shown: int = 3) -> str:
+    """One line naming the first differences (``mismatches``), for the refusal."""
+    items = [(env, key, v) for env, keys in found.items() for key, v in keys.items()]
+    text = ", ".join(
+        f"{key} ({_env(env)}: {_values_text(values)})" for env, key, values in items[:shown]
+    )
+    more = f" and {len(items) - shown} more" if len(items) > shown else ""
+    return text + more
+
+
+def mismatch_section(found: dict[str, dict[str, dict]]) -> list[str]:
+    """The report's warning when runs that differ were compared anyway (``allow_mixed``)."""
+    lines = [
+        "**Not a like-for-like comparison** (`allow_mixed=true`): the runs compared below "
+        "differ in more than their arm and seed, so a difference between arms may come from "
+        "these settings instead:",
+        "",
+    ]
+    for env, keys in found.items():
+        for key, values in keys.items():
+            lines.append(f"- {_env(env)}, `{key}`: {_values_text(values)}")
+    return [*lines, ""]
 
 
 # ------------------------------------------------------------------------------ convergence
