@@ -138,3 +138,57 @@ def test_seeds_and_a_budget_sweep_are_like_for_like(tmp_path):
     odd = _run(tmp_path, "visual", 2, budget=50, batch=64)
     with pytest.raises(UsageError, match="train.batch_size"):
         build_report([*runs, odd], [], tmp_path / "report2", n_mc=99)
+
+
+def _control(planner: str, n: int = 4) -> dict:
+    scenarios = [
+        {
+            "id": i,
+            "episode": i,
+            "config": "lewm-tworoom",
+            "family": "tworoom",
+            "start_row": i,
+            "goal_row": i + 5,
+            "budget_rows": 10,
+            "success": bool(i % 2),
+            "rows": 10,
+            "plans": 2,
+        }
+        for i in range(n)
+    ]
+    return {
+        "success": {"overall": 0.5, "tworoom": 0.5},
+        "success_pooled": 0.5,
+        "solved_at_start": 0.0,
+        "n_scenarios": n,
+        "scenarios": scenarios,
+        "protocol": {
+            "planner": planner,
+            "suite": "tworoom",
+            "scenarios": {"n": n, "seed": 0, "split": "test", "goal_offset": 25},
+            "data": "/a/path",  # never compared
+        },
+    }
+
+
+def test_reference_rows_must_draw_the_runs_scenarios(tmp_path):
+    runs = [_run(tmp_path, arm, 0) for arm in ("visual", "jepax")]
+    for r in runs:
+        _write(tmp_path / r / "eval" / "control.json", _control("cem"))
+    same, other = tmp_path / "refs" / "random", tmp_path / "refs" / "expert"
+    _write(same / "control.json", _control("random"))
+    _write(
+        other / "control.json",
+        {
+            **_control("expert"),
+            "protocol": {
+                **_control("expert")["protocol"],
+                "scenarios": {"n": 4, "seed": 1, "split": "test", "goal_offset": 25},
+            },
+        },
+    )
+    build_report(runs, [str(same)], tmp_path / "ok", n_mc=99)  # same draw: fine
+    with pytest.raises(
+        UsageError, match=r"control protocol.scenarios.seed .*expert \(reference\): 1"
+    ):
+        build_report(runs, [str(same), str(other)], tmp_path / "bad", n_mc=99)

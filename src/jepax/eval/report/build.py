@@ -765,7 +765,7 @@ def build_report(
     # largest budget; the budget section shows them all.
     budgets = report_runs.has_budgets(every)
     loaded = report_runs.largest_budget(every) if budgets else every
-    mixed = report_runs.mismatches(loaded, every)
+    mixed = report_runs.mismatches(loaded, every, ref_ctl)
     if mixed and not allow_mixed:
         raise UsageError(
             "jepax report: the runs compared differ in more than arm and seed: "

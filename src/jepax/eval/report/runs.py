@@ -18,7 +18,7 @@ from jepax.curves import CURVE_TERM
 from jepax.envs.suites import suite_named
 from jepax.eval.report.labels import ARM_LABEL, ARM_ORDER
 from jepax.eval.stats import compare_control_pooled, mean_sd
-from jepax.identity import identity_differences
+from jepax.identity import comparison_identity, identity_differences
 
 AXES = ("x", "y", "z")
 
@@ -57,24 +57,47 @@ def _run_label(r: dict, taken: set[str]) -> str:
     return label if label not in taken else f"{label} ({Path(r['dir']).name})"
 
 
-def mismatches(compared: list[dict], every: list[dict]) -> dict[str, dict[str, dict]]:
+SCENARIOS_KEY = "control protocol.scenarios."
+
+
+def mismatches(
+    compared: list[dict], every: list[dict], refs: dict[str, dict[str, dict]] | None = None
+) -> dict[str, dict[str, dict]]:
     """What the runs of each environment's comparison do not share (``identity`` of
     ``load_run``: corpus, budget, model, training settings, probe and control protocols), as
     ``{environment: {key: {run label: value}}}``; empty when every comparison is like for like.
 
     ``compared`` are the runs the paper-layout tables and paired tests put side by side (each
     arm at its largest budget); ``every`` adds the other budgets of a budget sweep, which must
-    share everything but the budget."""
+    share everything but the budget. ``refs`` (``load_refs``: {environment: {planner:
+    control.json}}), the reference columns, must have drawn their scenarios as the runs did."""
     out: dict[str, dict[str, dict]] = {}
     for env in sorted({r["suite"] for r in every}):
         found: dict[str, dict] = {}
-        for runs, skip in ((compared, ()), (every, (BUDGET_KEY,))):
+        runs_env = [r for r in compared if r["suite"] == env]
+        for runs, skip in (
+            (runs_env, ()),
+            ([r for r in every if r["suite"] == env], (BUDGET_KEY,)),
+        ):
             identities: dict[str, dict] = {}
-            for r in (r for r in runs if r["suite"] == env):
+            for r in runs:
                 identities[_run_label(r, set(identities))] = r["identity"]
             for key, values in identity_differences(identities).items():
                 if key not in skip:
                     found.setdefault(key, values)
+        scenario_ids: dict[str, dict] = {
+            _run_label(r, set()): {
+                k: v for k, v in r["identity"].items() if k.startswith(SCENARIOS_KEY)
+            }
+            for r in runs_env[:1]
+        }
+        for planner, record in ((refs or {}).get(env) or {}).items():
+            ident = comparison_identity({}, None, {"control": record})
+            scenario_ids[f"{planner} (reference)"] = {
+                k: v for k, v in ident.items() if k.startswith(SCENARIOS_KEY)
+            }
+        for key, values in identity_differences(scenario_ids).items():
+            found.setdefault(key, values)
         if found:
             out[env] = found
     return out
