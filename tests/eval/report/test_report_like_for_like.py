@@ -192,3 +192,15 @@ def test_reference_rows_must_draw_the_runs_scenarios(tmp_path):
         UsageError, match=r"control protocol.scenarios.seed .*expert \(reference\): 1"
     ):
         build_report(runs, [str(same), str(other)], tmp_path / "bad", n_mc=99)
+
+
+def test_an_unfinished_last_budget_compares_at_the_largest_common_one(tmp_path):
+    """Visual has 50 and 100 steps, JEPA-x only 50 so far: the tables compare both at 50."""
+    runs = [_run(tmp_path, "visual", 0, budget=n) for n in (50, 100)] + [
+        _run(tmp_path, "jepax", 0, budget=50)
+    ]
+    build_report(runs, [], tmp_path / "report", n_mc=99)
+    report = json.loads((tmp_path / "report" / "report.json").read_text())
+    assert report["protocol"]["mixed"] == {}
+    compared = {r["dir"] for r in report["protocol"]["runs"]}
+    assert compared == {runs[0], runs[2]}  # visual at 50, jepax at 50

@@ -729,7 +729,7 @@ def _runs_section(
             "",
             report_runs.budget_table(numbers["budget"]),
             "",
-            "The tables above compare each arm at its largest budget.",
+            "The tables above compare the arms at their largest common budget.",
             "",
         ]
     return md
@@ -761,8 +761,8 @@ def build_report(
     out = Path(out)
     every = [load_run(Path(r), rule) for r in runs]
     ref_ctl = load_refs(refs)
-    # Several budgets per arm (a budget sweep): the paper-layout tables compare each arm at its
-    # largest budget; the budget section shows them all.
+    # Several budgets per arm (a budget sweep): the paper-layout tables compare the arms at
+    # their largest common budget; the budget section shows them all.
     budgets = report_runs.has_budgets(every)
     loaded = report_runs.largest_budget(every) if budgets else every
     mixed = report_runs.mismatches(loaded, every, ref_ctl)

@@ -67,9 +67,9 @@ def mismatches(
     ``load_run``: corpus, budget, model, training settings, probe and control protocols), as
     ``{environment: {key: {run label: value}}}``; empty when every comparison is like for like.
 
-    ``compared`` are the runs the paper-layout tables and paired tests put side by side (each
-    arm at its largest budget); ``every`` adds the other budgets of a budget sweep, which must
-    share everything but the budget. ``refs`` (``load_refs``: {environment: {planner:
+    ``compared`` are the runs the paper-layout tables and paired tests put side by side (the
+    arms at the largest budget they share, ``largest_budget``); ``every`` adds the other
+    budgets of a budget sweep, which must share everything but the budget. ``refs`` (``load_refs``: {environment: {planner:
     control.json}}), the reference columns, must have drawn their scenarios as the runs did."""
     out: dict[str, dict[str, dict]] = {}
     for env in sorted({r["suite"] for r in every}):
@@ -246,11 +246,19 @@ def has_budgets(runs: list[dict]) -> bool:
 
 
 def largest_budget(runs: list[dict]) -> list[dict]:
-    """Each arm's runs at its largest budget: what the paper-layout tables compare."""
-    top = defaultdict(int)
+    """The runs the paper-layout tables compare: per environment, every arm at the largest
+    budget all its arms were trained at (a sweep whose last budget has not finished for
+    every arm still compares like for like); with no budget in common, each arm at its own
+    largest (which ``mismatches`` then names)."""
+    budgets: dict = defaultdict(lambda: defaultdict(set))  # env -> arm -> budgets
     for r in runs:
-        top[r["arm"]] = max(top[r["arm"]], r["steps"] or 0)
-    return [r for r in runs if (r["steps"] or 0) == top[r["arm"]]]
+        budgets[r["suite"]][r["arm"]].add(r["steps"] or 0)
+    chosen = {}
+    for env, arms in budgets.items():
+        common = set.intersection(*arms.values())
+        for arm, own in arms.items():
+            chosen[env, arm] = max(common) if common else max(own)
+    return [r for r in runs if (r["steps"] or 0) == chosen[r["suite"], r["arm"]]]
 
 
 def budget_numbers(runs: list[dict]) -> dict:
