@@ -69,8 +69,9 @@ def mismatches(
 
     ``compared`` are the runs the paper-layout tables and paired tests put side by side (the
     arms at the largest budget they share, ``largest_budget``); ``every`` adds the other
-    budgets of a budget sweep, which must share everything but the budget. ``refs`` (``load_refs``: {environment: {planner:
-    control.json}}), the reference columns, must have drawn their scenarios as the runs did."""
+    budgets of a budget sweep, which must share everything but the budget. ``refs``
+    (``load_refs``: {environment: {planner: control.json}}), the reference columns, must have
+    drawn their scenarios as the runs did."""
     out: dict[str, dict[str, dict]] = {}
     for env in sorted({r["suite"] for r in every}):
         found: dict[str, dict] = {}
