@@ -53,13 +53,15 @@ _NOT_COMPARED = frozenset(
 )
 
 
-def _flat(d: dict, prefix: str) -> dict:
+def flatten(d: dict, prefix: str = "", skip: frozenset[str] = frozenset()) -> dict:
+    """A nested dict as ``{"a.b.c": value}`` (under ``prefix``), leaving out keys in ``skip``
+    at any depth."""
     out = {}
     for k, v in d.items():
-        if k in _NOT_COMPARED:
+        if k in skip:
             continue
-        key = f"{prefix}.{k}"
-        out.update(_flat(v, key) if isinstance(v, dict) else {key: v})
+        key = f"{prefix}.{k}" if prefix else str(k)
+        out.update(flatten(v, key, skip) if isinstance(v, dict) else {key: v})
     return out
 
 
@@ -83,16 +85,16 @@ def comparison_identity(config: dict, meta: dict | None, evals: dict[str, dict |
     if budget is not None:  # the budget in steps, whichever of epochs / steps set it
         out["budget (optimizer steps)"] = budget
     if isinstance(config.get("model"), dict):
-        out.update(_flat(config["model"], "model"))
+        out.update(flatten(config["model"], "model", _NOT_COMPARED))
     if isinstance(config.get("train"), dict):
         train = {k: v for k, v in config["train"].items() if k not in HARDWARE_KEYS}
         for key in ("epochs", "steps"):  # the budget above says it
             train.pop(key, None)
-        out.update(_flat(train, "train"))
+        out.update(flatten(train, "train", _NOT_COMPARED))
     for name in ("forecast", "decode", "control"):
         protocol = (evals.get(name) or {}).get("protocol")
         if isinstance(protocol, dict):
-            out.update(_flat(protocol, f"{name} protocol"))
+            out.update(flatten(protocol, f"{name} protocol", _NOT_COMPARED))
     return out
 
 

@@ -70,7 +70,7 @@ from jepax.curves import (
 )
 from jepax.data.segments import EpochPlan, GroupBatchSampler, SegmentBatches, cache_groups
 from jepax.data.windows import WindowDataset, nonfinite_input
-from jepax.identity import HARDWARE_KEYS, RunMismatchError
+from jepax.identity import HARDWARE_KEYS, RunMismatchError, flatten
 from jepax.locks import DirLock
 from jepax.models.config import ModelConfig
 from jepax.models.lewm_interop import export_lewm
@@ -1115,14 +1115,6 @@ def training_identity(cfg: DictConfig) -> dict:
     return {"arm": c["arm"], "seed": c["seed"], "model": c["model"], "train": train_keys}
 
 
-def _flat(d: dict, prefix: str = "") -> dict:
-    out = {}
-    for k, v in d.items():
-        key = f"{prefix}{k}"
-        out.update(_flat(v, key + ".") if isinstance(v, dict) else {key: v})
-    return out
-
-
 def check_run_dir(run_dir: Path, cfg: DictConfig, corpus_fingerprint: str | None) -> None:
     """Refuse, before anything is written, to continue a run made with another corpus or
     another training config in ``run_dir`` (one line naming what differs and what to do)."""
@@ -1140,7 +1132,7 @@ def check_run_dir(run_dir: Path, cfg: DictConfig, corpus_fingerprint: str | None
             raise RunMismatchError(
                 f"{old_cfg}: not a readable jepax run config ({e}); {how}"
             ) from None
-        a, b = _flat(old), _flat(training_identity(cfg))
+        a, b = flatten(old), flatten(training_identity(cfg))
         diff = sorted(k for k in a.keys() | b.keys() if a.get(k) != b.get(k))
         if diff:
             shown = ", ".join(f"{k}: {a.get(k)!r} -> {b.get(k)!r}" for k in diff[:4])

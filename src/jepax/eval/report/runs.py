@@ -50,14 +50,17 @@ def _r2_group(run: dict) -> str | None:
 # ---------------------------------------------------------------------------- like for like
 
 BUDGET_KEY = "budget (optimizer steps)"
+SCENARIOS_KEY = "control protocol.scenarios."
+
+
+def _scenario_draw(identity: dict) -> dict:
+    """The part of a comparison identity that says how control drew its scenarios."""
+    return {k: v for k, v in identity.items() if k.startswith(SCENARIOS_KEY)}
 
 
 def _run_label(r: dict, taken: set[str]) -> str:
     label = f"{_label(r['arm'])} seed {r['seed']}"
     return label if label not in taken else f"{label} ({Path(r['dir']).name})"
-
-
-SCENARIOS_KEY = "control protocol.scenarios."
 
 
 def mismatches(
@@ -86,18 +89,12 @@ def mismatches(
             for key, values in identity_differences(identities).items():
                 if key not in skip:
                     found.setdefault(key, values)
-        scenario_ids: dict[str, dict] = {
-            _run_label(r, set()): {
-                k: v for k, v in r["identity"].items() if k.startswith(SCENARIOS_KEY)
-            }
-            for r in runs_env[:1]
-        }
+        # the runs agree on their draw (above), so the first one stands for them
+        draws = {_run_label(r, set()): _scenario_draw(r["identity"]) for r in runs_env[:1]}
         for planner, record in ((refs or {}).get(env) or {}).items():
             ident = comparison_identity({}, None, {"control": record})
-            scenario_ids[f"{planner} (reference)"] = {
-                k: v for k, v in ident.items() if k.startswith(SCENARIOS_KEY)
-            }
-        for key, values in identity_differences(scenario_ids).items():
+            draws[f"{planner} (reference)"] = _scenario_draw(ident)
+        for key, values in identity_differences(draws).items():
             found.setdefault(key, values)
         if found:
             out[env] = found
