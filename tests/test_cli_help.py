@@ -13,7 +13,7 @@ def test_every_command_has_a_help_listing_its_keys(command, capsys):
     out = capsys.readouterr().out
     assert out.startswith(f"jepax {command}:") and "keys (key=value):" in out
     assert "default" in out
-    groups = COMMANDS[command][1]
+    groups = COMMANDS[command].groups
     if groups:
         assert "presets (preset=<name>" in out and "smoke" in out and "paper" in out
 
@@ -44,7 +44,7 @@ def test_presets_are_listed_once_and_every_preset_group_has_each():
     conf = files("jepax.conf")
     from jepax.pipelines import pipelines
 
-    variants = [*COMMANDS.values()]
+    variants = [(c.config, c.groups) for c in COMMANDS.values()]
     variants += [v for p in pipelines().values() for c in COMMANDS if (v := p.config(c))]
     groups = {g for _, gs in variants for g in gs}
     assert {"demo", "collect_single_task", "control_single_task"} <= groups

@@ -148,11 +148,13 @@ def test_lewm_demo_trains_its_arms_side_by_side(tmp_path, capfd, monkeypatch):
 
 
 def test_a_failing_stage_shows_the_end_of_its_log(tmp_path, capsys, monkeypatch):
+    from jepax import commands
+    from jepax.errors import UsageError
     from jepax.stages import Stages
 
     monkeypatch.delenv("JEPAX_DEBUG", raising=False)
-    with Stages.start(tmp_path, False, main) as s, pytest.raises(SystemExit, match="data="):
-        s.run("train visual", None, ["train", "arm=visual", "preset=smoke"])
+    with Stages.start(tmp_path, False) as s, pytest.raises(UsageError, match="data="):
+        s.run("train visual", None, commands.train, ["arm=visual", "preset=smoke"])
     out = capsys.readouterr().out
     assert "train visual ... failed after" in out and "logs/train-visual.log" in out
     assert "$ jepax train arm=visual preset=smoke" in out  # the log's tail, indented

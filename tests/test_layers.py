@@ -9,14 +9,17 @@ SRC = Path(__file__).resolve().parents[1] / "src" / "jepax"
 LAYERS = [
     # lowest first; a module may import its own layer and the ones before it
     ("errors", "signals", "locks", "curves", "state"),
-    ("data", "stages"),
+    ("data",),
     ("models", "objectives", "testing"),
     ("envs",),
-    ("collect", "identity", "sweep", "demo"),
+    ("collect", "identity"),
     ("train", "show"),
     ("plan",),
     ("eval",),
     ("pipelines",),
+    ("commands",),
+    ("stages",),
+    ("demo", "sweep"),
     ("cli_help",),
     ("cli",),
 ]

@@ -41,7 +41,7 @@ def test_library_code_raises_an_exception_and_only_the_cli_exits():
     with pytest.raises(UsageError, match="jepax show needs one of run="):
         show(ShowConfig())
     with pytest.raises(UsageError, match="jepax sweep needs data="):
-        run_sweep(SweepConfig(), main)
+        run_sweep(SweepConfig())
     assert not issubclass(UsageError, SystemExit)
     # The command line turns them into one line and exit status 1.
     with pytest.raises(SystemExit) as e:

@@ -18,7 +18,7 @@ from jepax.testing import toy_chain, toy_command, toy_job
 
 def test_jobs_run_in_their_own_processes_and_return_in_order(tmp_path, capfd, monkeypatch):
     monkeypatch.delenv("JEPAX_DEBUG", raising=False)
-    s = Stages(tmp_path, toy_command)
+    s = Stages(tmp_path)
     jobs = [(n, toy_job, (n, ["ok", str(tmp_path / f"{n}.txt")])) for n in ("a", "b", "c")]
     assert s.parallel(jobs, 2) == ["a", "b", "c"]
     pids = {(tmp_path / f"{n}.txt").read_text().split()[0] for n in "abc"}
@@ -51,8 +51,8 @@ def test_a_jobs_stage_line_is_one_write(tmp_path, monkeypatch):
 
     rec = Recorder()
     monkeypatch.setattr(sys, "stdout", rec)
-    s = Stages(tmp_path, toy_command, "demo", whole_lines=True)
-    s.run("a", None, ["ok", str(tmp_path / "a.txt")])
+    s = Stages(tmp_path, "demo", whole_lines=True)
+    s.run("a", None, toy_command, ["ok", str(tmp_path / "a.txt")])
     lines = [w for w in rec.writes if "] a" in w]
     assert len(lines) == 2 and all(w.endswith("\n") and w.count("\n") == 1 for w in lines)
 
@@ -61,7 +61,7 @@ def test_threads_are_shared_between_the_jobs(tmp_path, monkeypatch):
     import torch
 
     monkeypatch.setattr(torch, "get_num_threads", lambda: 4)  # the parent's share to split
-    s = Stages(tmp_path, toy_command)
+    s = Stages(tmp_path)
     jobs = [(n, toy_job, (n, ["ok", str(tmp_path / f"{n}.txt")])) for n in ("a", "b")]
     s.parallel(jobs, 2)
     assert [(tmp_path / f"{n}.txt").read_text().split()[1] for n in "ab"] == ["2", "2"]
@@ -71,7 +71,7 @@ def test_a_job_left_alone_takes_the_threads_of_the_finished_ones(tmp_path, monke
     import torch
 
     monkeypatch.setattr(torch, "get_num_threads", lambda: 4)
-    s = Stages(tmp_path, toy_command)
+    s = Stages(tmp_path)
     short = ("short", toy_job, ("short", ["ok", str(tmp_path / "short.txt")]))
     # The long job's first stage outlasts the short job; its second starts after it ended.
     first, second = (str(tmp_path / f"long-{k}.txt") for k in range(2))
@@ -83,7 +83,7 @@ def test_a_job_left_alone_takes_the_threads_of_the_finished_ones(tmp_path, monke
 
 
 def test_one_worker_runs_the_jobs_here(tmp_path):
-    s = Stages(tmp_path, toy_command)
+    s = Stages(tmp_path)
     jobs = [(n, toy_job, (n, ["ok", str(tmp_path / f"{n}.txt")])) for n in ("a", "b")]
     assert s.parallel(jobs, 1) == ["a", "b"]
     assert {(tmp_path / f"{n}.txt").read_text().split()[0] for n in "ab"} == {str(os.getpid())}
@@ -93,7 +93,7 @@ def test_one_worker_runs_the_jobs_here(tmp_path):
 
 def test_a_failing_job_stops_the_others_and_is_one_line(tmp_path, capfd, monkeypatch):
     monkeypatch.delenv("JEPAX_DEBUG", raising=False)
-    s = Stages(tmp_path, toy_command)
+    s = Stages(tmp_path)
     jobs = [
         ("slow", toy_job, ("slow", ["sleep", str(tmp_path / "slow.txt"), "120"])),
         ("bad", toy_job, ("bad", ["fail", "data= is missing"])),
@@ -112,7 +112,7 @@ def test_a_failing_job_stops_the_others_and_is_one_line(tmp_path, capfd, monkeyp
 
 
 def test_a_job_killed_without_a_word_is_reported(tmp_path):
-    s = Stages(tmp_path, toy_command)
+    s = Stages(tmp_path)
     jobs = [(n, toy_job, (n, ["kill"])) for n in ("k1", "k2")]
     with pytest.raises(JobFailedError, match=r"job k\d died \(exit code -9\)"):
         s.parallel(jobs, 2)
@@ -129,7 +129,7 @@ signals.install()
 d = Path(sys.argv[1])
 jobs = [(n, toy_job, (n, ["sleep", str(d / f"{n}.txt"), "120"])) for n in ("a", "b")]
 try:
-    Stages(d, toy_command).parallel(jobs, 2)
+    Stages(d).parallel(jobs, 2)
 except signals.Interrupted as e:
     raise SystemExit(e.exit_code)
 """

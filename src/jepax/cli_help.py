@@ -75,41 +75,9 @@ def schema_lines(cls: type, prefix: str = "") -> list[str]:
     return lines
 
 
-def command_schema(command: str) -> type:
-    """The structured schema (dataclass) of a `jepax` command."""
-    from jepax.collect.config import CollectConfig, ExpertsConfig
-    from jepax.collect.lewm_import import ImportLeWMConfig
-    from jepax.collect.single_task import LeWMCollectConfig  # noqa: F401 - listed in the help
-    from jepax.demo import DemoConfig
-    from jepax.eval.control.config import ControlConfig
-    from jepax.eval.probes.config import ProbeConfig
-    from jepax.eval.report.config import ReportConfig, StatsConfig
-    from jepax.models.lewm_interop import ExportConfig
-    from jepax.plan.config import ActionPriorRunConfig
-    from jepax.show import ShowConfig
-    from jepax.sweep import SweepConfig
-    from jepax.train import RunConfig
-
-    return {
-        "collect": CollectConfig,
-        "train": RunConfig,
-        "experts": ExpertsConfig,
-        "control": ControlConfig,
-        "stats": StatsConfig,
-        "report": ReportConfig,
-        "demo": DemoConfig,
-        "sweep": SweepConfig,
-        "probe": ProbeConfig,
-        "train-action-prior": ActionPriorRunConfig,
-        "import-lewm": ImportLeWMConfig,
-        "show": ShowConfig,
-        "export": ExportConfig,
-    }[command]
-
-
-def command_help(command: str, groups: tuple[str, ...]) -> str:
-    """The text of `jepax <command> --help`."""
-    cls = command_schema(command)
+def command_help(cmd) -> str:
+    """The text of `jepax <command> --help` for a `jepax.commands.Command`."""
+    command, groups, cls = cmd.name, cmd.groups, cmd.schema()
     doc = inspect.getdoc(cls) or ""
     lines = [f"jepax {command}: {doc.splitlines()[0] if doc else ''}", "", "keys (key=value):"]
     lines += schema_lines(cls)

@@ -1,4 +1,4 @@
-"""`jepax demo`: the whole pipeline at one preset, each stage a real `jepax` command.
+"""`jepax demo`: the whole pipeline at one preset, each stage a `jepax` command (`jepax.commands`).
 
     jepax demo                          # preset=tiny, out=runs/demo (the CPU default)
     jepax demo preset=smoke out=/tmp/d  # a minute or two: what CI runs
@@ -20,11 +20,18 @@ Stages (each skipped when its output already exists, so a second run reuses ever
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from omegaconf import DictConfig
+
+from jepax import commands
 from jepax.data.corpus import read_manifest
-from jepax.stages import Command, Stages, check_snapshots
+from jepax.envs.suites import Suite
+from jepax.errors import UsageError
+from jepax.pipelines import pipeline_of
+from jepax.stages import Stages, check_snapshots
 
 
 @dataclass
@@ -143,14 +150,31 @@ def _scale_note(c: DemoConfig, corpus: Path, arms: list[str]) -> str:
     )
 
 
-def run_lewm_demo(c: DemoConfig, command: Command, planner: str) -> Path:
+@commands.command("demo", "demo", ("demo",), lambda: DemoConfig)
+def demo(cfg: DictConfig) -> Path:
+    """`jepax demo`: the demo of the suite's family (``DEMOS``); its report.md."""
+    c = commands.structured(DemoConfig, cfg)
+    if c.steps is not None and c.steps < 1:
+        raise UsageError(f"jepax demo: steps must be >= 1 (or null), got {c.steps}")
+    suite = commands.command_suite("demo", {"suite": c.suite})
+    c.out = c.out or f"runs/demo-{suite.name}"
+    pipeline = pipeline_of(suite)
+    run = DEMOS.get(pipeline.name) or getattr(pipeline, "demo", None)
+    if run is None:
+        raise UsageError(
+            f"jepax demo: the {pipeline.name!r} pipeline of suite {suite.name!r} has no demo"
+        )
+    return run(c, suite)
+
+
+def run_lewm_demo(c: DemoConfig, suite: Suite) -> Path:
     """`jepax demo suite=<single-task env>`: collect -> train each arm -> latents,
     forecast (single-task residual protocol), decode -> control with LeWM's protocol (CEM) and
-    the random / expert references -> report (Tables 1-2 layout). `planner`: the suite's
-    planner of trained runs (`Suite.control_defaults`)."""
+    the random / expert references -> report (Tables 1-2 layout), trained runs planned with
+    the suite's planner (`Suite.control_defaults`: CEM, LeWM's)."""
     check_snapshots("jepax demo", c.snapshots, c.snapshot_cooldown)
-    with Stages.start(c.out, c.fresh, command) as s:
-        return _lewm_demo(c, s, c.arms or LEWM_ARMS, planner)
+    with Stages.start(c.out, c.fresh) as s:
+        return _lewm_demo(c, s, c.arms or LEWM_ARMS, suite.control_defaults.planner)
 
 
 def _lewm_demo(c: DemoConfig, s: Stages, arms: list[str], planner: str) -> Path:
@@ -158,8 +182,8 @@ def _lewm_demo(c: DemoConfig, s: Stages, arms: list[str], planner: str) -> Path:
     s.run(
         "collect",
         corpus / "manifest.json",
+        commands.collect,
         [
-            "collect",
             f"suite={c.suite}",
             f"preset={c.preset}",
             f"out={corpus}",
@@ -179,11 +203,11 @@ def _lewm_arm(s: Stages, c: DemoConfig, arm: str, corpus: Path, planner: list[st
     return run
 
 
-def run_demo(c: DemoConfig, command: Command) -> Path:
+def run_demo(c: DemoConfig, suite: Suite) -> Path:
     """`jepax demo suite=tabletop`: the multi-task suite's whole pipeline (22 configurations at
     the tiny preset), z-CEM control with an action prior, imagination (Figure 9)."""
     check_snapshots("jepax demo", c.snapshots, c.snapshot_cooldown)
-    with Stages.start(c.out, c.fresh, command) as s:
+    with Stages.start(c.out, c.fresh) as s:
         return _tabletop_demo(c, s, c.arms or TABLETOP_ARMS)
 
 
@@ -191,12 +215,16 @@ def _tabletop_demo(c: DemoConfig, s: Stages, arms: list[str]) -> Path:
     corpus, prior = s.out / "corpus", s.out / "action_prior"
     p = f"preset={c.preset}"
     s.run(
-        "collect", corpus / "manifest.json", ["collect", p, f"out={corpus}", f"seed={c.data_seed}"]
+        "collect",
+        corpus / "manifest.json",
+        commands.collect,
+        [p, f"out={corpus}", f"seed={c.data_seed}"],
     )
     s.run(
         "action prior",
         prior / "action_prior" / "weights.pt",
-        ["train-action-prior", f"data={corpus}", p, f"out={prior}", f"seed={c.seed}"],
+        commands.train_action_prior,
+        [f"data={corpus}", p, f"out={prior}", f"seed={c.seed}"],
     )
     # Figure 9 uses a stacking episode (the paper's eraser-on-block when the corpus has it).
     configs = read_manifest(corpus)["configs"]
@@ -224,9 +252,9 @@ def _tabletop_arm(
         s.run(
             f"imagine {arm}",
             ev / "imagine.json",
+            commands.probe,
             [
-                "probe",
-                "imagine",
+                "kind=imagine",
                 f"run={run}",
                 f"data={corpus}",
                 f"preset={c.preset}",
@@ -239,3 +267,11 @@ def _tabletop_arm(
         )
     s.control(arm, run, corpus, c.preset, planner)
     return run
+
+
+DEMOS: dict[str, Callable[[DemoConfig, Suite], Path]] = {
+    "single_task": run_lewm_demo,
+    "tabletop": run_demo,
+}
+"""Pipeline family (`jepax.pipelines.Pipeline.name`) -> its demo. A family added through the
+``jepax.pipelines`` entry points brings its own as a ``demo(config, suite)`` method."""

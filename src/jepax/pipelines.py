@@ -9,15 +9,17 @@ state, its data policies, its control scenarios and success test, its protocols.
 
 - ``single_task``: LeWM's four environments and every env written against
   `jepax.envs.lewm.base.LeWMEnv`: the single-task collector (`jepax.collect.single_task`),
-  LeWM's control protocol (`jepax.eval.control.single_task`), the single-task demo.
+  LeWM's control protocol (`jepax.eval.control.single_task`).
 - ``tabletop``: the tiered waypoint-expert collector (`jepax.collect.tabletop`), per-family
-  control with z-CEM (`jepax.eval.control.tabletop`), the tabletop demo with imagination.
+  control with z-CEM (`jepax.eval.control.tabletop`).
 
-The split keeps the import direction one way: environments below, the collectors, evaluation
-harnesses and demo above them, and this module above those, asked by the CLI. A new environment
-of an existing family is one module under `jepax.envs` (README, "Adding your own
-environment"); a new family adds a `Pipeline` here or through the entry-point group
-``jepax.pipelines`` of an installed package.
+The split keeps the import direction one way: environments below, the collectors and
+evaluation harnesses above them, this module above those, asked by the commands
+(`jepax.commands`); each family's demo (`jepax.demo.DEMOS`) is made of those commands, above
+them. A new environment of an existing family is one module under `jepax.envs` (README,
+"Adding your own environment"); a new family adds a `Pipeline` here or through the entry-point
+group ``jepax.pipelines`` of an installed package (with a ``demo(config, suite)`` method, its
+`jepax demo`).
 """
 
 from __future__ import annotations
@@ -50,7 +52,7 @@ class Pipeline(Protocol):
 
     def config(self, command: str) -> tuple[str, tuple[str, ...]] | None:
         """(primary Hydra config, groups ``preset=`` selects) of `command` in this family, or
-        None for the command's own (`jepax.cli.COMMANDS`)."""
+        None for the command's own (`jepax.commands.Command.config`)."""
         ...
 
     def collect(self, suite: Suite, cfg: Any) -> Path:
@@ -59,11 +61,6 @@ class Pipeline(Protocol):
 
     def control(self, suite: Suite, cfg: Any) -> Path:
         """`jepax control` from its composed config; returns control.json."""
-        ...
-
-    def demo(self, suite: Suite, cfg: Any, command: Callable[[list[str]], None]) -> Path:
-        """`jepax demo` (`jepax.demo.DemoConfig`), every stage a `command`; returns the
-        report directory."""
         ...
 
     def replay(
@@ -105,7 +102,7 @@ def _control(c: Any, run: Callable[[Any], Path], protocol: str = "") -> Path:
 
 
 class SingleTaskPipeline:
-    """Collect, control (LeWM's protocol) and demo of the single-task suites."""
+    """Collect and control (LeWM's protocol) of the single-task suites."""
 
     name = "single_task"
     CONFIGS = {
@@ -132,11 +129,6 @@ class SingleTaskPipeline:
 
         return _control(_structured(LeWMControlConfig, cfg), run_lewm_control, " (LeWM protocol)")
 
-    def demo(self, suite: Suite, cfg: Any, command: Callable[[list[str]], None]) -> Path:
-        from jepax.demo import run_lewm_demo
-
-        return run_lewm_demo(cfg, command, suite.control_defaults.planner)  # CEM: LeWM's
-
     def replay(self, suite, result, scenario, corpus, manifest, planner, history, receding):
         from jepax.eval.control.single_task import _ScenarioRows, run_lewm_scenario
 
@@ -151,13 +143,13 @@ class SingleTaskPipeline:
 
 
 class TabletopPipeline:
-    """Collect (tiered experts, calibration), control (per family, z-CEM) and demo of the
+    """Collect (tiered experts, calibration) and control (per family, z-CEM) of the
     multi-task tabletop suite."""
 
     name = "tabletop"
 
     def config(self, command: str) -> tuple[str, tuple[str, ...]] | None:
-        return None  # the commands' own configs (jepax.cli.COMMANDS)
+        return None  # the commands' own configs (jepax.commands)
 
     def collect(self, suite: Suite, cfg: Any) -> Path:
         from jepax.collect.config import CollectConfig
@@ -181,11 +173,6 @@ class TabletopPipeline:
         from jepax.eval.control.tabletop import run_control
 
         return _control(_structured(ControlConfig, cfg), run_control)
-
-    def demo(self, suite: Suite, cfg: Any, command: Callable[[list[str]], None]) -> Path:
-        from jepax.demo import run_demo
-
-        return run_demo(cfg, command)
 
     def replay(self, suite, result, scenario, corpus, manifest, planner, history, receding):
         from jepax.eval.control.tabletop import _ScenarioData, run_scenario

@@ -1,5 +1,8 @@
-"""Pipeline stages under one directory, each a real `jepax` command: what `jepax demo` and
-`jepax sweep` are made of.
+"""Pipeline stages under one directory, each a `jepax` command called as a function
+(`jepax.commands`): what `jepax demo` and `jepax sweep` are made of.
+
+    with Stages.start(out, fresh=False) as s:
+        s.run("train visual", run / "meta.json", commands.train, ["arm=visual", ...])
 
 A stage is skipped when its output exists (and is newer than what it depends on); training is
 skipped when the run's meta.json says it finished its budget, and otherwise resumes from
@@ -26,15 +29,28 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
-from jepax import signals
+from jepax import commands, signals
 from jepax.curves import check_snapshot_cooldown, check_snapshot_fractions
 from jepax.errors import JobFailedError, UsageError
 from jepax.locks import DirLock
 
-Command = Callable[[list[str]], None]
-"""Runs one `jepax` command from its argv (the CLI's ``jepax.cli.main``, handed in by it)."""
+
+class StageCommand(Protocol):
+    """What a stage runs: a `jepax.commands.Command` (or a stand-in of the same shape)."""
+
+    def configure(self, overrides: Sequence[str]) -> Any:
+        """The command's config from ``key=value`` overrides (composed and checked)."""
+        ...
+
+    def __call__(self, cfg: Any) -> Any:
+        """Run the command with that config."""
+        ...
+
+    def line(self, overrides: Sequence[str]) -> str:
+        """The equivalent command line (``jepax train arm=visual ...``)."""
+        ...
 
 
 def say(line: str, end: str = "\n") -> None:
@@ -70,7 +86,6 @@ class Stages:
     def __init__(
         self,
         out: Path,
-        command: Command,
         label: str = "demo",
         fresh: bool = False,
         t0: float | None = None,
@@ -79,7 +94,6 @@ class Stages:
     ):
         self.t0 = time.time() if t0 is None else t0
         self.out = out
-        self.command = command
         self.label = label
         self.fresh = fresh
         self.whole_lines = whole_lines
@@ -94,12 +108,18 @@ class Stages:
         self,
         name: str,
         done: Path | None,
-        argv: list[str],
+        command: StageCommand,
+        overrides: Sequence[str],
         after: Path | None = None,
         run_dir: Path | None = None,
-    ):
-        """Run `jepax <argv>` unless `done` exists (and is newer than `after`, when given);
-        `run_dir`: the training run this stage writes (for its progress and result line)."""
+    ) -> Any:
+        """Run ``command`` with the config of ``overrides`` unless ``done`` exists (and is newer
+        than ``after``, when given); what the command returns (None when skipped).
+
+        The config is composed and checked the way the command line does it
+        (``command.configure``), and the stage's log opens with the command line that reruns
+        it. ``run_dir``: the training run this stage writes (for its progress and result
+        line)."""
         stamp = f"[{self.label} {time.time() - self.t0:6.0f}s]"
         if (
             done is not None
@@ -107,26 +127,29 @@ class Stages:
             and (after is None or done.stat().st_mtime >= after.stat().st_mtime)
         ):
             say(f"{stamp} {name}: reusing {done}")
-            return
+            return None
         t = time.time()
         if self.thread_share is not None:
             import torch
 
             torch.set_num_threads(self.thread_share())
+        line = command.line(overrides)
         if _verbose():
-            say(f"{stamp} {name}: jepax {' '.join(argv)}")
-            self.command(argv)
+            say(f"{stamp} {name}: {line}")
+            result = command(command.configure(overrides))
         else:
             log = self.out / "logs" / f"{re.sub(r'[^A-Za-z0-9_.-]+', '-', name)}.log"
             log.parent.mkdir(parents=True, exist_ok=True)
             say(f"{stamp} {name} ...", end="\n" if self.whole_lines else "")
             live = run_dir is not None and not self.whole_lines
-            ticker = _Progress(f"{stamp} {name}", run_dir, argv) if live else None
+            ticker = None
             try:
-                with _captured(log, f"jepax {' '.join(argv)}"):
-                    if ticker:
+                with _captured(log, line):
+                    cfg = command.configure(overrides)
+                    if live:
+                        ticker = _Progress(f"{stamp} {name}", run_dir, _budget_steps(cfg))
                         ticker.start()
-                    self.command(argv)
+                    result = command(cfg)
             except BaseException:
                 if ticker:
                     ticker.stop()
@@ -138,10 +161,11 @@ class Stages:
                 raise
             if ticker:
                 ticker.stop()
-            result = _train_result(run_dir) if run_dir else ""
-            say(f"{self._end_prefix(name)} {time.time() - t:.0f}s{result}")
+            trained = _train_result(run_dir) if run_dir else ""
+            say(f"{self._end_prefix(name)} {time.time() - t:.0f}s{trained}")
         signals.check()  # never start the next stage after a stop signal
         self.timings[name] = time.time() - t
+        return result
 
     def _end_prefix(self, name: str) -> str:
         """What precedes a stage's result: nothing on the line its start opened, or (whole
@@ -193,9 +217,7 @@ class Stages:
                 while pending and len(running) < workers:
                     i = pending.pop(0)
                     name, fn, args = jobs[i]
-                    spec = _JobSpec(
-                        i, fn, args, self.out, self.command, self.label, self.t0, threads, total
-                    )
+                    spec = _JobSpec(i, fn, args, self.out, self.label, self.t0, threads, total)
                     running[i] = ctx.Process(
                         target=_job_main, args=(spec, messages, active), name=name
                     )
@@ -234,18 +256,16 @@ class Stages:
         return results
 
     @staticmethod
-    def start(out: str | Path, fresh: bool, command: Command, label: str = "demo") -> Stages:
+    def start(out: str | Path, fresh: bool, label: str = "demo") -> Stages:
         """A fresh or reused directory, at most 2 torch threads (the CPU default).
 
-        Use as ``with Stages.start(out, fresh, jepax.cli.main) as s:``: the directory is
-        locked for the block (a second demo or sweep on it refuses at once), and ``fresh``
-        empties it only once the lock is held, so it never deletes what another live process
-        is writing. ``command`` runs each stage's argv (the CLI hands in its own ``main``, so
-        this module does not import the CLI).
+        Use as ``with Stages.start(out, fresh) as s:``: the directory is locked for the block
+        (a second demo or sweep on it refuses at once), and ``fresh`` empties it only once the
+        lock is held, so it never deletes what another live process is writing.
         """
         import torch
 
-        s = Stages(Path(out), command, label, fresh)
+        s = Stages(Path(out), label, fresh)
         if torch.get_num_threads() > 2:
             torch.set_num_threads(2)
         return s
@@ -294,12 +314,10 @@ class Stages:
                 fraction of the budget: the model of a shorter budget).
         """
         run = self.out / "runs" / (name or arm)
-        p = f"preset={preset}"
-        argv = [
-            "train",
+        overrides = [
             f"arm={arm}",
             f"data={corpus}",
-            p,
+            f"preset={preset}",
             f"out={run}",
             f"seed={seed}",
             "train.progress=false",
@@ -314,7 +332,8 @@ class Stages:
         self.run(
             f"train {run.name}",
             run / "meta.json" if run_finished(run) else None,
-            argv,
+            commands.train,
+            overrides,
             run_dir=run,
         )
         self._probe(run, run / "eval", run.name, corpus, preset)
@@ -331,16 +350,17 @@ class Stages:
         self.run(
             f"latents {label}",
             ev / "latents.npz",
-            ["probe", "latents", f"run={model}", f"data={corpus}", f"out={ev / 'latents.npz'}"],
+            commands.probe,
+            ["kind=latents", f"run={model}", f"data={corpus}", f"out={ev / 'latents.npz'}"],
             after=weights or model / "weights.pt",
         )
         for kind in ("forecast", "decode"):  # the protocol follows the corpus (probe.protocol=auto)
             self.run(
                 f"{kind} {label}",
                 ev / f"{kind}.json",
+                commands.probe,
                 [
-                    "probe",
-                    kind,
+                    f"kind={kind}",
                     f"latents={ev / 'latents.npz'}",
                     f"preset={preset}",
                     f"out={ev}",
@@ -355,8 +375,8 @@ class Stages:
         self.run(
             f"control {run.name}",
             run / "eval" / "control.json",
+            commands.control,
             [
-                "control",
                 f"run={run}",
                 f"data={corpus}",
                 *planner,
@@ -376,7 +396,8 @@ class Stages:
             self.run(
                 f"control {ref}",
                 d / "control.json",
-                ["control", f"data={corpus}", f"planner={ref}", f"preset={preset}", f"out={d}"],
+                commands.control,
+                [f"data={corpus}", f"planner={ref}", f"preset={preset}", f"out={d}"],
             )
         return refs
 
@@ -391,12 +412,12 @@ class Stages:
         """`jepax report` over ``runs`` and ``refs`` into ``<out>/<name>`` (with ``note``, a
         markdown text, under its title); prints it."""
         report = self.out / name
-        argv = ["report", f"runs=[{','.join(runs)}]", f"refs=[{','.join(refs)}]", f"out={report}"]
+        overrides = [f"runs=[{','.join(runs)}]", f"refs=[{','.join(refs)}]", f"out={report}"]
         if note:
             path = self.out / f"{name}_note.md"
             path.write_text(note)
-            argv.append(f"note={path}")
-        self.run("report", None, argv)
+            overrides.append(f"note={path}")
+        self.run("report", None, commands.report, overrides)
         total = time.time() - self.t0
         print(
             f"[{self.label} {total:6.0f}s] done. Stage times (s): "
@@ -416,7 +437,6 @@ class _JobSpec:
     fn: Callable[..., Any]
     args: tuple
     out: Path
-    command: Command
     label: str
     t0: float
     threads: int
@@ -438,7 +458,7 @@ def _job_main(spec: _JobSpec, messages, active=None) -> None:
             return spec.threads
         return max(spec.threads, spec.total_threads // max(1, active.value))
 
-    s = Stages(spec.out, spec.command, spec.label, t0=spec.t0, whole_lines=True, thread_share=share)
+    s = Stages(spec.out, spec.label, t0=spec.t0, whole_lines=True, thread_share=share)
     try:
         messages.put((spec.index, "ok", spec.fn(s, *spec.args), s.timings))
     except signals.Interrupted as e:
@@ -490,10 +510,8 @@ class _Progress:
     """On a terminal, the live step count of a training stage with an ETA (from the run's
     metrics.jsonl, every few seconds), rewritten in place; nothing in a log file."""
 
-    def __init__(self, label: str, run_dir: Path, argv: list[str]) -> None:
-        self.label, self.run_dir = label, run_dir
-        steps = [a.split("=", 1)[1] for a in argv if a.startswith("train.steps=")]
-        self.budget = int(steps[-1]) if steps and steps[-1] not in ("null", "None") else None
+    def __init__(self, label: str, run_dir: Path, budget: int | None) -> None:
+        self.label, self.run_dir, self.budget = label, run_dir, budget
         self.console = os.fdopen(os.dup(1), "w")  # the terminal, before stage capture
         self.live = self.console.isatty()
         self.done = threading.Event()
@@ -524,6 +542,16 @@ class _Progress:
                 text += f", ETA {(self.budget - step) / rate / 60:.1f} min"
             self.console.write(f"\r\033[K{self.label}: {text}")
             self.console.flush()
+
+
+def _budget_steps(cfg: Any) -> int | None:
+    """A training config's budget in optimizer steps (None: an epoch budget, or not a
+    training config)."""
+    try:
+        steps = cfg.train.steps
+    except AttributeError:
+        return None
+    return int(steps) if isinstance(steps, int) else None
 
 
 def _last_step(metrics: Path) -> int | None:

@@ -33,10 +33,14 @@ import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from omegaconf import DictConfig
+
+from jepax import commands
 from jepax.data.corpus import read_manifest, write_json_atomic
 from jepax.envs.suites import suite_of
 from jepax.errors import UsageError
-from jepax.stages import Command, Stages, check_snapshots, say
+from jepax.pipelines import default_out
+from jepax.stages import Stages, check_snapshots, say
 
 
 @dataclass
@@ -112,13 +116,22 @@ def _check_plan(c: SweepConfig, out: Path) -> None:
     write_json_atomic(path, plan)
 
 
-def run_sweep(c: SweepConfig, command: Command) -> Path:
+@commands.command("sweep", "sweep", (), lambda: SweepConfig)
+def sweep(cfg: DictConfig) -> Path:
+    """`jepax sweep`: ``run_sweep`` of the composed config; its report.md."""
+    c = commands.structured(SweepConfig, cfg)
+    c.out = c.out or default_out("sweep")
+    print(f"jepax sweep: arms={c.arms} seeds={c.seeds} steps={c.steps} data={c.data} -> {c.out}")
+    return run_sweep(c)
+
+
+def run_sweep(c: SweepConfig) -> Path:
     """Train, probe, evaluate and report every (arm, seed, budget); returns report.md."""
     if not c.data:
         raise UsageError("jepax sweep needs data=<corpus dir> (made by `jepax collect`)")
     manifest = read_manifest(Path(c.data))
     corpus = Path(c.data).resolve()
-    with Stages.start(c.out, c.fresh, command, label="sweep") as s:
+    with Stages.start(c.out, c.fresh, label="sweep") as s:
         _check_plan(c, s.out)
         return _sweep(c, s, manifest, corpus)
 
@@ -132,7 +145,8 @@ def _sweep(c: SweepConfig, s: Stages, manifest: dict, corpus: Path) -> Path:
         s.run(
             "action prior",
             prior / "action_prior" / "weights.pt",
-            ["train-action-prior", f"data={corpus}", p, f"out={prior}", "seed=0"],
+            commands.train_action_prior,
+            [f"data={corpus}", p, f"out={prior}", "seed=0"],
         )
         planner.append(f"planner.prior={prior / 'action_prior'}")
     budgets = c.steps or [None]

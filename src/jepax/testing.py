@@ -104,36 +104,48 @@ class SyntheticWindows(Dataset):
 # ---------------------------------------------------------------- toy jobs for Stages.parallel
 
 
-def toy_command(argv: list[str]) -> None:
-    """A stand-in for ``jepax.cli.main`` in tests of ``jepax.stages.Stages.parallel`` (module
-    level, so a spawned job process can unpickle it): ``["ok", <file>]`` writes the file with
-    this process's pid and torch thread count; ``["sleep", <file>, <s>]`` writes its pid, then
-    sleeps (a stop signal interrupts it); ``["fail", <msg>]`` raises ``SystemExit(msg)``;
-    ``["kill"]`` kills this process with SIGKILL (a job gone without a word)."""
-    import os
-    import time
-    from pathlib import Path
+class ToyCommand:
+    """A stand-in for a `jepax.commands.Command` in tests of ``jepax.stages.Stages`` (module
+    level, so a spawned job process can unpickle it). Its "config" is the overrides list:
+    ``["ok", <file>]`` writes the file with this process's pid and torch thread count;
+    ``["sleep", <file>, <s>]`` writes its pid, then sleeps (a stop signal interrupts it);
+    ``["fail", <msg>]`` raises ``SystemExit(msg)``; ``["kill"]`` kills this process with
+    SIGKILL (a job gone without a word)."""
 
-    kind, *rest = argv
-    if kind == "fail":
-        raise SystemExit(rest[0])
-    if kind == "kill":
-        import signal
+    def configure(self, overrides: list[str]) -> list[str]:
+        return list(overrides)
 
-        os.kill(os.getpid(), signal.SIGKILL)
-    Path(rest[0]).write_text(f"{os.getpid()} {torch.get_num_threads()}")
-    if kind == "sleep":
-        time.sleep(float(rest[1]))
+    def line(self, overrides: list[str]) -> str:
+        return " ".join(["toy", *overrides])
+
+    def __call__(self, argv: list[str]) -> None:
+        import os
+        import time
+        from pathlib import Path
+
+        kind, *rest = argv
+        if kind == "fail":
+            raise SystemExit(rest[0])
+        if kind == "kill":
+            import signal
+
+            os.kill(os.getpid(), signal.SIGKILL)
+        Path(rest[0]).write_text(f"{os.getpid()} {torch.get_num_threads()}")
+        if kind == "sleep":
+            time.sleep(float(rest[1]))
+
+
+toy_command = ToyCommand()
 
 
 def toy_job(stages, name: str, argv: list[str]) -> str:
     """One stage ``name`` running ``toy_command(argv)``; returns ``name``."""
-    stages.run(name, None, argv)
+    stages.run(name, None, toy_command, argv)
     return name
 
 
 def toy_chain(stages, name: str, *argvs: list[str]) -> str:
     """Stages ``name-0``, ``name-1``, ... running ``toy_command`` on each argv in turn."""
     for k, argv in enumerate(argvs):
-        stages.run(f"{name}-{k}", None, argv)
+        stages.run(f"{name}-{k}", None, toy_command, argv)
     return name

@@ -1,0 +1,522 @@
+"""Every `jepax` command as a function of its composed config, and the one path that composes it.
+
+    from jepax import commands
+
+    cfg = commands.train.configure(["arm=jepax", "data=data/smoke", "preset=smoke"])
+    run_dir = commands.train(cfg)               # what `jepax train arm=jepax ...` does
+
+A `Command` is a name, its primary Hydra config, the config groups ``preset=`` selects, its
+structured schema and the function that runs it. ``configure`` composes the config from
+``key=value`` overrides exactly as the command line does (presets, schema checks, ranges, the
+``out=`` check); calling the command runs it and returns what it made. Commands raise
+exceptions (`jepax.errors.UsageError` for bad input, the libraries' own for bad files); only
+the CLI (`jepax.cli.main`) turns them into one line and an exit code.
+
+The pipelines made of commands (`jepax demo`, `jepax sweep`, above this module) call these
+functions for their stages (`jepax.stages.Stages.run`), so a stage is composed and validated
+like a user's command and its log opens with the command line that reruns it.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import os
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from omegaconf import DictConfig, OmegaConf
+
+from jepax.conf import PRESETS
+from jepax.envs.suites import (
+    DEFAULT_SUITE,
+    corpus_suite,
+    record_suite,
+    suite_named,
+)
+from jepax.errors import UsageError
+from jepax.pipelines import default_out, pipeline_of
+
+
+@dataclass(frozen=True)
+class Command:
+    """One `jepax` command: ``cmd.configure(overrides)`` composes its config, ``cmd(cfg)`` runs
+    it."""
+
+    name: str
+    """As typed after `jepax` (``train-action-prior``)."""
+    config: str
+    """Its primary Hydra config under ``jepax/conf`` (a suite family may swap it:
+    `jepax.pipelines.Pipeline.config`)."""
+    groups: tuple[str, ...]
+    """The config groups ``preset=<name>`` selects."""
+    schema: Callable[[], type]
+    """Returns the structured schema of its config (the keys `jepax <command> --help`
+    lists), imported when asked."""
+    run: Callable[[DictConfig], Any]
+    """The function: composed config -> what it made (a directory or file, usually)."""
+
+    def configure(self, overrides: Sequence[str] = ()) -> DictConfig:
+        """The config of ``jepax <name> <overrides>``: composed, schema-checked, ranges and
+        ``out=`` checked (`UsageError` naming the key otherwise)."""
+        cfg = compose(self, list(overrides))
+        check_ranges(OmegaConf.to_container(cfg, resolve=True))
+        check_out(self.name, cfg)
+        return cfg
+
+    def __call__(self, cfg: DictConfig) -> Any:
+        return self.run(cfg)
+
+    def line(self, overrides: Sequence[str]) -> str:
+        """The command line that does the same: ``jepax <name> <overrides>``."""
+        return " ".join(["jepax", self.name, *overrides])
+
+
+def command(
+    name: str, config: str, groups: tuple[str, ...], schema: Callable[[], type] | None = None
+):
+    """Make the decorated function the command ``name``. ``schema`` returns its schema class
+    (default: a job command's, from ``_job_schemas``), imported when first asked, so that
+    importing this module stays cheap."""
+
+    def wrap(fn: Callable[[DictConfig], Any]) -> Command:
+        return Command(name, config, groups, schema or _schema(name), fn)
+
+    return wrap
+
+
+# ------------------------------------------------------------------------------- composition
+
+
+def compose(cmd: Command, overrides: list[str]) -> DictConfig:
+    """Compose the config of ``cmd`` from the packaged YAML and ``key=value`` overrides."""
+    from hydra import compose as hydra_compose
+    from hydra import initialize_config_module
+
+    name, groups = variant(cmd, overrides)
+    out: list[str] = []
+    for o in overrides:
+        if "=" not in o:
+            raise UsageError(f"arguments are key=value overrides, got {o!r}")
+        key, value = o.split("=", 1)
+        if key == "preset":
+            if value not in PRESETS:
+                raise UsageError(f"preset must be one of {', '.join(PRESETS)}, got {value!r}")
+            out += [f"{g}={value}" for g in groups]
+            if cmd.name == "train" or not groups:  # a plain `preset` field of the schema
+                out.append(f"preset={value}")
+        else:
+            out.append(o)
+    if cmd.name == "train":
+        from jepax.train import epoch_budget
+
+        out = epoch_budget(out)
+    register_schemas(cmd)
+    with initialize_config_module("jepax.conf", version_base=None):
+        try:
+            return hydra_compose(config_name=name, overrides=out)
+        except Exception as e:  # Hydra's own errors already name the bad key / group option
+            raise UsageError(f"jepax {cmd.name}: bad arguments: {_explain(e)}") from None
+
+
+def _explain(e: BaseException) -> str:
+    """Hydra's message plus OmegaConf's reason (the expected type, the unknown key), one line."""
+    msg = str(e).splitlines()[0]
+    cause = e.__cause__ or e.__context__
+    if cause is not None and "$VALUE" not in str(cause):
+        reason = str(cause).splitlines()[0]
+        key = next(
+            (
+                ln.split(":", 1)[1].strip()
+                for ln in str(cause).splitlines()
+                if ln.strip().startswith("full_key:")
+            ),
+            None,
+        )
+        msg += f": {reason}" + (f" (key {key})" if key and key not in reason else "")
+    return msg
+
+
+def variant(cmd: Command, overrides: list[str]) -> tuple[str, tuple[str, ...]]:
+    """(primary config, preset groups) of ``cmd``: its suite's pipeline's own
+    (`jepax.pipelines.Pipeline.config`) where it has one (the single-task envs' `collect` and
+    `control`), else the command's."""
+    values = dict(o.split("=", 1) for o in overrides if "=" in o)
+    return pipeline_of(command_suite(cmd.name, values)).config(cmd.name) or (
+        cmd.config,
+        cmd.groups,
+    )
+
+
+def command_suite(command: str, values: dict):
+    """The suite a command works in: its `suite=` (`collect`, `demo`), else, for `control`,
+    the suite of its corpus (`data=`), else the default suite."""
+    if values.get("suite"):  # LeWMControlConfig's suite is None: "the corpus's"
+        return suite_named(values["suite"])
+    if command == "control":
+        return corpus_suite(values.get("data"))
+    return suite_named(DEFAULT_SUITE)
+
+
+def register_schemas(cmd: Command) -> None:
+    """Structured schemas, so that unknown keys and wrong types fail at composition: the
+    command's own, the config groups' (train, planner) and the suite families' variants."""
+    from hydra.core.config_store import ConfigStore
+
+    from jepax.collect.single_task import LeWMCollectConfig
+    from jepax.eval.control.single_task import LeWMControlConfig
+    from jepax.plan.config import register_configs as register_plan_configs
+    from jepax.train import register_configs as register_train_configs
+
+    register_train_configs()  # jepax_train_schema
+    register_plan_configs()  # action_prior_schema, planner/schema
+    cs = ConfigStore.instance()
+    if cmd.name not in ("train", "train-action-prior"):  # registered just above
+        cs.store(name=f"{cmd.config}_schema", node=cmd.schema())
+    cs.store(name="collect_single_task_schema", node=LeWMCollectConfig)
+    cs.store(name="control_single_task_schema", node=LeWMControlConfig)
+
+
+POSITIVE_KEYS = frozenset(
+    "epochs steps batch_size batch image_size episodes_per_shard shard_count heads depth width "
+    "samples iterations elites patch_size num_layers num_heads mlp_dim hidden_size hidden "
+    "horizon embed_dim dim_head ffn_dim history n_mc episode_steps val_points log_every "
+    "sigreg_num_proj max_iters jobs".split()
+)
+"""Integer settings that count something: 0 or less is rejected before anything runs."""
+NONNEGATIVE_KEYS = frozenset("workers num_workers shard_index episodes rollouts".split())
+"""Integer settings where 0 is meaningful but a negative value is not (and every `*seed`)."""
+
+
+def check_ranges(cfg, path: str = "") -> None:
+    """Reject counts < 1, and negative seeds, indices and episode counts, naming the key."""
+    items = cfg.items() if hasattr(cfg, "items") else enumerate(cfg)
+    for k, v in items:
+        in_list = isinstance(k, int)
+        key = f"{path}.{k}" if path and not in_list else path if in_list else str(k)
+        leaf = key.rsplit(".", 1)[-1]
+        shown = f" ({path}[{k}] = {v})" if in_list else f", got {v}"
+        if isinstance(v, bool) or v is None:
+            continue
+        if isinstance(v, (int, float)):
+            if isinstance(v, int) and leaf in POSITIVE_KEYS and v < 1:
+                raise UsageError(f"{key} must be an integer >= 1{shown}")
+            nonneg = leaf in NONNEGATIVE_KEYS or "seed" in leaf or path.endswith("episodes")
+            if nonneg and v < 0:
+                raise UsageError(f"{key} must be >= 0{shown}")
+        elif hasattr(v, "items") or (hasattr(v, "__iter__") and not isinstance(v, str)):
+            check_ranges(v, key)
+
+
+def check_out(command: str, cfg) -> None:
+    """`out=` must name a directory we can create or write (a file for `probe latents`)."""
+    out = cfg.get("out")
+    if not out:
+        return
+    p = Path(out)
+    wants_file = command == "probe" and cfg.get("kind") == "latents"
+    if wants_file and p.is_dir():
+        raise UsageError(f"jepax {command}: out={out} is a directory; latents go to a .npz file")
+    if not wants_file and p.exists() and not p.is_dir():
+        raise UsageError(f"jepax {command}: out={out} is an existing file, not a directory")
+    probe = p.parent if wants_file or not p.exists() else p
+    while not probe.exists():
+        probe = probe.parent
+    if not probe.is_dir() or not os.access(probe, os.W_OK | os.X_OK):
+        raise UsageError(f"jepax {command}: out={out} is not writable ({probe} is read-only)")
+
+
+def structured(schema: type, cfg: DictConfig):
+    """``cfg`` merged onto ``schema`` and converted to the dataclass."""
+    return OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(schema), cfg))
+
+
+# ---------------------------------------------------------------------------------- commands
+
+
+def _schema(command: str) -> Callable[[], type]:
+    """The schema class of a job command, imported when asked (most import torch)."""
+    return lambda: _job_schemas()[command]
+
+
+def _job_schemas() -> dict[str, type]:
+    from jepax.collect.config import CollectConfig, ExpertsConfig
+    from jepax.collect.lewm_import import ImportLeWMConfig
+    from jepax.eval.control.config import ControlConfig
+    from jepax.eval.probes.config import ProbeConfig
+    from jepax.eval.report.config import ReportConfig, StatsConfig
+    from jepax.models.lewm_interop import ExportConfig
+    from jepax.plan.config import ActionPriorRunConfig
+    from jepax.show import ShowConfig
+    from jepax.train import RunConfig
+
+    return {
+        "collect": CollectConfig,
+        "experts": ExpertsConfig,
+        "train": RunConfig,
+        "probe": ProbeConfig,
+        "train-action-prior": ActionPriorRunConfig,
+        "control": ControlConfig,
+        "stats": StatsConfig,
+        "report": ReportConfig,
+        "import-lewm": ImportLeWMConfig,
+        "show": ShowConfig,
+        "export": ExportConfig,
+    }
+
+
+@command("collect", "collect", ("collect",))
+def collect(cfg: DictConfig) -> Path:
+    """Calibrate, collect and merge a corpus (the suite's own collector); its directory."""
+    suite = command_suite("collect", dict(cfg))
+    return pipeline_of(suite).collect(suite, cfg)
+
+
+@command("experts", "experts", ())
+def experts(cfg: DictConfig) -> Path:
+    """Success of the tabletop suite's scripted experts; the results file."""
+    from jepax.collect.config import ExpertsConfig
+    from jepax.envs.tabletop.evaluate import run
+    from jepax.envs.tabletop.tasks import known_configs
+
+    c = structured(ExpertsConfig, cfg)
+    path = run(known_configs(c.configs), c.episodes, c.k, c.seed, c.out or default_out("experts"))
+    print(f"expert results written to {path}")
+    return Path(path)
+
+
+@command("train", "jepax_train", ("model", "train"))
+def train(cfg: DictConfig) -> Path:
+    """Train one arm on a corpus; the run directory."""
+    from jepax.data.corpus import open_corpus
+    from jepax.data.windows import WindowDataset
+    from jepax.identity import corpus_fingerprint
+    from jepax.objectives import get_arm
+    from jepax.train import Derived, resolve_config
+    from jepax.train import train as train_run
+
+    try:
+        cfg = resolve_config(cfg)
+    except ValueError as e:
+        raise UsageError(f"jepax train: {e}") from None
+    if not cfg.data:
+        raise UsageError("jepax train needs data=<corpus dir> (made by `jepax collect`)")
+    manifest = open_corpus(Path(cfg.data))
+    if manifest["image_size"] != cfg.model.vision.image_size:
+        raise UsageError(
+            f"corpus {cfg.data} has {manifest['image_size']} px frames but the model expects "
+            f"{cfg.model.vision.image_size} px (model.vision.image_size); collect with the same "
+            "preset or override one of them"
+        )
+    # The corpus fixes the action encoder's input width: a derived value, recorded in the run's
+    # resolved.yaml and meta.json, not written into its config.yaml.
+    chunk = manifest.get("action", {}).get("chunk_dim", cfg.model.action_dim)
+    derived = []
+    if chunk != cfg.model.action_dim:
+        print(
+            f"jepax train: model.action_dim {cfg.model.action_dim} -> {chunk} (the corpus's chunk)"
+        )
+        derived.append(Derived("model.action_dim", chunk, "the corpus's action chunk width"))
+    partner = cfg.seed if get_arm(cfg.arm).partner else None
+    # The cache budget is for all processes: every DataLoader worker holds its own copy.
+    cache = cfg.train.frame_cache_mb / max(1, cfg.train.num_workers)
+    train_ds = WindowDataset(
+        cfg.data, "train", history=cfg.model.history, partner_seed=partner, frame_cache_mb=cache
+    )
+    # Validation evaluates the arm's own objective on held-out episodes: for shuffle, with the
+    # validation episodes deranged the same way, so its val curve is its training loss's.
+    val_partner = partner
+    eps = manifest["episodes"]
+    long_enough = [
+        i for i in manifest["splits"].get("val", []) if eps[i]["length"] > cfg.model.history
+    ]
+    if partner is not None and len(long_enough) < 2:
+        print(
+            "jepax train: the val split has < 2 episodes, too few to derange: shuffle is "
+            "validated on the true pairing"
+        )
+        val_partner = None
+    val_ds = WindowDataset(
+        cfg.data, "val", history=cfg.model.history, partner_seed=val_partner, frame_cache_mb=cache
+    )
+    cfg.out = cfg.out or default_out(f"train-{cfg.arm}")
+    print(
+        f"jepax train: arm={cfg.arm} preset={cfg.preset} data={cfg.data} "
+        f"({len(train_ds)} train / {len(val_ds)} val windows) -> {cfg.out}"
+    )
+    run_dir = train_run(
+        cfg, train_ds, val_ds, corpus_fingerprint=corpus_fingerprint(manifest), derived=derived
+    )
+    print(f"run directory: {run_dir} (deployed model: {run_dir / 'deploy'})")
+    return Path(run_dir)
+
+
+@command("probe", "probe", ("probe",))
+def probe(cfg: DictConfig) -> Any:
+    """One probe (``kind=``: latents, forecast, decode, rank, imagine); what it wrote."""
+    from jepax.eval.probes.dispatch import run_probe
+
+    return run_probe(cfg, default_out=default_out(f"probe-{cfg.kind}"))
+
+
+@command("train-action-prior", "action_prior", ("prior",))
+def train_action_prior(cfg: DictConfig) -> Path:
+    """z-CEM's action VAE on a corpus's action chunks; the prior's directory."""
+    from jepax.plan.action_vae import train_action_prior as train_prior
+    from jepax.plan.config import ActionPriorRunConfig
+
+    c = structured(ActionPriorRunConfig, cfg)
+    if not c.data:
+        raise UsageError("jepax train-action-prior needs data=<corpus directory>")
+    c.out = c.out or default_out("action-prior")
+    print(f"jepax train-action-prior: preset={c.preset} data={c.data} -> {c.out}")
+    path = train_prior(c)
+    print(f"action prior written to {path}")
+    return Path(path)
+
+
+@command("control", "control", ("search", "control"))
+def control(cfg: DictConfig) -> Path:
+    """Closed-loop control on the corpus's scenarios (its suite's protocol); control.json."""
+    suite = command_suite("control", dict(cfg))
+    return pipeline_of(suite).control(suite, cfg)
+
+
+@command("stats", "stats", ())
+def stats(cfg: DictConfig) -> Path:
+    """Paired sign-flip and McNemar tests of two control results; stats.json."""
+    from jepax.data.corpus import write_json_atomic
+    from jepax.eval.report.config import StatsConfig
+    from jepax.eval.stats import compare_control
+
+    c = structured(StatsConfig, cfg)
+    if not c.a or not c.b:
+        raise UsageError("jepax stats needs a=<control.json> b=<control.json>")
+    paths = [Path(p) / "control.json" if Path(p).is_dir() else Path(p) for p in (c.a, c.b)]
+    for p in paths:
+        if not p.is_file():
+            raise UsageError(f"{p}: no such control.json")
+    a, b = (json.loads(p.read_text()) for p in paths)
+    try:
+        res = compare_control(a, b, c.n_mc, c.seed)
+    except ValueError as e:
+        raise UsageError(f"jepax stats: {e}") from None
+    res = {"a": str(paths[0]), "b": str(paths[1]), "comparisons": res}
+    out = Path(c.out) if c.out else paths[0].parent
+    out.mkdir(parents=True, exist_ok=True)
+    if c.rollouts:
+        from jepax.eval.control.paired import paired_rollouts
+
+        suite = record_suite(a)
+        res["paired_rollouts"] = paired_rollouts(
+            a,
+            b,
+            out,
+            functools.partial(pipeline_of(suite).replay, suite),
+            tuple(c.labels),
+            c.rollouts,
+        )
+    write_json_atomic(out / "stats.json", res)
+    for name, r in res["comparisons"].items():
+        print(
+            f"{name:10s} a {r['success_a']:.2f}  b {r['success_b']:.2f}  "
+            f"sign-flip p {r['sign_flip']['p_value']:.2g}  McNemar p {r['mcnemar']['p_value']:.2g}"
+        )
+    print(f"stats written to {out / 'stats.json'}")
+    return out / "stats.json"
+
+
+@command("report", "report", ())
+def report(cfg: DictConfig) -> Path:
+    """The paper-layout tables, figures and paired tests of runs; report.md."""
+    from jepax.eval.report.build import build_report
+    from jepax.eval.report.config import ReportConfig
+
+    c = structured(ReportConfig, cfg)
+    if not c.runs:
+        raise UsageError("jepax report needs runs=[<run dir>,...]")
+    path = build_report(
+        c.runs,
+        c.refs,
+        c.out or default_out("report"),
+        c.n_mc,
+        c.note,
+        c.convergence,
+        baseline=c.baseline,
+        allow_mixed=c.allow_mixed,
+    )
+    print(f"report written to {path}")
+    return Path(path)
+
+
+@command("import-lewm", "import_lewm", ())
+def import_lewm(cfg: DictConfig) -> Path:
+    """A corpus from one of LeWM's released .h5 datasets; its directory."""
+    from jepax.collect.lewm_import import ImportLeWMConfig, LeWMImportError
+    from jepax.collect.lewm_import import import_lewm as import_file
+
+    c = structured(ImportLeWMConfig, cfg)
+    if not c.src or not c.env:
+        raise UsageError(
+            "jepax import-lewm needs src=<LeWM .h5 file> env=<pusht|tworoom|cube|reacher>"
+        )
+    c.out = c.out or default_out(f"lewm-{c.env}")
+    print(f"jepax import-lewm: {c.src} (env={c.env}, frameskip={c.frameskip}) -> {c.out}")
+    try:
+        out = import_file(c)
+    except LeWMImportError as e:
+        raise UsageError(f"jepax import-lewm: {e}") from None
+    print(f"corpus written to {out} (manifest: {Path(out) / 'manifest.json'})")
+    return Path(out)
+
+
+@command("show", "show", ())
+def show(cfg: DictConfig) -> list[str]:
+    """What a run or a corpus is, in a few lines (printed and returned)."""
+    from jepax.show import ShowConfig
+    from jepax.show import show as describe
+
+    lines = describe(structured(ShowConfig, cfg))
+    print("\n".join(lines))
+    return lines
+
+
+@command("export", "export", ())
+def export(cfg: DictConfig) -> Path:
+    """A run's model in stable-worldmodel's (or LeWM's repository's) checkpoint layout."""
+    from jepax.models.lewm_interop import ExportConfig, export_checkpoint
+
+    c = structured(ExportConfig, cfg)
+    if not c.run or not c.out:
+        raise UsageError(
+            "jepax export needs run=<jepax run dir or LeWM checkpoint> out=<folder> "
+            "[layout=swm|lewm-repo]"
+        )
+    try:
+        out = export_checkpoint(c)
+    except ValueError as e:
+        raise UsageError(f"jepax export: {e}") from None
+    print(f"jepax export: {c.run} -> {out} (layout={c.layout}: weights.pt + config.json)")
+    return Path(out)
+
+
+STAGE_COMMANDS: dict[str, Command] = {
+    c.name: c
+    for c in (
+        collect,
+        experts,
+        train,
+        probe,
+        train_action_prior,
+        control,
+        stats,
+        report,
+        import_lewm,
+        show,
+        export,
+    )
+}
+"""The commands that run one job; `jepax demo` and `jepax sweep` (`jepax.demo`, `jepax.sweep`)
+are made of them."""

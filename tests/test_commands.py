@@ -1,0 +1,82 @@
+"""`jepax.commands`: every command a function of its composed config; the demo's and the
+sweep's stages call those functions (not argv through the CLI), composed the CLI's way."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+
+from jepax import commands
+from jepax.cli import COMMANDS, compose
+from jepax.errors import UsageError
+
+
+def test_every_cli_command_is_a_command_function():
+    assert set(commands.STAGE_COMMANDS) | {"demo", "sweep"} == set(COMMANDS)
+    for name, cmd in COMMANDS.items():
+        assert isinstance(cmd, commands.Command) and cmd.name == name
+        assert dataclasses.is_dataclass(cmd.schema())  # the keys `--help` lists
+
+
+def test_configure_is_the_command_lines_composition():
+    overrides = ["arm=jepax", "preset=tiny", "data=/nowhere", "train.epochs=2"]
+    cfg = commands.train.configure(overrides)
+    assert cfg == compose("train", overrides)
+    assert cfg.train.steps is None and cfg.train.epochs == 2  # the CLI's epoch-budget rule
+    assert commands.train.configure(["preset=tiny"]).train.steps == 2736  # the preset's
+
+
+def test_commands_raise_exceptions_and_never_exit():
+    with pytest.raises(UsageError, match="train.batch_size must be an integer >= 1"):
+        commands.train.configure(["preset=smoke", "train.batch_size=0"])
+    with pytest.raises(UsageError, match="bad arguments"):
+        commands.train.configure(["train.no_such_key=1"])
+    with pytest.raises(UsageError, match="preset must be one of"):
+        commands.report.configure(["preset=huge"])
+    with pytest.raises(UsageError, match="jepax train needs data="):
+        commands.train(commands.train.configure(["preset=smoke"]))
+    with pytest.raises(UsageError, match="jepax report needs runs="):
+        commands.report(commands.report.configure([]))
+    # The CLI's compose turns the same into one line and an exit.
+    with pytest.raises(SystemExit, match="preset must be one of"):
+        compose("report", ["preset=huge"])
+
+
+def test_a_stage_calls_the_command_function_with_its_composed_config(tmp_path, monkeypatch):
+    """``Stages.run`` composes the stage's config like the CLI, calls the function in this
+    process, returns its result, and logs the command line that reruns the stage."""
+    from jepax.stages import Stages
+
+    monkeypatch.delenv("JEPAX_DEBUG", raising=False)
+    seen = []
+
+    def fake_train(cfg):
+        seen.append(cfg)
+        print("training ...")
+        return tmp_path / "run"
+
+    train = dataclasses.replace(commands.train, run=fake_train)
+    s = Stages(tmp_path)
+    overrides = ["arm=regress", "preset=tiny", f"out={tmp_path / 'run'}"]
+    assert s.run("train regress", None, train, overrides) == tmp_path / "run"
+    assert seen == [commands.train.configure(overrides)]  # one call, the CLI's config
+    log = (tmp_path / "logs" / "train-regress.log").read_text()
+    assert f"$ jepax train arm=regress preset=tiny out={tmp_path / 'run'}\n" in log
+    assert "training ..." in log
+    # Done is skipped without composing or calling anything.
+    (tmp_path / "done").touch()
+    assert s.run("train regress", tmp_path / "done", train, ["no_such_key=1"]) is None
+    assert len(seen) == 1
+
+
+def test_a_stage_with_a_bad_override_fails_like_the_command_line(tmp_path, monkeypatch):
+    from jepax.stages import Stages
+
+    monkeypatch.delenv("JEPAX_DEBUG", raising=False)
+    with pytest.raises(UsageError, match="steps must be an integer >= 1"):
+        Stages(tmp_path).run("train x", None, commands.train, ["preset=smoke", "train.steps=0"])
+    assert (
+        "$ jepax train preset=smoke train.steps=0"
+        in (tmp_path / "logs" / "train-x.log").read_text()
+    )
