@@ -80,3 +80,17 @@ def test_a_stage_with_a_bad_override_fails_like_the_command_line(tmp_path, monke
         "$ jepax train preset=smoke train.steps=0"
         in (tmp_path / "logs" / "train-x.log").read_text()
     )
+
+
+def test_the_library_composition_is_the_same_path():
+    """`jepax.train.compose_config` (the library's entry) and the command's ``configure``
+    compose through `jepax.conf.compose`: the same config for the same request."""
+    from jepax.train import compose_config
+
+    for preset in ("smoke", "paper"):
+        extra = ["arm=shuffle", "train.epochs=3", "model.history=2"]
+        assert compose_config(preset, extra) == commands.train.configure(
+            [f"preset={preset}", *extra]
+        )
+    with pytest.raises(ValueError, match="preset must be one of"):
+        compose_config("huge")

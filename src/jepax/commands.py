@@ -29,7 +29,7 @@ from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 
-from jepax.conf import PRESETS
+from jepax import conf
 from jepax.envs.suites import (
     DEFAULT_SUITE,
     corpus_suite,
@@ -92,33 +92,23 @@ def command(
 
 def compose(cmd: Command, overrides: list[str]) -> DictConfig:
     """Compose the config of ``cmd`` from the packaged YAML and ``key=value`` overrides."""
-    from hydra import compose as hydra_compose
-    from hydra import initialize_config_module
-
     name, groups = variant(cmd, overrides)
-    out: list[str] = []
-    for o in overrides:
-        if "=" not in o:
-            raise UsageError(f"arguments are key=value overrides, got {o!r}")
-        key, value = o.split("=", 1)
-        if key == "preset":
-            if value not in PRESETS:
-                raise UsageError(f"preset must be one of {', '.join(PRESETS)}, got {value!r}")
-            out += [f"{g}={value}" for g in groups]
-            if cmd.name == "train" or not groups:  # a plain `preset` field of the schema
-                out.append(f"preset={value}")
-        else:
-            out.append(o)
+    bad = [o for o in overrides if "=" not in o]
+    if bad:
+        raise UsageError(f"arguments are key=value overrides, got {bad[0]!r}")
+    try:  # `preset` is a plain field of the schema too for train and the group-less commands
+        out = conf.expand_presets(overrides, groups, field=cmd.name == "train" or not groups)
+    except ValueError as e:
+        raise UsageError(str(e)) from None
     if cmd.name == "train":
         from jepax.train import epoch_budget
 
         out = epoch_budget(out)
     register_schemas(cmd)
-    with initialize_config_module("jepax.conf", version_base=None):
-        try:
-            return hydra_compose(config_name=name, overrides=out)
-        except Exception as e:  # Hydra's own errors already name the bad key / group option
-            raise UsageError(f"jepax {cmd.name}: bad arguments: {_explain(e)}") from None
+    try:
+        return conf.compose(name, out)
+    except Exception as e:  # Hydra's own errors already name the bad key / group option
+        raise UsageError(f"jepax {cmd.name}: bad arguments: {_explain(e)}") from None
 
 
 def _explain(e: BaseException) -> str:

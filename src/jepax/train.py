@@ -86,8 +86,6 @@ from jepax.objectives import (
     nonfinite_error,
 )
 
-CONF_DIR = Path(__file__).parent / "conf"
-"""Hydra config directory of the package (``jepax_train.yaml``, ``model/``, ``train/``)."""
 RUN_DIR_ENV = "JEPAX_RUN_DIR"
 """Set by rank 0 so that DDP processes re-launched by Lightning write to the same run dir."""
 
@@ -253,7 +251,7 @@ def compose_config(preset: str = "tiny", overrides: Sequence[str] = ()) -> DictC
     Returns:
         The composed, schema-checked config.
     """
-    from hydra import compose, initialize_config_dir
+    from jepax import conf
 
     rest = []
     for o in overrides:
@@ -261,13 +259,9 @@ def compose_config(preset: str = "tiny", overrides: Sequence[str] = ()) -> DictC
             preset = o.split("=", 1)[1]
         else:
             rest.append(o)
-    rest = epoch_budget(rest)
     register_configs()
-    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
-        return compose(
-            config_name="jepax_train",
-            overrides=[f"model={preset}", f"train={preset}", f"preset={preset}", *rest],
-        )
+    presets = conf.expand_presets([f"preset={preset}"], ("model", "train"), field=True)
+    return conf.compose("jepax_train", [*presets, *epoch_budget(rest)])
 
 
 def resolve_config(cfg: RunConfig | DictConfig | dict) -> DictConfig:
