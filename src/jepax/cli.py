@@ -43,13 +43,9 @@ from jepax.envs.suites import UnknownSuiteError
 from jepax.errors import UsageError
 from jepax.sweep import sweep
 
-_ORDER = "collect train experts control stats report demo sweep probe train-action-prior"
-COMMANDS: dict[str, Command] = {
-    name: {**commands.STAGE_COMMANDS, "demo": demo, "sweep": sweep}[name]
-    for name in (*_ORDER.split(), "import-lewm", "show", "export")
-}
+COMMANDS: dict[str, Command] = {**commands.STAGE_COMMANDS, demo.name: demo, sweep.name: sweep}
 """Every `jepax` command (`jepax.commands.Command`: its config, preset groups, schema and
-function), in the order the help lists them."""
+function): the job commands, then the two made of them."""
 
 
 def command_named(name: str) -> Command:

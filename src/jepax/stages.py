@@ -150,9 +150,12 @@ class Stages:
                         ticker = _Progress(f"{stamp} {name}", run_dir, _budget_steps(cfg))
                         ticker.start()
                     result = command(cfg)
-            except BaseException:
+            except BaseException as e:
                 if ticker:
                     ticker.stop()
+                if str(e):  # the reason, last in the log (the caller shows it in one line)
+                    with log.open("a") as f:
+                        f.write(f"{type(e).__name__}: {e}\n")
                 lines = log.read_text(errors="replace").splitlines()
                 say(
                     f"{self._end_prefix(name)} failed after {time.time() - t:.0f}s; the end "
