@@ -468,7 +468,7 @@ def _job_main(spec: _JobSpec, messages, active=None) -> None:
         messages.put((spec.index, "stopped", e.signum, s.timings))
     except (UsageError, JobFailedError) as e:  # a job's own code refused or failed
         messages.put((spec.index, "error", str(e), s.timings))
-    except SystemExit as e:  # a stage's command failed (its log's tail is printed) or stopped
+    except SystemExit as e:  # a stage exited (a stand-in or a plugin's command) or was stopped
         code = e.code
         if isinstance(code, int) and code > 128:
             messages.put((spec.index, "stopped", code - 128, s.timings))
