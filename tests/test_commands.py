@@ -34,6 +34,8 @@ def test_commands_raise_exceptions_and_never_exit():
         commands.train.configure(["train.no_such_key=1"])
     with pytest.raises(UsageError, match="preset must be one of"):
         commands.report.configure(["preset=huge"])
+    with pytest.raises(UsageError, match="a list of key=value strings, got the string 'arm=x'"):
+        commands.train.configure("arm=x")
     with pytest.raises(UsageError, match="jepax train needs data="):
         commands.train(commands.train.configure(["preset=smoke"]))
     with pytest.raises(UsageError, match="jepax report needs runs="):

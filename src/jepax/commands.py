@@ -61,6 +61,11 @@ class Command:
     def configure(self, overrides: Sequence[str] = ()) -> DictConfig:
         """The config of ``jepax <name> <overrides>``: composed, schema-checked, ranges and
         ``out=`` checked (`UsageError` naming the key otherwise)."""
+        if isinstance(overrides, str):  # list("arm=jepax") would be its characters
+            raise UsageError(
+                f"jepax {self.name}: overrides are a list of key=value strings, got the string "
+                f"{overrides!r}"
+            )
         cfg = compose(self, list(overrides))
         check_ranges(OmegaConf.to_container(cfg, resolve=True))
         check_out(self.name, cfg)
