@@ -9,7 +9,7 @@ SRC = Path(__file__).resolve().parents[1] / "src" / "jepax"
 LAYERS = [
     # lowest first; a module may import its own layer and the ones before it
     ("errors", "signals", "locks", "curves", "state"),
-    ("data",),
+    ("data", "stages"),
     ("models", "objectives", "testing"),
     ("envs",),
     ("collect", "identity"),
@@ -18,7 +18,7 @@ LAYERS = [
     ("eval",),
     ("pipelines",),
     ("commands",),
-    ("stages",),
+    ("experiment",),
     ("demo", "sweep"),
     ("cli_help",),
     ("cli",),

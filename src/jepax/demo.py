@@ -30,8 +30,9 @@ from jepax import commands
 from jepax.data.corpus import read_manifest
 from jepax.envs.suites import Suite
 from jepax.errors import UsageError
+from jepax.experiment import Experiment
 from jepax.pipelines import pipeline_of
-from jepax.stages import Stages, check_snapshots
+from jepax.stages import check_snapshots
 
 
 @dataclass
@@ -93,7 +94,7 @@ def _train_overrides(c: DemoConfig) -> list[str]:
     )
 
 
-def _train_and_probe(c: DemoConfig, s: Stages, arm: str, corpus: Path) -> Path:
+def _train_and_probe(c: DemoConfig, s: Experiment, arm: str, corpus: Path) -> Path:
     """One arm's training run (the demo's budget, batch and snapshots) and its probes."""
     return s.train_and_probe(
         arm,
@@ -173,11 +174,11 @@ def run_lewm_demo(c: DemoConfig, suite: Suite) -> Path:
     the random / expert references -> report (Tables 1-2 layout), trained runs planned with
     the suite's planner (`Suite.control_defaults`: CEM, LeWM's)."""
     check_snapshots("jepax demo", c.snapshots, c.snapshot_cooldown)
-    with Stages.start(c.out, c.fresh) as s:
+    with Experiment.start(c.out, c.fresh) as s:
         return _lewm_demo(c, s, c.arms or LEWM_ARMS, suite.control_defaults.planner)
 
 
-def _lewm_demo(c: DemoConfig, s: Stages, arms: list[str], planner: str) -> Path:
+def _lewm_demo(c: DemoConfig, s: Experiment, arms: list[str], planner: str) -> Path:
     corpus = s.out / "corpus"
     s.run(
         "collect",
@@ -196,8 +197,8 @@ def _lewm_demo(c: DemoConfig, s: Stages, arms: list[str], planner: str) -> Path:
     return s.report(runs, refs, corpus, note=_scale_note(c, corpus, arms))
 
 
-def _lewm_arm(s: Stages, c: DemoConfig, arm: str, corpus: Path, planner: list[str]) -> Path:
-    """One arm of the single-task demo: train, probe, control (a job of ``Stages.parallel``)."""
+def _lewm_arm(s: Experiment, c: DemoConfig, arm: str, corpus: Path, planner: list[str]) -> Path:
+    """One arm of the single-task demo: train, probe, control (a job of ``Experiment.parallel``)."""
     run = _train_and_probe(c, s, arm, corpus)
     s.control(arm, run, corpus, c.preset, planner)
     return run
@@ -207,11 +208,11 @@ def run_demo(c: DemoConfig, suite: Suite) -> Path:
     """`jepax demo suite=tabletop`: the multi-task suite's whole pipeline (22 configurations at
     the tiny preset), z-CEM control with an action prior, imagination (Figure 9)."""
     check_snapshots("jepax demo", c.snapshots, c.snapshot_cooldown)
-    with Stages.start(c.out, c.fresh) as s:
+    with Experiment.start(c.out, c.fresh) as s:
         return _tabletop_demo(c, s, c.arms or TABLETOP_ARMS)
 
 
-def _tabletop_demo(c: DemoConfig, s: Stages, arms: list[str]) -> Path:
+def _tabletop_demo(c: DemoConfig, s: Experiment, arms: list[str]) -> Path:
     corpus, prior = s.out / "corpus", s.out / "action_prior"
     p = f"preset={c.preset}"
     s.run(
@@ -242,10 +243,10 @@ def _tabletop_demo(c: DemoConfig, s: Stages, arms: list[str]) -> Path:
 
 
 def _tabletop_arm(
-    s: Stages, c: DemoConfig, arm: str, corpus: Path, imagine_cfg: str, planner: list[str]
+    s: Experiment, c: DemoConfig, arm: str, corpus: Path, imagine_cfg: str, planner: list[str]
 ) -> Path:
     """One arm of the tabletop demo: train, probe, imagine (visual, jepax), control (a job of
-    ``Stages.parallel``)."""
+    ``Experiment.parallel``)."""
     run = _train_and_probe(c, s, arm, corpus)
     ev = run / "eval"
     if arm in ("visual", "jepax"):  # Figure 9: imagined rollouts of a stacking episode

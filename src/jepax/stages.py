@@ -1,5 +1,6 @@
-"""Pipeline stages under one directory, each a `jepax` command called as a function
-(`jepax.commands`): what `jepax demo` and `jepax sweep` are made of.
+"""Pipeline stages under one directory, each a command called as a function with its
+overrides (a `jepax.commands.Command`): how `jepax demo` and `jepax sweep` run
+(`jepax.experiment.Experiment` adds the stages they share).
 
     with Stages.start(out, fresh=False) as s:
         s.run("train visual", run / "meta.json", commands.train, ["arm=visual", ...])
@@ -31,7 +32,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
-from jepax import commands, signals
+from jepax import signals
 from jepax.curves import check_snapshot_cooldown, check_snapshot_fractions
 from jepax.errors import JobFailedError, UsageError
 from jepax.locks import DirLock
@@ -69,15 +70,6 @@ def check_snapshots(command: str, fractions: Sequence[float], cooldown: float = 
         check_snapshot_cooldown(cooldown, "snapshot_cooldown")
     except ValueError as e:
         raise UsageError(f"{command}: {e}") from None
-
-
-def run_finished(run: Path) -> bool:
-    """Whether ``run/meta.json`` records a finished training budget."""
-    meta = run / "meta.json"
-    try:
-        return bool(json.loads(meta.read_text()).get("training", {}).get("finished"))
-    except (OSError, ValueError):
-        return False
 
 
 class Stages:
@@ -134,7 +126,7 @@ class Stages:
 
             torch.set_num_threads(self.thread_share())
         line = command.line(overrides)
-        if _verbose():
+        if verbose():
             say(f"{stamp} {name}: {line}")
             result = command(command.configure(overrides))
         else:
@@ -220,7 +212,9 @@ class Stages:
                 while pending and len(running) < workers:
                     i = pending.pop(0)
                     name, fn, args = jobs[i]
-                    spec = _JobSpec(i, fn, args, self.out, self.label, self.t0, threads, total)
+                    spec = _JobSpec(
+                        type(self), i, fn, args, self.out, self.label, self.t0, threads, total
+                    )
                     running[i] = ctx.Process(
                         target=_job_main, args=(spec, messages, active), name=name
                     )
@@ -258,8 +252,8 @@ class Stages:
                     p.join()
         return results
 
-    @staticmethod
-    def start(out: str | Path, fresh: bool, label: str = "demo") -> Stages:
+    @classmethod
+    def start(cls, out: str | Path, fresh: bool, label: str = "demo") -> Stages:
         """A fresh or reused directory, at most 2 torch threads (the CPU default).
 
         Use as ``with Stages.start(out, fresh) as s:``: the directory is locked for the block
@@ -268,7 +262,7 @@ class Stages:
         """
         import torch
 
-        s = Stages(Path(out), label, fresh)
+        s = cls(Path(out), label, fresh)
         if torch.get_num_threads() > 2:
             torch.set_num_threads(2)
         return s
@@ -282,160 +276,20 @@ class Stages:
                     shutil.rmtree(p)
                 elif p != self.lock.file:
                     p.unlink()
-        where = "" if _verbose() else f"; each stage's output in {self.out / 'logs'}/"
+        where = "" if verbose() else f"; each stage's output in {self.out / 'logs'}/"
         print(f"jepax {self.label}: {self.out}{where}", flush=True)
         return self
 
     def __exit__(self, *exc) -> None:
         self.lock.release()
 
-    def train_and_probe(
-        self,
-        arm: str,
-        corpus: Path,
-        preset: str,
-        seed: int,
-        name: str | None = None,
-        train_overrides: list[str] = (),
-        snapshots: Sequence[float] = (),
-        snapshot_cooldown: float = 0.0,
-    ) -> Path:
-        """`jepax train`, `probe latents`, `probe forecast` and `probe decode` for one arm, and
-        the same probes of each snapshot the run kept (``eval/snapshots/step-<N>/``: the probe
-        test of convergence, ``jepax.curves.probe_settling``).
-
-        Args:
-            arm: the arm to train.
-            corpus: the corpus directory.
-            preset: size preset of every stage.
-            seed: the training seed.
-            name: run directory name under ``<out>/runs`` (default: the arm).
-            train_overrides: extra ``jepax train`` overrides (``train.steps=912``, ...).
-            snapshots: ``train.snapshots`` of the run (fractions of the budget; a run resumed
-                or reused without them is probed at its end only).
-            snapshot_cooldown: ``train.snapshot_cooldown`` (each snapshot annealed over this
-                fraction of the budget: the model of a shorter budget).
-        """
-        run = self.out / "runs" / (name or arm)
-        overrides = [
-            f"arm={arm}",
-            f"data={corpus}",
-            f"preset={preset}",
-            f"out={run}",
-            f"seed={seed}",
-            "train.progress=false",
-            *([f"train.snapshots=[{','.join(map(str, snapshots))}]"] if snapshots else []),
-            *(
-                [f"train.snapshot_cooldown={snapshot_cooldown}"]
-                if snapshots and snapshot_cooldown
-                else []
-            ),
-            *train_overrides,
-        ]
-        self.run(
-            f"train {run.name}",
-            run / "meta.json" if run_finished(run) else None,
-            commands.train,
-            overrides,
-            run_dir=run,
-        )
-        self._probe(run, run / "eval", run.name, corpus, preset)
-        for snap in sorted((run / "snapshots").glob("step-*")):
-            if (snap / "weights.pt").is_file():
-                label = f"{run.name}@{snap.name.split('-', 1)[1].lstrip('0') or '0'}"
-                self._probe(snap, run / "eval" / "snapshots" / snap.name, label, corpus, preset)
-        return run
-
-    def _probe(self, model: Path, ev: Path, label: str, corpus: Path, preset: str) -> None:
-        """Latents of ``model`` (a run or a snapshot folder) and its forecast and decode probes
-        into ``ev``, each skipped when newer than what it reads."""
-        weights = model / "deploy" / "weights.pt" if (model / "deploy").is_dir() else None
-        self.run(
-            f"latents {label}",
-            ev / "latents.npz",
-            commands.probe,
-            ["kind=latents", f"run={model}", f"data={corpus}", f"out={ev / 'latents.npz'}"],
-            after=weights or model / "weights.pt",
-        )
-        for kind in ("forecast", "decode"):  # the protocol follows the corpus (probe.protocol=auto)
-            self.run(
-                f"{kind} {label}",
-                ev / f"{kind}.json",
-                commands.probe,
-                [
-                    f"kind={kind}",
-                    f"latents={ev / 'latents.npz'}",
-                    f"preset={preset}",
-                    f"out={ev}",
-                    "progress=false",
-                ],
-                after=ev / "latents.npz",
-            )
-
-    def control(self, arm: str, run: Path, corpus: Path, preset: str, planner: list[str]):
-        """`jepax control` of a trained run (two videos), skipped when its control.json is
-        newer than the deployed weights."""
-        self.run(
-            f"control {run.name}",
-            run / "eval" / "control.json",
-            commands.control,
-            [
-                f"run={run}",
-                f"data={corpus}",
-                *planner,
-                f"preset={preset}",
-                f"out={run / 'eval'}",
-                "videos=2",
-            ],
-            after=run / "deploy" / "weights.pt",
-        )
-
-    def references(self, corpus: Path, preset: str) -> list[str]:
-        """Random and expert control rows on the same scenarios."""
-        refs = []
-        for ref in ("random", "expert"):
-            d = self.out / "refs" / ref
-            refs.append(str(d))
-            self.run(
-                f"control {ref}",
-                d / "control.json",
-                commands.control,
-                [f"data={corpus}", f"planner={ref}", f"preset={preset}", f"out={d}"],
-            )
-        return refs
-
-    def report(
-        self,
-        runs: list[str],
-        refs: list[str],
-        corpus: Path,
-        name: str = "report",
-        note: str | None = None,
-    ) -> Path:
-        """`jepax report` over ``runs`` and ``refs`` into ``<out>/<name>`` (with ``note``, a
-        markdown text, under its title); prints it."""
-        report = self.out / name
-        overrides = [f"runs=[{','.join(runs)}]", f"refs=[{','.join(refs)}]", f"out={report}"]
-        if note:
-            path = self.out / f"{name}_note.md"
-            path.write_text(note)
-            overrides.append(f"note={path}")
-        self.run("report", None, commands.report, overrides)
-        total = time.time() - self.t0
-        print(
-            f"[{self.label} {total:6.0f}s] done. Stage times (s): "
-            + ", ".join(f"{k} {v:.0f}" for k, v in self.timings.items())
-        )
-        md = (report / "report.md").read_text()
-        print(md if _verbose() else headline(md))
-        print(f"report: {report / 'report.md'}\ncorpus: {corpus}\nruns: {self.out / 'runs'}")
-        return report / "report.md"
-
 
 @dataclass
 class _JobSpec:
     """What a job process of ``Stages.parallel`` needs (pickled into a spawned process)."""
 
+    kind: type[Stages]
+    """The class of the parent's stages (a subclass brings its stage helpers along)."""
     index: int
     fn: Callable[..., Any]
     args: tuple
@@ -461,7 +315,7 @@ def _job_main(spec: _JobSpec, messages, active=None) -> None:
             return spec.threads
         return max(spec.threads, spec.total_threads // max(1, active.value))
 
-    s = Stages(spec.out, spec.label, t0=spec.t0, whole_lines=True, thread_share=share)
+    s = spec.kind(spec.out, spec.label, t0=spec.t0, whole_lines=True, thread_share=share)
     try:
         messages.put((spec.index, "ok", spec.fn(s, *spec.args), s.timings))
     except signals.Interrupted as e:
@@ -479,7 +333,9 @@ def _job_main(spec: _JobSpec, messages, active=None) -> None:
         messages.put((spec.index, "error", f"{type(e).__name__}: {e}", s.timings))
 
 
-def _verbose() -> bool:
+def verbose() -> bool:
+    """Whether stages print everything on the console (``-v`` / ``JEPAX_DEBUG=1``) instead
+    of one line each and a log."""
     return os.environ.get("JEPAX_DEBUG", "") not in ("", "0")
 
 
@@ -579,18 +435,3 @@ def _train_result(run_dir: Path) -> str:
     ]
     loss = f", val loss {t['loss_end']:.4f}" if t.get("loss_end") is not None else ""
     return f" - {t['steps']}/{t['budget_steps']} steps{loss}, {verdict}"
-
-
-def headline(md: str) -> str:
-    """The title, scale note and the paper-layout tables (``(Table N layout)`` sections and the
-    convergence table) of a report.md: what the console shows at the end."""
-    keep, out = False, []
-    for line in md.splitlines():
-        if line.startswith("## "):
-            keep = "layout)" in line or "convergence" in line
-        elif line.startswith("# ") or line.startswith("**Scale.**"):
-            out += [line, ""]
-            continue
-        if keep and not line.startswith("!["):
-            out.append(line)
-    return "\n".join(out).strip() + "\n"

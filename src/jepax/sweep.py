@@ -39,8 +39,9 @@ from jepax import commands
 from jepax.data.corpus import read_manifest, write_json_atomic
 from jepax.envs.suites import suite_of
 from jepax.errors import UsageError
+from jepax.experiment import Experiment
 from jepax.pipelines import default_out
-from jepax.stages import Stages, check_snapshots, say
+from jepax.stages import check_snapshots, say
 
 
 @dataclass
@@ -73,7 +74,7 @@ class SweepConfig:
     fraction of the budget ([0.4] with 0.1: the model of half the budget); 0: raw snapshots."""
     jobs: int = 1
     """Runs trained and evaluated side by side, each in its own process with an equal share of
-    the torch threads (``Stages.parallel``); 2 on a 2-core CPU finishes tiny sweeps sooner."""
+    the torch threads (``Experiment.parallel``); 2 on a 2-core CPU finishes tiny sweeps sooner."""
     fresh: bool = False
     """Delete `out` first instead of resuming."""
 
@@ -131,12 +132,12 @@ def run_sweep(c: SweepConfig) -> Path:
         raise UsageError("jepax sweep needs data=<corpus dir> (made by `jepax collect`)")
     manifest = read_manifest(Path(c.data))
     corpus = Path(c.data).resolve()
-    with Stages.start(c.out, c.fresh, label="sweep") as s:
+    with Experiment.start(c.out, c.fresh, label="sweep") as s:
         _check_plan(c, s.out)
         return _sweep(c, s, manifest, corpus)
 
 
-def _sweep(c: SweepConfig, s: Stages, manifest: dict, corpus: Path) -> Path:
+def _sweep(c: SweepConfig, s: Experiment, manifest: dict, corpus: Path) -> Path:
     defaults = suite_of(manifest).control_defaults
     planner = [f"planner={defaults.planner}"]
     p = f"preset={c.preset}"
@@ -163,7 +164,7 @@ def _sweep(c: SweepConfig, s: Stages, manifest: dict, corpus: Path) -> Path:
 
 
 def _sweep_run(
-    s: Stages,
+    s: Experiment,
     counter: str,
     arm: str,
     seed: int,
@@ -174,7 +175,7 @@ def _sweep_run(
     planner: list[str],
 ) -> Path:
     """One (arm, seed, budget) of a sweep: train, probe, control (a job of
-    ``Stages.parallel``)."""
+    ``Experiment.parallel``)."""
     say(f"[sweep] {counter}: {name}")
     run = s.train_and_probe(
         arm,
