@@ -137,3 +137,20 @@ def test_train_ab(smoke_corpus, tmp_path):
     lines = proc.stdout.splitlines()
     assert [ln.split()[0] for ln in lines] == ["visual", "jepax"], proc.stdout
     assert all("B/A" in ln for ln in lines)
+
+
+def test_train_step_profile(tmp_path):
+    run_bench(
+        "train_step_profile.py",
+        "--threads",
+        "1",
+        "--arms",
+        "visual",
+        "--out",
+        "o.json",
+        cwd=tmp_path,
+    )
+    res = json.loads((tmp_path / "o.json").read_text())
+    row = res["rows"]["visual"]
+    assert abs(sum(row["fractions"].values()) - 1.0) < 1e-6
+    assert row["fractions"]["matmul"] > 0 and row["math_over_default"] > 0
