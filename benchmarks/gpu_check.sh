@@ -2,7 +2,8 @@
 # The paper-scale numbers of a GPU machine in one prepared run (~8 min on one H100): loader
 # windows/s at 224 px per codec and worker count, paper-preset train windows/s for visual and
 # jepax (compile off/on, in memory and through the loader, vs stable-worldmodel 0.1.1's LeWM),
-# CEM 300 x 30 plan latency with the paper model, batched control, peak memory.
+# CEM 300 x 30 plan latency with the paper model, batched control, peak memory, and where the
+# paper-preset step's time goes (benchmarks/train_step_profile.py).
 #
 #   bash benchmarks/gpu_check.sh                 # writes $OUT (default gpu_check/) *.json + log
 #   OUT=/tmp/g STEPS=5 bash benchmarks/gpu_check.sh   # shorter
@@ -46,4 +47,9 @@ $PY benchmarks/plan_latency.py --model paper --search paper --plans 5 --device "
   | tee "$OUT/plan_latency.jsonl"
 $PY benchmarks/control_batch.py --model paper --search paper --batch 16 --device "${DEVICE:-cuda}" \
   --out "$OUT/control_batch.json"
+echo "-- planning done at $((SECONDS - t0)) s"
+
+# 5. Last (a time limit cuts it first): where the paper-preset step's GPU time goes.
+$PY benchmarks/train_step_profile.py --preset paper --corpus "$OUT/corpus-lz4" --steps 5 \
+  --out "$OUT/train_step_profile.json"
 echo "== done in $((SECONDS - t0)) s; numbers in $OUT/"
