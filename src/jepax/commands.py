@@ -13,8 +13,9 @@ exceptions (`jepax.errors.UsageError` for bad input, the libraries' own for bad 
 the CLI (`jepax.cli.main`) turns them into one line and an exit code.
 
 The pipelines made of commands (`jepax demo`, `jepax sweep`, above this module) call these
-functions for their stages (`jepax.stages.Stages.run`), so a stage is composed and validated
-like a user's command and its log opens with the command line that reruns it.
+functions for their stages (`jepax.experiment`, each run by `jepax.stages.Stages.run`), so a
+stage is composed and validated like a user's command and its log opens with the command line
+that reruns it.
 """
 
 from __future__ import annotations
