@@ -96,3 +96,26 @@ def test_the_library_composition_is_the_same_path():
         )
     with pytest.raises(ValueError, match="preset must be one of"):
         compose_config("huge")
+
+
+def test_a_pipeline_family_brings_its_own_demo_or_is_refused(monkeypatch, tmp_path):
+    """`jepax demo` runs the family's demo: a built-in one (`jepax.demo.DEMOS`), else the
+    pipeline's own ``demo(config, suite)`` (an entry-point family), else one line."""
+    import jepax.demo as demo_module
+
+    class Plain:
+        name = "plugin"
+
+    class WithDemo(Plain):
+        def demo(self, c, suite):
+            return (c.out, suite.name)
+
+    overrides = ["suite=tworoom", f"out={tmp_path / 'd'}"]
+    monkeypatch.setattr(demo_module, "pipeline_of", lambda suite: WithDemo())
+    assert demo_module.demo(demo_module.demo.configure(overrides)) == (
+        str(tmp_path / "d"),
+        "tworoom",
+    )
+    monkeypatch.setattr(demo_module, "pipeline_of", lambda suite: Plain())
+    with pytest.raises(UsageError, match="the 'plugin' pipeline of suite 'tworoom' has no demo"):
+        demo_module.demo(demo_module.demo.configure(overrides))
