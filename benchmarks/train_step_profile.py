@@ -39,13 +39,11 @@ from pathlib import Path
 import torch
 from torch.nn.attention import SDPBackend, sdpa_kernel
 from torch.profiler import ProfilerActivity, profile
-from torch.utils.data import DataLoader
 
 sys.path.insert(0, str(Path(__file__).parent))
-from train_throughput import Stepper, smoke_corpus, to_device  # noqa: E402
+from train_throughput import Stepper, memory_batch, smoke_corpus, sync  # noqa: E402
 
-from jepax.data.windows import WindowDataset  # noqa: E402
-from jepax.train import compose_config  # noqa: E402
+DEVICE = torch.device("cuda" if torch.cuda.is_available() else "cpu")
 
 GROUPS = {
     "matmul": ("aten::mm", "aten::addmm", "aten::bmm", "aten::linear", "aten::matmul"),
@@ -70,7 +68,7 @@ def breakdown(step, batch, steps: int) -> dict[str, float]:
     with _no_stderr(), profile(activities=[ProfilerActivity.CPU, *_cuda()]) as prof:
         for _ in range(steps):
             step(batch)
-        _sync()
+        sync(DEVICE)
     totals: dict[str, float] = {}
     for ev in prof.key_averages():
         if ev.key.startswith("autograd::") or ev.key.startswith("ProfilerStep"):
@@ -94,7 +92,7 @@ def attention_ratio(step, batch, steps: int) -> dict[str, float]:
         with sdpa_kernel(backends) if backends else contextlib.nullcontext():
             t0 = time.perf_counter()
             step(batch)
-            _sync()
+            sync(DEVICE)
             times[kind].append(time.perf_counter() - t0)
     out = {f"{k}_s_per_step": statistics.median(v) for k, v in times.items()}
     out["math_over_default"] = out["math_s_per_step"] / out["default_s_per_step"]
@@ -117,12 +115,7 @@ def _no_stderr():
 
 
 def _cuda() -> list:
-    return [ProfilerActivity.CUDA] if torch.cuda.is_available() else []
-
-
-def _sync() -> None:
-    if torch.cuda.is_available():
-        torch.cuda.synchronize()
+    return [ProfilerActivity.CUDA] if DEVICE.type == "cuda" else []
 
 
 def main() -> None:
@@ -143,14 +136,9 @@ def main() -> None:
     if args.corpus is None:
         sys.exit("--corpus is required (a corpus at the preset's image size), or --smoke")
     torch.set_num_threads(args.threads)
-    device = torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    cfg = compose_config(args.preset, [f"train.batch_size={args.batch}"] if args.batch else [])
-    ds = WindowDataset(args.corpus, "train", history=cfg.model.history)
-    cfg.model.action_dim = ds.manifest.get("action", {}).get("chunk_dim", cfg.model.action_dim)
+    device = DEVICE
+    cfg, _, batch = memory_batch(args.preset, args.batch, args.corpus, device)
     B = cfg.train.batch_size
-    batch = to_device(
-        next(iter(DataLoader(ds, batch_size=B, shuffle=True, drop_last=True))), device
-    )
     name = torch.cuda.get_device_name(device) if device.type == "cuda" else "cpu"
     print(
         f"preset={args.preset} batch={B} image={cfg.model.vision.image_size}px device={name} "

@@ -51,7 +51,7 @@ from jepax.objectives import TrainingSystem, combine, compute_terms, loss_weight
 from jepax.train import compiled_modules, compose_config, optimizer_kernel
 
 
-def _sync(device: torch.device) -> None:
+def sync(device: torch.device) -> None:
     if device.type == "cuda":
         torch.cuda.synchronize()
 
@@ -95,7 +95,7 @@ def timed(step, batches, steps: int, warmup: int, device: torch.device) -> float
     for i in range(warmup + steps):
         t0 = time.perf_counter()
         step(next(batches))
-        _sync(device)
+        sync(device)
         if i >= warmup:
             times.append(time.perf_counter() - t0)
     return statistics.median(times)
@@ -103,6 +103,21 @@ def timed(step, batches, steps: int, warmup: int, device: torch.device) -> float
 
 def to_device(batch: dict, device: torch.device) -> dict:
     return {k: v.to(device, non_blocking=True) for k, v in batch.items()}
+
+
+def memory_batch(preset: str, batch: int | None, corpus: str, device: torch.device):
+    """(training config of ``preset`` [with ``batch``], the corpus's training windows, one
+    batch of them on ``device``): what every row steps on. Exits when the corpus's frames are
+    not the preset's size."""
+    cfg = compose_config(preset, [f"train.batch_size={batch}"] if batch else [])
+    ds = WindowDataset(corpus, "train", history=cfg.model.history)
+    # The corpus fixes the action encoder's input width, as in `jepax train`.
+    cfg.model.action_dim = ds.manifest.get("action", {}).get("chunk_dim", cfg.model.action_dim)
+    frame, size = ds[0]["pixels"].shape[-2], cfg.model.vision.image_size
+    if frame != size:
+        sys.exit(f"--corpus has {frame}-px frames; preset {preset} trains on {size} px")
+    loader = DataLoader(ds, batch_size=cfg.train.batch_size, shuffle=True, drop_last=True)
+    return cfg, ds, to_device(next(iter(loader)), device)
 
 
 def loader_batches(ds: WindowDataset, batch: int, workers: int, device: torch.device):
@@ -208,17 +223,8 @@ def main() -> None:
         sys.exit("--corpus is required (a corpus at the preset's image size), or --smoke")
     torch.set_num_threads(args.threads)
     device = torch.device(args.device)
-    cfg = compose_config(args.preset, [f"train.batch_size={args.batch}"] if args.batch else [])
+    cfg, ds, memory = memory_batch(args.preset, args.batch, args.corpus, device)
     B, S = cfg.train.batch_size, cfg.model.vision.image_size
-    ds = WindowDataset(args.corpus, "train", history=cfg.model.history)
-    # The corpus fixes the action encoder's input width, as in `jepax train`.
-    cfg.model.action_dim = ds.manifest.get("action", {}).get("chunk_dim", cfg.model.action_dim)
-    frame = ds[0]["pixels"].shape[-2]
-    if frame != S:
-        sys.exit(f"--corpus has {frame}-px frames; preset {args.preset} trains on {S} px")
-    memory = to_device(
-        next(iter(DataLoader(ds, batch_size=B, shuffle=True, drop_last=True))), device
-    )
     compiles = {"off": [False], "on": [True], "both": [False, True]}[args.compile]
 
     rows: dict[str, dict] = {}
