@@ -87,7 +87,7 @@ def make_jobs(cfg, calibrations: dict[tuple[str, str], Calibration]) -> list[Job
 def run_job(job: Job, shard_dir: str, plan: str = "") -> tuple[str, int, float]:
     """Collect one job's episodes and write its shard (recording `plan`, the collection plan's
     fingerprint, and the job). Returns (file, episodes, seconds)."""
-    os.environ.setdefault("LP_NUM_THREADS", "1")  # one llvmpipe thread per process (SIM-NOTES)
+    os.environ.setdefault("LP_NUM_THREADS", "1")  # one llvmpipe thread per process: workers, not threads, scale
     from jepax.envs.tabletop.assets import asset_descriptor
     from jepax.envs.tabletop.env import TabletopEnv
     from jepax.envs.tabletop.rollout import run_episode

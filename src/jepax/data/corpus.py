@@ -48,6 +48,7 @@ except ImportError:  # gzip and raw shards need nothing
     pass
 import numpy as np
 
+from jepax.atomic import write_text_atomic
 from jepax.data.batch import CHUNK_ACTION_DIM
 
 SCHEMA_VERSION = 1
@@ -316,10 +317,8 @@ def check_finite(
 
 
 def write_json_atomic(path: Path, obj) -> None:
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=1, default=json_default))
-    os.replace(tmp, path)
+    """Write ``obj`` as JSON whole or not at all, safe beside another writer of ``path``."""
+    write_text_atomic(path, json.dumps(obj, indent=1, default=json_default))
 
 
 def json_default(o):

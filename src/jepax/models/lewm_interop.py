@@ -47,6 +47,7 @@ from typing import Any
 import torch
 from omegaconf import OmegaConf
 
+from jepax.atomic import atomic_path, write_text_atomic
 from jepax.models.config import ModelConfig, VisionConfig
 from jepax.models.vit import IMAGENET_MEAN, IMAGENET_STD, VIT_SIZES
 from jepax.models.world_model import VisualWorldModel
@@ -418,11 +419,9 @@ def export_lewm(
     sd = {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}
     if layout == "lewm-repo":
         sd = to_legacy_layout(sd)
-    tmp_w, tmp_c = folder / "weights.pt.tmp", folder / "config.json.tmp"
-    torch.save(sd, tmp_w)
-    tmp_c.write_text(json.dumps(lewm_config(model.cfg, extra, layout), indent=2))
-    os.replace(tmp_w, folder / "weights.pt")
-    os.replace(tmp_c, folder / "config.json")
+    with atomic_path(folder / "weights.pt") as tmp:
+        torch.save(sd, tmp)
+    write_text_atomic(folder / "config.json", json.dumps(lewm_config(model.cfg, extra, layout), indent=2))
     return folder
 
 

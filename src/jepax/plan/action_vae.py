@@ -36,7 +36,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import os
 import time
 from pathlib import Path
 
@@ -45,6 +44,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from jepax.atomic import atomic_path
 from jepax.data.batch import CHUNK_ACTION_DIM
 from jepax.data.corpus import CorpusError, check_finite, open_corpus, write_json_atomic
 from jepax.plan.config import ActionPriorConfig, ActionPriorRunConfig
@@ -336,9 +336,8 @@ def train_action_prior(cfg: ActionPriorRunConfig) -> Path:
             f"{cfg.seed}. MSEs are per value, posterior mean, on all chunks of each split."
         ),
     }
-    tmp = out / "weights.pt.tmp"
-    torch.save(vae.state_dict(), tmp)
-    os.replace(tmp, out / "weights.pt")
+    with atomic_path(out / "weights.pt") as tmp:
+        torch.save(vae.state_dict(), tmp)
     write_json_atomic(out / "config.json", config)
     write_json_atomic(out / "action_prior.json", result)
     r = result["train"]

@@ -325,7 +325,7 @@ class TabletopEnv(gym.Env):
             self._renderer.close()
             self._renderer = None
 
-    def __del__(self):  # close EGL contexts deterministically (SIM-NOTES)
+    def __del__(self):  # close EGL contexts deterministically: left to interpreter exit they error
         try:
             self.close()
         except Exception:  # noqa: BLE001 - interpreter shutdown may have torn mujoco down

@@ -7,22 +7,24 @@ Up to NUM_SLOTS objects are added as free bodies; fixtures (carton, peg block, s
 bodies too, but heavy, so that the full simulator state is (qpos, qvel) and any row of a corpus
 can be restored exactly.
 
-Rendering is made fast for software EGL (see ../shared/SIM-NOTES.md): shadows, multisampling
-and reflectance off, and the arm's meshes decimated (cached under ~/.cache/jepax).
+Rendering is made fast for software EGL (Mesa's llvmpipe renders every triangle on the CPU, so
+triangle count and per-pixel work set the frame rate): shadows, multisampling and reflectance
+off, and the arm's meshes decimated (cached under ``$JEPAX_CACHE``, default ~/.cache/jepax).
 """
 
 from __future__ import annotations
 
 import functools
 import hashlib
-import os
 import struct
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import mujoco
 import numpy as np
 
+from jepax.atomic import atomic_path, cache_dir
 from jepax.envs.tabletop.assets import Asset
 from jepax.state.schema import NUM_SLOTS
 
@@ -36,7 +38,8 @@ TABLE_Z = 0.0
 """Height of the table surface (Meta-World's table top is at z = 0)."""
 
 ARM_MESH_REDUCTION = 0.8
-"""Fraction of the arm's render-mesh triangles removed (SIM-NOTES: 70-80% is the trade-off)."""
+"""Fraction of the arm's render-mesh triangles removed (70-80 % was measured to be the trade-off
+between software-rendering speed and a silhouette that still reads as the arm)."""
 
 
 def metaworld_assets_dir() -> Path:
@@ -163,22 +166,30 @@ def _read_stl(path: Path) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _decimated_mesh(path: Path, reduction: float) -> tuple[np.ndarray, np.ndarray]:
-    """Decimated (vertices, faces) of an STL, cached on disk by content hash."""
+    """Decimated (vertices, faces) of an STL, cached on disk by content hash.
+
+    The cache is shared by every process on the machine (two collect workers on a cold cache
+    build the same entry at once): each writer saves under its own temporary name and renames
+    (`jepax.atomic`), and an entry that cannot be read (truncated by a full disk, say) is
+    rebuilt rather than trusted.
+    """
     import fast_simplification
 
-    cache = Path(os.environ.get("JEPAX_CACHE", Path.home() / ".cache" / "jepax")) / "meshes"
     digest = hashlib.sha1(path.read_bytes()).hexdigest()[:16]
-    f = cache / f"{path.stem}-{digest}-{reduction:.2f}.npz"
+    f = cache_dir("meshes") / f"{path.stem}-{digest}-{reduction:.2f}.npz"
     if f.exists():
-        z = np.load(f)
-        return z["v"], z["f"]
+        try:
+            with np.load(f) as z:
+                v, faces = z["v"], z["f"]
+            if v.ndim == 2 and v.shape[1] == 3 and faces.ndim == 2 and faces.shape[1] == 3:
+                return v, faces
+        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
+            pass  # a corrupt entry: rebuild it below
     v, faces = _read_stl(path)
     if len(faces) > 500:
         v, faces = fast_simplification.simplify(v, faces, target_reduction=reduction)
-    cache.mkdir(parents=True, exist_ok=True)
-    tmp = f.with_suffix(".tmp.npz")
-    np.savez(tmp, v=v, f=faces)
-    os.replace(tmp, f)
+    with atomic_path(f) as tmp:
+        np.savez(tmp, v=v, f=faces)
     return v, faces
 
 

@@ -25,6 +25,7 @@ import h5py
 import numpy as np
 import torch
 
+from jepax.atomic import atomic_path
 from jepax.data.batch import ACTION_DIM, CHUNK
 from jepax.data.corpus import check_finite, open_corpus, write_json_atomic
 from jepax.envs.scenarios import Scenario
@@ -245,9 +246,8 @@ def write_video(path: Path, frames: list[np.ndarray], goal: np.ndarray, fps: int
     side = [
         np.concatenate([f, np.full((f.shape[0], 2, 3), 255, np.uint8), goal], 1) for f in frames
     ]
-    tmp = path.with_name(path.name + ".tmp.gif")
-    imageio.mimsave(tmp, side, duration=1000 / fps, loop=0)
-    tmp.replace(path)
+    with atomic_path(path) as tmp:
+        imageio.mimsave(tmp, side, duration=1000 / fps, loop=0)
     return path
 
 

@@ -18,6 +18,7 @@ import time
 from collections import defaultdict
 from pathlib import Path
 
+from jepax.atomic import write_text_atomic
 from jepax.eval.report.labels import ARM_LABEL
 
 CSS = """
@@ -114,7 +115,5 @@ def write_html(out: Path, md: str, numbers: dict, runs: list[dict]) -> Path:
         f"{body}\n{rollouts_section(runs)}\n{provenance_section(runs, numbers)}\n"
         "</body></html>\n"
     )
-    tmp = out / "report.html.tmp"
-    tmp.write_text(page)
-    tmp.replace(out / "report.html")
+    write_text_atomic(out / "report.html", page)
     return out / "report.html"
