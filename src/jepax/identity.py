@@ -134,6 +134,10 @@ def corpus_fingerprint(manifest: dict) -> str:
             for s in manifest["shards"]
         ],
     }
+    # The camera is part of what a corpus is; corpora of the default camera (and those written
+    # before cameras were recorded) keep the fingerprint they always had.
+    if manifest.get("camera", "front") not in ("front", "lewm"):
+        identity["camera"] = manifest["camera"]
     blob = json.dumps(identity, sort_keys=True, default=json_default).encode()
     return hashlib.sha256(blob).hexdigest()[:16]
 

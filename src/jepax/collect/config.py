@@ -37,6 +37,8 @@ class CollectConfig:
     image_size: int = 64
     """Rendered frame side: 64 for CPU runs, 224 for the paper."""
     camera: str = "front"
+    """front (the default) | workspace (aimed at the working volume, ~1.5x the object pixels;
+    `jepax.envs.tabletop.framing`) | side. Part of the corpus identity."""
     codec: str = "gzip"
     """Frame codec of the shards: gzip | lz4 (needs hdf5plugin) | none
     (``jepax.data.corpus.PIXEL_CODECS``)."""

@@ -62,6 +62,7 @@ def merge(out: Path, split_fractions=(0.8, 0.1, 0.1), seed: int = 0, log=print) 
             {
                 "file": f"shards/{f.name}",
                 "pixels_codec": info.get("pixels_codec", "gzip"),
+                "camera": str(info.get("camera", "front")),
                 **{
                     k: info[k]
                     for k in (
@@ -104,6 +105,12 @@ def merge(out: Path, split_fractions=(0.8, 0.1, 0.1), seed: int = 0, log=print) 
     sizes = {(s["image_size"]) for s in shards}
     if len(sizes) != 1:
         raise CorpusError(f"{out}: shards have different image sizes {sorted(sizes)}")
+    cameras = {s["camera"] for s in shards}
+    if len(cameras) != 1:
+        raise CorpusError(
+            f"{out}: shards rendered by different cameras {sorted(cameras)}; a corpus has one "
+            "camera (collect each camera into its own directory)"
+        )
     rng = np.random.default_rng(seed)
     fr = check_split(split_fractions)
     for name in configs:
@@ -123,6 +130,7 @@ def merge(out: Path, split_fractions=(0.8, 0.1, 0.1), seed: int = 0, log=print) 
         "configs": configs,
         "tiers": sorted({e["tier"] for e in episodes}),
         "image_size": sizes.pop(),
+        "camera": cameras.pop(),
         "suite": suite,
         "action": {"dim": action_dim, "frameskip": frameskip, "chunk_dim": chunk_dim},
         "seed": seed,

@@ -87,7 +87,9 @@ def make_jobs(cfg, calibrations: dict[tuple[str, str], Calibration]) -> list[Job
 def run_job(job: Job, shard_dir: str, plan: str = "") -> tuple[str, int, float]:
     """Collect one job's episodes and write its shard (recording `plan`, the collection plan's
     fingerprint, and the job). Returns (file, episodes, seconds)."""
-    os.environ.setdefault("LP_NUM_THREADS", "1")  # one llvmpipe thread per process: workers, not threads, scale
+    os.environ.setdefault(
+        "LP_NUM_THREADS", "1"
+    )  # one llvmpipe thread per process: workers, not threads, scale
     from jepax.envs.tabletop.assets import asset_descriptor
     from jepax.envs.tabletop.env import TabletopEnv
     from jepax.envs.tabletop.rollout import run_episode
@@ -158,6 +160,13 @@ def collect(cfg, log=print) -> Path:
     if cfg.stage not in ("all", "calibrate", "collect", "merge"):
         raise ValueError(f"stage must be all, calibrate, collect or merge, got {cfg.stage!r}")
     check_split(cfg.split)
+    from jepax.envs.tabletop.scene import CAMERAS
+
+    cameras = [c.name for c in CAMERAS]
+    if cfg.camera not in cameras:
+        raise ValueError(
+            f"camera must be one of {cameras} (jepax.envs.tabletop.scene), got {cfg.camera!r}"
+        )
     pixel_filter(cfg.codec)  # an unknown codec, or lz4 without hdf5plugin: before any write
     unknown_tiers = [t for t in cfg.episodes if t not in TIERS]
     if unknown_tiers:

@@ -421,7 +421,9 @@ def export_lewm(
         sd = to_legacy_layout(sd)
     with atomic_path(folder / "weights.pt") as tmp:
         torch.save(sd, tmp)
-    write_text_atomic(folder / "config.json", json.dumps(lewm_config(model.cfg, extra, layout), indent=2))
+    write_text_atomic(
+        folder / "config.json", json.dumps(lewm_config(model.cfg, extra, layout), indent=2)
+    )
     return folder
 
 

@@ -104,9 +104,9 @@ def _container(
 
 
 # Hole of the peg block: 26 mm square for a 22 mm peg (a 12 mm peg was measured to enter a
-# 14 mm box-built hole to full depth). The peg must be wider than the Sawyer gripper's fully closed gap
-# (~17.7 mm between the pads; the finger joints stop there), or it cannot be grasped at all: a
-# 12 mm peg slips through the closed fingers.
+# 14 mm box-built hole to full depth). The peg must be wider than the Sawyer gripper's fully
+# closed gap (~17.7 mm between the pads; the finger joints stop there), or it cannot be grasped
+# at all: a 12 mm peg slips through the closed fingers.
 PEG_HALF = 0.011
 HOLE_HALF = 0.013
 HOLE_DEPTH = 0.05
