@@ -442,6 +442,7 @@ def report(cfg: DictConfig) -> Path:
         c.convergence,
         baseline=c.baseline,
         allow_mixed=c.allow_mixed,
+        ladder=list(c.ladder),
     )
     print(f"report written to {path}")
     return Path(path)

@@ -6,6 +6,8 @@
   source episode share a sign); :func:`sign_flip_exact` enumerates all assignments.
 - :func:`mcnemar_exact`: the exact McNemar test for paired binary outcomes (single-task
   environments), a two-sided binomial test on the discordant pairs.
+- :func:`wilson_interval` / :func:`success_summary`: a success rate with its N and 95 % Wilson
+  score interval (sensible at 0 / N and N / N, unlike the normal approximation).
 """
 
 from __future__ import annotations
@@ -30,6 +32,49 @@ def mean_sd(values: Sequence[float]) -> tuple[float, float]:
     if v.ndim != 1 or v.size == 0:
         raise ValueError(f"mean_sd expects a non-empty 1-d sequence, got shape {v.shape}")
     return float(v.mean()), float(v.std(ddof=1)) if v.size > 1 else float("nan")
+
+
+Z95 = 1.959963984540054
+"""Two-sided 95 % standard-normal quantile."""
+
+
+def wilson_interval(successes: int, n: int, z: float = Z95) -> tuple[float, float]:
+    """The Wilson score interval of a binomial rate.
+
+    Args:
+        successes: k, 0 <= k <= n.
+        n: trials (n >= 1).
+        z: normal quantile (95 % by default).
+
+    Returns:
+        (low, high) in [0, 1]; e.g. 0 / 18 -> (0, 0.176): no successes in 18 only bounds the
+        rate below ~18 %.
+    """
+    if n < 1 or not 0 <= successes <= n:
+        raise ValueError(f"a rate needs 0 <= successes <= n and n >= 1, got {successes} / {n}")
+    p = successes / n
+    den = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / den
+    half = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
+    return float(max(0.0, centre - half)), float(min(1.0, centre + half))
+
+
+def success_summary(outcomes: Sequence[bool]) -> dict:
+    """``{"rate", "k", "n", "ci95": [low, high]}`` of binary outcomes (Wilson interval)."""
+    y = [bool(v) for v in outcomes]
+    if not y:
+        raise ValueError("a success rate needs at least one scenario")
+    k = int(sum(y))
+    return {"rate": k / len(y), "k": k, "n": len(y), "ci95": list(wilson_interval(k, len(y)))}
+
+
+def format_rate(summary: dict, digits: int = 1) -> str:
+    """``"33.3 % (6 / 18; 95 % CI 16.3-56.3)"`` from a :func:`success_summary` dict."""
+    lo, hi = summary["ci95"]
+    return (
+        f"{100 * summary['rate']:.{digits}f} % ({summary['k']} / {summary['n']}; "
+        f"95 % CI {100 * lo:.{digits}f}-{100 * hi:.{digits}f})"
+    )
 
 
 @dataclass

@@ -17,6 +17,8 @@ from jepax.data.batch import ACTION_DIM, CHUNK
 
 PLANNERS = ("cem", "zcem", "random")
 SELECT = ("best", "mean")
+DYNAMICS = ("model", "sim")
+COSTS = ("latent", "state", "pixels")
 
 
 @dataclass
@@ -69,6 +71,16 @@ class PlannerConfig:
     """The CEM budget (cem and zcem)."""
     prior: str | None = None
     """Action-prior directory written by ``jepax train-action-prior`` (zcem only, required)."""
+    dynamics: str = "model"
+    """What scores a candidate's future: model (the world model's latent rollout, what the
+    paper plans with) | sim (a ceiling rung: the candidate is executed in a copy of the
+    simulator restored to the scenario's current state; tabletop suite only)."""
+    cost: str = "latent"
+    """Terminal cost: latent (squared L2 of the terminal latent to the goal frame's, Eq. 4; with
+    dynamics=sim the rendered terminal frame is encoded by the run's encoder, LeWM's cost) |
+    state (weighted distance of the privileged state to the goal row's,
+    `jepax.eval.control.sim_rollout.state_cost`) | pixels (raw-pixel squared L2 of the rendered
+    terminal frame to the goal frame). state and pixels need dynamics=sim."""
 
 
 @dataclass
@@ -136,6 +148,15 @@ def check_planner_config(cfg: PlannerConfig) -> None:
         raise ValueError(
             f"planner.receding_horizon must be in [1, horizon={cfg.horizon}], got "
             f"{cfg.receding_horizon}"
+        )
+    if cfg.dynamics not in DYNAMICS:
+        raise ValueError(f"planner.dynamics must be one of {DYNAMICS}, got {cfg.dynamics!r}")
+    if cfg.cost not in COSTS:
+        raise ValueError(f"planner.cost must be one of {COSTS}, got {cfg.cost!r}")
+    if cfg.dynamics == "model" and cfg.cost != "latent":
+        raise ValueError(
+            f"planner.cost={cfg.cost} needs planner.dynamics=sim: a world model predicts latents, "
+            "not states or pixels"
         )
     s = cfg.search
     if cfg.name != "random":

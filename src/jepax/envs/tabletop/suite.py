@@ -80,7 +80,13 @@ class TabletopSuite:
 
         families = list(settings.families) or None
         drawn = sample_scenarios(
-            corpus, settings.per_family, settings.seed, settings.split, families
+            corpus,
+            settings.per_family,
+            settings.seed,
+            settings.split,
+            families,
+            getattr(settings, "protocol", "subtask"),
+            getattr(settings, "goal_offset", 5),
         )
         kept = [s for s in drawn if accept is None or accept(s)]
         return [replace(s, id=i) for i, s in enumerate(kept)]

@@ -18,6 +18,14 @@ class ScenarioConfig:
     families: list[str] = field(default_factory=list)
     """Restrict to these families (empty: every evaluated family the corpus has, i.e. not the
     righting/toppling labels, which are training data only; name them here to evaluate them)."""
+    protocol: str = "subtask"
+    """subtask: a whole subtask segment, goal = its end frame (the paper's Tables 4-5 layout,
+    jepax's reading: the paper does not name its goal frame) | goal_offset: LeWM's protocol, a
+    random start inside a segment and the row `goal_offset` chunks later
+    (`jepax.envs.tabletop.scenarios`)."""
+    goal_offset: int = 5
+    """goal_offset protocol: chunks from start to goal (5 = one planning horizon = LeWM's 25
+    env steps); the budget is twice this."""
 
 
 @dataclass
@@ -54,3 +62,14 @@ class ControlConfig(ControlRunConfig):
     on the tabletop suite (LeWM's envs: `jepax.eval.control.single_task.LeWMControlConfig`)."""
 
     scenarios: ScenarioConfig = field(default_factory=ScenarioConfig)
+    success_at: str = "any"
+    """any: a scenario succeeds at the first executed chunk after which its success test holds
+    (LeWM's convention; the paper is silent) | end: only the state at the end of the budget
+    counts. Both readings are recorded per scenario (`success_any`, `success_end`,
+    `success_chunk`); this one is `success`."""
+    stop_at_success: bool = False
+    """End a scenario at its first success (saves simulating solved scenarios, e.g. for the
+    simulator ceiling rungs); its `end` reading is then not measured. Needs success_at=any."""
+    workers: int = 1
+    """Processes the simulator rungs (planner.dynamics=sim) roll candidates out in, one thread
+    each; 1 rolls them out in this process. The costs do not depend on it."""

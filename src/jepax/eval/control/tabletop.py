@@ -1,15 +1,23 @@
 """Closed-loop control evaluation in the simulator (paper Section 4 "Deployment", Appendix A).
 
-For every scenario (`jepax.envs.tabletop.scenarios`) the simulator is restored to the segment's
-start state, the goal image is the segment's end frame, and an MPC loop plans with the deployed
-visual world model: each plan covers `horizon` macro-steps, the first `receding_horizon` of them
-(all 5 = 25 environment actions by default) are executed open loop, and planning repeats from
-the resulting observation until the scenario's budget of rows is spent. Success is the family's
-predicate on the executed physical trajectory, never a latent distance.
+For every scenario (`jepax.envs.tabletop.scenarios`: whole subtask segments, or LeWM's goal
+offset) the simulator is restored to the scenario's start state, the goal image is its goal
+row's frame, and an MPC loop plans with the deployed visual world model: each plan covers
+`horizon` macro-steps, the first `receding_horizon` of them (all 5 = 25 environment actions by
+default) are executed open loop, and planning repeats from the resulting observation until the
+scenario's budget of rows is spent. Success is a test on the executed physical trajectory
+(the family's predicate, or the goal-offset pose test), never a latent distance; it is
+evaluated after every executed chunk, and both readings are recorded: `any` (the first chunk
+after which it holds) and `end` (the state at the end of the budget).
 
-Reference rows in the same harness: `planner=random` (uniform random actions) and
-`planner=expert`, which replays the source episode's recorded expert actions over the segment
-(restore + replay is exact), i.e. what the data's own expert achieved on these scenarios.
+Rungs of a ladder, in the same harness and on the same scenarios, separate "the planner or
+protocol cannot solve this" from "the model is not good enough":
+- `planner=expert` replays the source episode's recorded expert actions from the start row for
+  the same budget (restore + replay is exact): what the data's own expert achieved;
+- `planner.dynamics=sim` with `planner.cost=state | pixels | latent` plans with the simulator
+  itself (`jepax.eval.control.sim_rollout`): the search's ceiling under each cost;
+- `planner.dynamics=model` (`cost=latent`, the default): the world model, as deployed;
+- `planner=random`: uniform random actions, the floor.
 """
 
 from __future__ import annotations
@@ -35,29 +43,71 @@ from jepax.envs.tabletop.tasks import get_config
 from jepax.envs.tabletop.tasks.base import Scenario as TaskScenario
 from jepax.errors import UsageError
 from jepax.eval.probes.encode import load_deployed, pick_device
+from jepax.eval.stats import format_rate, success_summary
 from jepax.identity import check_evaluable
-from jepax.plan.config import PlannerConfig
+from jepax.plan.config import PlannerConfig, check_planner_config
 from jepax.plan.factory import build_planner
+
+GOAL_STATE_KEYS = ("obj_pos", "obj_rot", "ee_pos", "ee_open")
+"""The goal row's privileged state kept for the state cost and the goal-offset test."""
 
 
 class _ScenarioData:
-    """What one scenario needs from the corpus: start state, history, goal frame, task goal."""
+    """What one scenario needs from the corpus: start state, history, goal frame and goal state,
+    the task goal, and the recorded expert chunks from the start row over the whole budget."""
 
     def __init__(self, corpus: Path, manifest: dict, sc: Scenario, history: int):
         e = manifest["episodes"][sc.episode]
         first = max(0, sc.start_row - history + 1)
+        # The expert's recorded chunks over the budget, as far as its episode goes (the last
+        # row of an episode has no action).
+        last = min(sc.start_row + sc.budget_rows, e["length"] - 1)
         with h5py.File(corpus / manifest["shards"][e["shard"]]["file"], "r") as h:
             o = e["offset"]
             self.state = h["sim_state"][o + sc.start_row]
             self.frames = list(h["pixels"][o + first : o + sc.start_row + 1])
             self.actions = list(h["action"][o + first : o + sc.start_row])
             self.goal_frame = h["pixels"][o + sc.goal_row]
-            self.expert_actions = h["action"][o + sc.start_row : o + sc.goal_row]
+            self.goal_state = {k: h[k][o + sc.goal_row] for k in GOAL_STATE_KEYS}
+            self.expert_actions = h["action"][o + sc.start_row : o + last]
             goal = json.loads(h["goal"][e["index"]])
+        k = self.goal_state["obj_rot"].shape[0]
+        self.goal_state["obj_rot"] = self.goal_state["obj_rot"].reshape(k, 3, 3)
         path = corpus / manifest["shards"][e["shard"]]["file"]
         check_finite(path, "sim_state", self.state[None], o + sc.start_row)
         check_finite(path, "action", np.asarray(self.expert_actions), o + sc.start_row)
         self.task = TaskScenario([], {k: np.asarray(v) for k, v in goal.items()})
+
+
+def success_test(sc: Scenario, data: _ScenarioData, protocol: str) -> Callable[[dict], bool]:
+    """The scenario's success test on an executed trajectory (a `StepLog.arrays()` dict, read at
+    its last step): the family's predicate (subtask protocol) or the goal-offset pose test."""
+    cfg = get_config(sc.config)
+    if protocol == "goal_offset":
+        from jepax.envs.tabletop.goal_offset import offset_success
+
+        goal = {"obj_pos": data.goal_state["obj_pos"][0], "obj_rot": data.goal_state["obj_rot"][0]}
+        asset = cfg.assets[0]
+        return lambda traj: offset_success(traj, goal, asset, sc.family)
+    return lambda traj: bool(cfg.success(traj, data.task, sc.family))
+
+
+def success_readings(test: Callable[[dict], bool], traj: dict, stopped: bool) -> dict:
+    """Both readings of a scenario's success from its executed trajectory (one entry per env
+    step, the restored state first): `success_chunk`, the first executed chunk (1-based) after
+    which `test` holds, or None; `success_any`; `success_end`, the test at the end of the
+    budget (None when the scenario was stopped at its first success)."""
+    chunks = (len(traj["tcp"]) - 1) // CHUNK
+    first = None
+    for k in range(1, chunks + 1):
+        if test({key: v[: 1 + CHUNK * k] for key, v in traj.items()}):
+            first = k
+            break
+    return {
+        "success_any": first is not None,
+        "success_end": None if stopped else bool(chunks > 0 and test(traj)),
+        "success_chunk": first,
+    }
 
 
 @dataclass
@@ -74,6 +124,12 @@ class MPCRun:
         plan_times: wall time of each of its plans (s; a batched plan's time is shared equally
             by the scenarios planned in it).
         done: chunks executed so far.
+        stop: called after every executed chunk; True ends the scenario early (its first
+            success, with `control.stop_at_success`). None: run the whole budget.
+        stopped: whether `stop` ended it.
+        sim_state: the scenario simulator's current state (`TabletopEnv.get_state`), for the
+            simulator rungs; None where there is none.
+        goal: what a simulator-rung cost compares against (`jepax.eval.control.sim_rollout`).
     """
 
     seed: int
@@ -84,6 +140,22 @@ class MPCRun:
     execute: Callable[[np.ndarray], np.ndarray]
     plan_times: list[float] = field(default_factory=list)
     done: int = 0
+    stop: Callable[[], bool] | None = None
+    stopped: bool = False
+    sim_state: Callable[[], np.ndarray] | None = None
+    goal: dict | None = None
+
+    @property
+    def finished(self) -> bool:
+        return self.stopped or self.done >= self.budget_rows
+
+    def step(self, chunk: np.ndarray) -> None:
+        """Execute one (A,) chunk, record its frame, and check the stop test."""
+        self.frames.append(self.execute(chunk))
+        self.actions.append(np.asarray(chunk, np.float32))
+        self.done += 1
+        if self.stop is not None and self.stop():
+            self.stopped = True
 
 
 def drive(planner, runs: list[MPCRun], recorded: list, history: int, receding: int) -> None:
@@ -91,7 +163,10 @@ def drive(planner, runs: list[MPCRun], recorded: list, history: int, receding: i
     other planner runs `mpc_batch`. Extends every run's frames in place."""
     if planner == "expert":
         for run, chunks in zip(runs, recorded, strict=True):
-            run.frames += [run.execute(chunk) for chunk in chunks]
+            for chunk in chunks[: run.budget_rows]:
+                if run.finished:
+                    break
+                run.step(chunk)
     else:
         mpc_batch(planner, runs, history, receding)
 
@@ -111,8 +186,9 @@ def mpc_batch(planner, runs: list[MPCRun], history: int, receding: int) -> None:
     """
     planner.reset(seed=[r.seed for r in runs])
     generators = list(planner.row_generators)
+    bind = getattr(getattr(planner, "cost", None), "bind", None)  # the simulator rungs' cost
     while True:
-        active = [i for i, r in enumerate(runs) if r.done < r.budget_rows]
+        active = [i for i, r in enumerate(runs) if not r.finished]
         if not active:
             return
         groups: dict[int, list[int]] = {}
@@ -127,6 +203,8 @@ def mpc_batch(planner, runs: list[MPCRun], history: int, receding: int) -> None:
                     np.stack([np.stack(runs[i].actions[-(h0 - 1) :]) for i in idx])
                 )
             planner.row_generators = [generators[i] for i in idx]
+            if bind is not None:
+                bind([runs[i] for i in idx])
             t0 = time.perf_counter()
             result = planner.plan(obs, goal, hist)
             dt = (time.perf_counter() - t0) / len(idx)
@@ -135,11 +213,9 @@ def mpc_batch(planner, runs: list[MPCRun], history: int, receding: int) -> None:
                 r = runs[i]
                 r.plan_times.append(dt)
                 for chunk in plans[k]:
-                    if r.done >= r.budget_rows:
+                    if r.finished:
                         break
-                    r.frames.append(r.execute(chunk))
-                    r.actions.append(chunk.astype(np.float32))
-                    r.done += 1
+                    r.step(chunk)
 
 
 def outcome(
@@ -186,9 +262,23 @@ def run_scenario(
     history: int,
     receding: int,
     record: bool = False,
+    protocol: str = "subtask",
+    success_at: str = "any",
+    stop_at_success: bool = False,
 ) -> dict:
     """Run one scenario; returns its outcome record (and frames when `record`)."""
-    return run_scenarios([sc], [data], [env], planner, history, receding, [record])[0]
+    return run_scenarios(
+        [sc],
+        [data],
+        [env],
+        planner,
+        history,
+        receding,
+        [record],
+        protocol,
+        success_at,
+        stop_at_success,
+    )[0]
 
 
 def run_scenarios(
@@ -199,9 +289,18 @@ def run_scenarios(
     history: int,
     receding: int,
     record: list[bool],
+    protocol: str = "subtask",
+    success_at: str = "any",
+    stop_at_success: bool = False,
 ) -> list[dict]:
     """Run scenarios side by side, scenario i in `envs[i]` (distinct simulators), planned
-    together by `mpc_batch`; returns their outcome records in order."""
+    together by `mpc_batch`; returns their outcome records in order, each with both success
+    readings (`success_readings`) and `success` the `success_at` one."""
+    if success_at not in SUCCESS_AT:
+        raise ValueError(f"control.success_at must be one of {SUCCESS_AT}, got {success_at!r}")
+    if stop_at_success and success_at != "any":
+        raise ValueError("control.stop_at_success=true needs control.success_at=any")
+    tests = [success_test(sc, data, protocol) for sc, data in zip(scs, datas, strict=True)]
     for data, env in zip(datas, envs, strict=True):
         env.set_state(data.state)
     runs = [
@@ -212,23 +311,25 @@ def run_scenarios(
             list(data.actions),
             sc.budget_rows,
             _executor(env),
+            stop=(lambda env=env, t=test: t(env.log.arrays())) if stop_at_success else None,
+            sim_state=env.get_state,
+            goal={"config": sc.config, "frame": data.goal_frame, "state": data.goal_state},
         )
-        for sc, data, env in zip(scs, datas, envs, strict=True)
+        for sc, data, env, test in zip(scs, datas, envs, tests, strict=True)
     ]
-    # Expert: its own segment exactly; it ends where the goal frame was taken (holding on for
-    # the rest of the budget would test creep, not the expert).
+    # Expert: the recorded episode from the start row, for the same budget as every planner.
     drive(planner, runs, [d.expert_actions for d in datas], history, receding)
-    return [
-        outcome(
-            sc,
-            get_config(sc.config).success(env.log.arrays(), data.task, sc.family),
-            run.frames,
-            len(data.frames),
-            run.plan_times,
-            rec,
+    out = []
+    for sc, data, env, run, rec, test in zip(scs, datas, envs, runs, record, tests, strict=True):
+        readings = success_readings(test, env.log.arrays(), run.stopped)
+        success = readings["success_any"] if success_at == "any" else readings["success_end"]
+        out.append(
+            outcome(sc, success, run.frames, len(data.frames), run.plan_times, rec, **readings)
         )
-        for sc, data, env, run, rec in zip(scs, datas, envs, runs, record, strict=True)
-    ]
+    return out
+
+
+SUCCESS_AT = ("any", "end")
 
 
 def _executor(env: TabletopEnv) -> Callable[[np.ndarray], np.ndarray]:
@@ -251,10 +352,20 @@ def write_video(path: Path, frames: list[np.ndarray], goal: np.ndarray, fps: int
     return path
 
 
-def make_planner(planner_cfg, run: str | None, device: str, history: int, image_size: int):
+def make_planner(
+    planner_cfg,
+    run: str | None,
+    device: str,
+    history: int,
+    image_size: int,
+    camera: str = "front",
+    workers: int = 1,
+):
     """The MPC planner for a planner config: (planner | "expert", history, receding, settings).
 
     `planner_cfg` is a `PlannerConfig` or a dict of its fields (as stored in control.json).
+    ``dynamics=sim`` builds the same solver over a `SimulatorCost` (frames rendered at
+    `image_size` by `camera`, candidates over `workers` processes).
     """
     from omegaconf import OmegaConf
 
@@ -264,14 +375,16 @@ def make_planner(planner_cfg, run: str | None, device: str, history: int, image_
         return "expert", 1, 0, settings
     if cfg.name == "random":
         return build_planner(cfg), 1, cfg.receding_horizon, settings
+    if cfg.dynamics == "sim":
+        return (
+            _sim_planner(cfg, run, device, image_size, camera, workers),
+            1,
+            cfg.receding_horizon,
+            settings,
+        )
     if not run:
         raise UsageError(f"jepax control planner={cfg.name} needs run=<run dir>")
-    model = load_deployed(run, device)
-    if image_size != model.cfg.vision.image_size:
-        raise UsageError(
-            f"the corpus has {image_size} px frames, the model expects "
-            f"{model.cfg.vision.image_size} px"
-        )
+    model = _deployed(run, device, image_size)
     return (
         build_planner(cfg, model),
         min(history, model.cfg.history),
@@ -280,42 +393,133 @@ def make_planner(planner_cfg, run: str | None, device: str, history: int, image_
     )
 
 
+def _deployed(run: str, device: str, image_size: int):
+    model = load_deployed(run, device)
+    if image_size != model.cfg.vision.image_size:
+        raise UsageError(
+            f"the corpus has {image_size} px frames, the model expects "
+            f"{model.cfg.vision.image_size} px"
+        )
+    return model
+
+
+def _sim_planner(cfg: PlannerConfig, run, device, image_size: int, camera: str, workers: int):
+    """CEM / z-CEM with the simulator as its dynamics (a ceiling rung of the ladder)."""
+    from jepax.eval.control.sim_rollout import SimulatorCost
+    from jepax.plan.cem import CEMPlanner
+
+    check_planner_config(cfg)
+    model = None
+    if cfg.cost == "latent":
+        if not run:
+            raise UsageError(
+                "planner.dynamics=sim planner.cost=latent needs run=<run dir>: its encoder "
+                "embeds the rendered frames (cost=state or cost=pixels need none)"
+            )
+        model = _deployed(run, device, image_size)
+    cost = SimulatorCost(cfg.cost, image_size, camera, model, workers)
+    if cfg.name == "cem":
+        return CEMPlanner(cfg, cost)
+    from jepax.plan.action_vae import load_action_prior
+    from jepax.plan.zcem import ZCEMPlanner
+
+    if cfg.prior is None:
+        raise UsageError(
+            "planner zcem needs planner.prior=<dir written by jepax train-action-prior>"
+        )
+    return ZCEMPlanner(cfg, cost, load_action_prior(cfg.prior))
+
+
+def rung_label(protocol: dict) -> str:
+    """A control result's rung of the ladder: expert, random, sim+state, sim+pixels,
+    sim+latent, model+latent (older results: their planner name)."""
+    name = protocol.get("planner", "?")
+    if name in ("expert", "random"):
+        return name
+    ps = protocol.get("planner_settings") or {}
+    return f"{ps.get('dynamics', 'model')}+{ps.get('cost', 'latent')}"
+
+
+def check_control_inputs(c, manifest: dict) -> None:
+    """Refuse, before anything runs, a control config the corpus cannot serve."""
+    from jepax.envs.suites import suite_name
+
+    p = c.planner
+    if getattr(p, "dynamics", "model") == "sim":
+        if suite_name(manifest) != "tabletop":
+            raise UsageError(
+                f"planner.dynamics=sim needs a tabletop corpus (its simulator is restored from "
+                f"sim_state); {c.data} is a {suite_name(manifest)} corpus"
+            )
+        if p.name not in ("cem", "zcem"):
+            raise UsageError(f"planner.dynamics=sim is a rung of cem or zcem, not planner={p.name}")
+    if p.name != "expert":
+        try:
+            check_planner_config(p)
+        except ValueError as e:
+            raise UsageError(str(e)) from None
+    if c.success_at not in SUCCESS_AT:
+        raise UsageError(f"control.success_at must be one of {SUCCESS_AT}, got {c.success_at!r}")
+    if c.stop_at_success and c.success_at != "any":
+        raise UsageError("stop_at_success=true needs success_at=any (the end reading is not run)")
+    if c.workers < 1:
+        raise UsageError(f"workers must be >= 1, got {c.workers}")
+
+
 def evaluate_control(c, log=print) -> dict:
     """Run `jepax control` from its `jepax.eval.control.config.ControlConfig`."""
     corpus = Path(c.data)
     m = open_corpus(corpus)
-    scenarios = sample_scenarios(
-        corpus,
-        c.scenarios.per_family,
-        c.scenarios.seed,
-        c.scenarios.split,
-        list(c.scenarios.families) or None,
-    )
+    check_control_inputs(c, m)
+    sp = c.scenarios
+    try:
+        scenarios = sample_scenarios(
+            corpus,
+            sp.per_family,
+            sp.seed,
+            sp.split,
+            list(sp.families) or None,
+            sp.protocol,
+            sp.goal_offset,
+        )
+    except ValueError as e:
+        raise UsageError(f"{corpus}: {e}") from None
     if not scenarios:
-        raise UsageError(f"{corpus}: no {c.scenarios.split}-split segment the expert completed")
+        raise UsageError(f"{corpus}: no {sp.split}-split segment the expert completed")
+    if c.planner.dynamics == "sim" and "sim_state" not in _row_columns(corpus, m):
+        raise UsageError(f"{corpus}: planner.dynamics=sim needs a corpus that stores sim_state")
     device = pick_device(c.device)
     if c.run and c.planner.name not in ("random", "expert"):
         check_evaluable(c.run, c.data, c.allow_partial)
+    camera = m.get("camera", "front")
     planner, history, receding, settings = make_planner(
-        c.planner, c.run, device, c.history, m["image_size"]
+        c.planner, c.run, device, c.history, m["image_size"], camera, c.workers
     )
     name = c.planner.name
     protocol = {
         "planner": name,
         "scenarios": {
-            "per_family": c.scenarios.per_family,
-            "seed": c.scenarios.seed,
-            "split": c.scenarios.split,
+            "per_family": sp.per_family,
+            "seed": sp.seed,
+            "split": sp.split,
+            "protocol": sp.protocol,
+            **({"goal_offset": sp.goal_offset} if sp.protocol == "goal_offset" else {}),
         },
+        "success_at": c.success_at,
+        "stop_at_success": bool(c.stop_at_success),
+        "camera": camera,
         "data": str(corpus.resolve()),
         "device": device,
         "history": history,
         "planner_settings": settings,
     }
+    protocol["rung"] = rung_label(protocol)
     if c.run:
         protocol["run"] = str(Path(c.run).resolve())
     batch = 1 if planner == "expert" else c.batch
     protocol["plan_batch"] = batch
+    if c.planner.dynamics == "sim":
+        protocol["workers"] = c.workers
     envs: dict[tuple[str, int], TabletopEnv] = {}  # (configuration, slot in the batch)
     records = []
     video_dir = Path(c.out) / "videos"
@@ -327,7 +531,9 @@ def evaluate_control(c, log=print) -> dict:
             for slot, sc in enumerate(group):
                 key = (sc.config, slot)
                 if key not in envs:
-                    envs[key] = TabletopEnv(get_config(sc.config).asset_names, m["image_size"])
+                    envs[key] = TabletopEnv(
+                        get_config(sc.config).asset_names, m["image_size"], camera=camera
+                    )
                 slots.append(envs[key])
             datas = [_ScenarioData(corpus, m, sc, history) for sc in group]
             recs = run_scenarios(
@@ -338,6 +544,9 @@ def evaluate_control(c, log=print) -> dict:
                 history,
                 receding,
                 [first + k < c.videos for k in range(len(group))],
+                sp.protocol,
+                c.success_at,
+                c.stop_at_success,
             )
             for sc, data, rec in zip(group, datas, recs, strict=True):
                 video = video_dir / f"scenario{sc.id:03d}-{sc.family}.gif"
@@ -350,19 +559,51 @@ def evaluate_control(c, log=print) -> dict:
     finally:
         for env in envs.values():
             env.close()
-    families = sorted({r["family"] for r in records})
-    per_family = {
-        f: float(np.mean([r["success"] for r in records if r["family"] == f])) for f in families
-    }
+        close = getattr(getattr(planner, "cost", None), "close", None)
+        if close is not None:
+            close()
     plan_s = [t for r in records for t in r["plan_s"]]
     return {
-        "success": {"overall": float(np.mean(list(per_family.values()))), **per_family},
-        "success_pooled": float(np.mean([r["success"] for r in records])),
+        **success_rates(records),
         "n_scenarios": len(records),
         "median_plan_s": statistics.median(plan_s) if plan_s else None,
         "scenarios": [{k: v for k, v in r.items() if k != "plan_s"} for r in records],
         "protocol": protocol,
         "wall_s": time.time() - t_start,
+    }
+
+
+def _row_columns(corpus: Path, m: dict) -> set[str]:
+    with h5py.File(corpus / m["shards"][0]["file"], "r") as h:
+        return set(h.keys())
+
+
+def success_rates(records: list[dict], key: str = "success") -> dict:
+    """The result's rates: `success` (per family and `overall`, the mean over families, as the
+    paper's tables), `success_pooled`, and `rates`: per family and pooled, k, N and the 95 %
+    Wilson interval, for the chosen reading and, where recorded, for both (`readings`)."""
+    families = sorted({r["family"] for r in records})
+
+    def summaries(field: str) -> dict | None:
+        if any(r.get(field) is None for r in records):
+            return None  # not measured (e.g. the end reading of a run stopped at success)
+        out = {
+            f: success_summary([r[field] for r in records if r["family"] == f]) for f in families
+        }
+        out["pooled"] = success_summary([r[field] for r in records])
+        return out
+
+    chosen = summaries(key)
+    per_family = {f: chosen[f]["rate"] for f in families}
+    readings = {}
+    for reading in ("any", "end"):
+        if all(f"success_{reading}" in r for r in records):
+            readings[reading] = summaries(f"success_{reading}")
+    return {
+        "success": {"overall": float(np.mean(list(per_family.values()))), **per_family},
+        "success_pooled": chosen["pooled"]["rate"],
+        "rates": chosen,
+        **({"readings": readings} if readings else {}),
     }
 
 
@@ -372,6 +613,8 @@ def run_control(c, log=print) -> Path:
     result = evaluate_control(c, log)
     path = out / "control.json"
     write_json_atomic(path, result)
-    fam = "  ".join(f"{k} {v:.2f}" for k, v in result["success"].items())
-    log(f"control ({c.planner.name}): {fam}")
+    rates = result["rates"]
+    fam = "  ".join(f"{k} {format_rate(v)}" for k, v in rates.items() if k != "pooled")
+    log(f"control ({result['protocol']['rung']}, success_at={c.success_at}): {fam}")
+    log(f"control pooled: {format_rate(rates['pooled'])}")
     return path

@@ -54,6 +54,7 @@ from jepax.errors import UsageError
 from jepax.eval.report import runs as report_runs
 from jepax.eval.report.html import write_html
 from jepax.eval.report.labels import ARM_LABEL, ARM_ORDER
+from jepax.eval.report.ladder import ladder_section, rung_of
 from jepax.eval.report.runs import converged_text
 from jepax.eval.stats import compare_control, mean_sd
 from jepax.identity import comparison_identity
@@ -146,7 +147,8 @@ def load_refs(refs: list[str]) -> dict[str, dict[str, dict]]:
         c = _load(p)
         if c is None:
             raise FileNotFoundError(f"{p}: no control.json for a reference row")
-        out[record_suite(c).name][c["protocol"]["planner"]] = c
+        label = rung_of(c)
+        out[record_suite(c).name][label] = {**c, "_path": str(p)}
     return dict(out)
 
 
@@ -744,8 +746,12 @@ def build_report(
     rule: ConvergenceConfig | None = None,
     baseline: str | None = None,
     allow_mixed: bool = False,
+    ladder: list[str] | None = None,
 ) -> Path:
     """Write report.md, report.json and figures/ for `runs` (and reference control dirs).
+
+    `ladder`: control directories of ladder rungs (`jepax.eval.report.ladder`), shown with the
+    runs' own control results and the references in one table per success reading.
 
     `baseline`: the arm every paired test compares the others with (None: visual, where there
     is one; an arm given and absent from `runs` is a UsageError).
@@ -796,6 +802,10 @@ def build_report(
     if mixed:
         md += report_runs.mismatch_section(mixed)
     md += md_t
+    if ladder or table_refs:
+        ref_dirs = [str(Path(c["_path"]).parent) for c in table_refs.values() if "_path" in c]
+        md_ladder, numbers["ladder"] = ladder_section([*ref_dirs, *(ladder or [])], tabletop)
+        md += md_ladder
     numbers["protocol"] = _protocol(tabletop, table_refs, listed=loaded)
     numbers["protocol"]["paired_baseline"] = baseline  # the arm the paired tests compare with
     # {environment: {key: {run: value}}}: what the compared runs do not share (empty: like for like)

@@ -36,6 +36,10 @@ class ReportConfig:
     """Run directories (each with config.yaml and eval/*.json)."""
     refs: list[str] = field(default_factory=list)
     """Control directories of reference planners (random, expert) on the same scenarios."""
+    ladder: list[str] = field(default_factory=list)
+    """Control directories of the ladder's rungs (planner.dynamics=sim rungs, expert, random)
+    on the runs' corpus, scenario protocol and camera; they may cover a prefix of the runs'
+    scenario draw (each row states its N). The runs' own control results are its model rows."""
     out: str | None = None
     """Report directory (report.md, report.json, figures/)."""
     n_mc: int = 100_000
