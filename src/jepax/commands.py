@@ -443,6 +443,7 @@ def report(cfg: DictConfig) -> Path:
         baseline=c.baseline,
         allow_mixed=c.allow_mixed,
         ladder=list(c.ladder),
+        control=c.control_result,
     )
     print(f"report written to {path}")
     return Path(path)

@@ -73,11 +73,13 @@ def _load(path: Path):
     return json.loads(path.read_text()) if path.is_file() else None
 
 
-def load_run(run: Path, rule: ConvergenceConfig | None = None) -> dict:
+def load_run(run: Path, rule: ConvergenceConfig | None = None, control: str = "control") -> dict:
     """Everything the report reads from one run directory; a finished run's convergence
     verdict is recomputed by ``rule`` (default: ``ConvergenceConfig()``) from its metrics.jsonl
     (the loss test: ``converged_loss``) and its snapshot probes (the probe test: ``probes``);
-    ``converged`` is ``jepax.curves.run_verdict`` of the two."""
+    ``converged`` is ``jepax.curves.run_verdict`` of the two. ``control`` names the run's
+    control result: ``eval/<control>.json``, or ``eval/<control>/control.json`` (a `jepax
+    control out=<run>/eval/<control>`, e.g. one per scenario protocol)."""
     run = Path(run)
     cfg_path = run / "config.yaml"
     if not cfg_path.is_file():
@@ -85,9 +87,8 @@ def load_run(run: Path, rule: ConvergenceConfig | None = None) -> dict:
     cfg = OmegaConf.to_container(OmegaConf.load(cfg_path))
     meta = _load(run / "meta.json") or {}
     ev = run / "eval"
-    evals = {
-        k: _load(ev / f"{k}.json") for k in ("forecast", "decode", "rank", "control", "imagine")
-    }
+    evals = {k: _load(ev / f"{k}.json") for k in ("forecast", "decode", "rank", "imagine")}
+    evals["control"] = _load(ev / f"{control}.json") or _load(ev / control / "control.json")
     # What the run was built from: resolved.yaml (config.yaml with the values taken from the
     # corpus, such as the action width) where the run has one, else config.yaml (older runs
     # wrote those values into it).
@@ -747,6 +748,7 @@ def build_report(
     baseline: str | None = None,
     allow_mixed: bool = False,
     ladder: list[str] | None = None,
+    control: str = "control",
 ) -> Path:
     """Write report.md, report.json and figures/ for `runs` (and reference control dirs).
 
@@ -765,7 +767,7 @@ def build_report(
     single-task tables (rendered, and stored under `lewm` in report.json, only when there are
     some): each run's suite says which (`Suite.report_section`)."""
     out = Path(out)
-    every = [load_run(Path(r), rule) for r in runs]
+    every = [load_run(Path(r), rule, control) for r in runs]
     ref_ctl = load_refs(refs)
     # Several budgets per arm (a budget sweep): the paper-layout tables compare the arms at
     # their largest common budget; the budget section shows them all.

@@ -37,16 +37,18 @@ def rung_of(control: dict) -> str:
     return p["planner"] if p["planner"] in ("expert", "random") else "model+latent"
 
 
-def _arm_of_run(run: str | None) -> str | None:
-    if not run:
-        return None
-    cfg = Path(run) / "config.yaml"
-    if not cfg.is_file():
-        return None
+def _arm_of_run(run: str | None) -> tuple[str | None, int | None]:
+    """(arm, seed) of a run directory's config.yaml (None, None: none)."""
+    cfg = Path(run) / "config.yaml" if run else None
+    if cfg is None or not cfg.is_file():
+        return None, None
+    found: dict[str, str] = {}
     for line in cfg.read_text().splitlines():
-        if line.startswith("arm:"):
-            return line.split(":", 1)[1].strip()
-    return None
+        key, _, value = line.partition(":")
+        if key in ("arm", "seed") and key not in found:
+            found[key] = value.strip()
+    seed = found.get("seed")
+    return found.get("arm"), int(seed) if seed and seed.isdigit() else None
 
 
 def _get(protocol: dict, dotted: str):
@@ -77,7 +79,8 @@ def load_ladder(dirs: list[str], runs: list[dict]) -> list[dict]:
             c = json.loads(p.read_text())
         except ValueError as e:
             raise UsageError(f"{p}: not valid JSON ({e})") from None
-        add(c, _arm_of_run(c["protocol"].get("run")), None)
+        arm, seed = _arm_of_run(c["protocol"].get("run"))
+        add(c, arm, seed if rung_of(c) == "model+latent" else None)
     for r in runs:
         if r.get("control"):
             add(r["control"], r["arm"], r["seed"])
