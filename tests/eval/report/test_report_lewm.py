@@ -85,11 +85,13 @@ def _corpus(root, suite: str | None):
 
 
 def _run(root, suite, arm, seed, corpus, control) -> str:
-    """A run directory: config.yaml and eval/{forecast,decode,control}.json."""
+    """A run directory: config.yaml and eval/{forecast,decode,control}.json (the numbers of
+    seed 0 or 1: a seed's parity picks them)."""
     d = root / f"{suite}-{arm}-{seed}"
     d.mkdir(parents=True)
     cfg = {"arm": arm, "seed": seed, "preset": "tiny", "data": str(corpus)}
     OmegaConf.save(OmegaConf.create(cfg), d / "config.yaml")
+    seed = seed % 2
     drift = DRIFT[suite][arm][seed]
     _write(
         d / "eval" / "forecast.json",
@@ -212,6 +214,54 @@ def test_paired_tests_per_environment(lewm):
     assert paired["tworoom"]["jepax"][1]["seed"] == 1 and "mcnemar" in paired["tworoom"]["jepax"][1]
     assert "not_comparable" in paired["cube"]["jepax"][1]  # scenario sets differ on seed 1
     assert "| OGBench-Cube | JEPA-x − Visual | 1 | not comparable:" in tp
+
+
+def _header(table: str) -> list[str]:
+    return [c.strip() for c in table.splitlines()[0].strip("|").split("|")]
+
+
+def test_pooled_tests_list_the_seeds_they_pool(lewm):
+    """The pooled table's seed column is "seed(s)" and lists the seed ids, never a count."""
+    md, numbers = lewm
+    tp = _section(md, "## Paired tests over all training seeds")
+    table = tp[tp.index("| Environment") :]
+    assert _header(table)[:4] == ["Environment", "Comparison", "seed(s)", "difference"]
+    assert "| Two-Room | JEPA-x − Visual | 0, 1 |" in tp
+    assert "| OGBench-Cube | JEPA-x − Visual | 0, 1 | not comparable:" in tp  # not "[0, 1]"
+    assert numbers["paired_pooled"]["tworoom"]["jepax"]["seeds"] == [0, 1]
+
+
+def test_a_single_seed_3_run_reads_as_seed_3_not_three_seeds(tmp_path):
+    """One run per arm, training seed 3: the pooled table says seed(s) 3, and the count
+    column of the tabletop table (Table 5 layout) is "n seeds" with 1."""
+    room = _corpus(tmp_path, "tworoom")
+    runs = [
+        _run(
+            tmp_path / "runs",
+            "tworoom",
+            arm,
+            3,
+            room,
+            _control(OUTCOMES["tworoom"][arm][1], "tworoom"),
+        )
+        for arm in ("visual", "jepax")
+    ]
+    table = _corpus(tmp_path, None)
+    runs += [_tabletop_run(tmp_path, table, a, 3, x) for a, x in (("visual", 0.36), ("jepax", 0.1))]
+    build_report(runs, [], tmp_path / "r", n_mc=99)
+    md = (tmp_path / "r" / "report.md").read_text()
+    tp = _section(md, "## Paired tests over all training seeds")
+    rows = [x for x in tp.splitlines() if x.startswith("| ")]
+    assert _header(rows[0])[2] == "seed(s)" and "seeds |" not in rows[0]
+    cells = {tuple(c.strip() for c in x.strip("|").split("|"))[:3] for x in rows[1:]}
+    assert ("Two-Room", "JEPA-x − Visual", "3") in cells
+    assert ("tabletop", "JEPA-x − Visual", "3") in cells
+    t5 = _section(md, "Table 5 layout")
+    head = next(x for x in t5.splitlines() if x.startswith("| Arm"))
+    assert _header(head)[5] == "n seeds"
+    assert _row(t5, "JEPA-x")[4] == "1" and _row(t5, "Visual")[4] == "1"
+    numbers = json.loads((tmp_path / "r" / "report.json").read_text())
+    assert numbers["paired_pooled"]["tworoom"]["jepax"]["seeds"] == [3]
 
 
 def test_baseline_arm_of_the_paired_tests(tmp_path):

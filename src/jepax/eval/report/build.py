@@ -172,7 +172,7 @@ def _by_arm(runs: list[dict]) -> dict[str, list[dict]]:
 def forecast_table(arms: dict[str, list[dict]]) -> tuple[str, dict]:
     rows, numbers = [], {}
     head = (
-        "| Arm | Raw ↓ | Copy | Drift ↓ | Manip.-object pos. R² ↑ | seeds | converged |\n"
+        "| Arm | Raw ↓ | Copy | Drift ↓ | Manip.-object pos. R² ↑ | n seeds | converged |\n"
         "|---|---|---|---|---|---|---|"
     )
     for arm, rs in arms.items():

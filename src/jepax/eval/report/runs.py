@@ -472,7 +472,8 @@ def pooled_tests(runs: list[dict], n_mc: int, baseline: str = "visual") -> tuple
 
             except ValueError as e:
                 lines.append(
-                    f"| {_env(env)} | {_label(arm)} − {_label(baseline)} | {seeds} | not "
+                    f"| {_env(env)} | {_label(arm)} − {_label(baseline)} | "
+                    f"{', '.join(map(str, seeds))} | not "
                     f"comparable: {e} | | |"
                 )
                 continue
@@ -490,7 +491,7 @@ def pooled_tests(runs: list[dict], n_mc: int, baseline: str = "visual") -> tuple
     if not lines:
         return "", numbers
     head = (
-        "| Environment | Comparison | seeds | difference | clustered sign-flip p, seeds pooled "
+        "| Environment | Comparison | seed(s) | difference | clustered sign-flip p, seeds pooled "
         "| McNemar p per seed |\n|---|---|---|---|---|---|"
     )
     return head + "\n" + "\n".join(lines), numbers
