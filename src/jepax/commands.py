@@ -385,7 +385,7 @@ def stats(cfg: DictConfig) -> Path:
     """Paired sign-flip and McNemar tests of two control results; stats.json."""
     from jepax.data.corpus import write_json_atomic
     from jepax.eval.report.config import StatsConfig
-    from jepax.eval.stats import compare_control
+    from jepax.eval.stats import compare_control, format_rate
 
     c = structured(StatsConfig, cfg)
     if not c.a or not c.b:
@@ -417,8 +417,9 @@ def stats(cfg: DictConfig) -> Path:
     write_json_atomic(out / "stats.json", res)
     for name, r in res["comparisons"].items():
         print(
-            f"{name:10s} a {r['success_a']:.2f}  b {r['success_b']:.2f}  "
-            f"sign-flip p {r['sign_flip']['p_value']:.2g}  McNemar p {r['mcnemar']['p_value']:.2g}"
+            f"{name:10s} a {format_rate(r['rate_a'])}  b {format_rate(r['rate_b'])}  "
+            f"sign-flip p {r['sign_flip']['p_value']:.2g} ({r['sign_flip']['n_clusters']} "
+            f"episodes)  McNemar p {r['mcnemar']['p_value']:.2g}"
         )
     print(f"stats written to {out / 'stats.json'}")
     return out / "stats.json"

@@ -12,7 +12,7 @@ episodes per split, rows, image size, fingerprint, the collection plan's seed an
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from jepax.curves import convergence, probe_settling, read_metrics, run_verdict, val_curve
@@ -31,6 +31,18 @@ class ShowConfig:
     """A `jepax train` run directory."""
     corpus: str | None = None
     """A `jepax collect` corpus directory."""
+    camera: str | None = None
+    """A tabletop camera (front | workspace | side): what it sees, measured
+    (`jepax.envs.tabletop.framing`): each asset's pixel footprint at the suite's sampled
+    layouts and whether the finger pads stay in frame through the clean experts' episodes."""
+    image_size: int = 64
+    """Frame side the camera is measured at (camera= only)."""
+    layouts: int = 12
+    """Sampled initial layouts per configuration (camera= only)."""
+    episodes: int = 1
+    """Clean expert episodes per configuration for the gripper test (camera= only)."""
+    configs: list[str] = field(default_factory=list)
+    """Configurations measured (camera= only; empty: all of the suite)."""
 
 
 def _json(path: Path) -> dict | None:
@@ -111,13 +123,24 @@ def describe_corpus(corpus: str | Path) -> list[str]:
         f"corpus {corpus}: suite {suite_name(m)}, {len(configs)} configuration(s) "
         f"({shown}), tiers {', '.join(m.get('tiers', []))}",
         f"  {m['counts']['episodes']} episodes (splits {split}), {m['counts']['rows']} rows at "
-        f"{m['image_size']} px in {len(m['shards'])} shards",
+        f"{m['image_size']} px ({m.get('camera', 'front')} camera) in {len(m['shards'])} shards",
         f"  fingerprint {corpus_fingerprint(m)}; collected with seed "
         f"{plan.get('seed', m.get('seed', '?'))}" + ("" if plan else " (no collect.json)"),
     ]
 
 
 def show(c: ShowConfig) -> list[str]:
-    if bool(c.run) == bool(c.corpus):
-        raise UsageError("jepax show needs one of run=<run dir> or corpus=<corpus dir>")
+    if sum(bool(x) for x in (c.run, c.corpus, c.camera)) != 1:
+        raise UsageError(
+            "jepax show needs one of run=<run dir>, corpus=<corpus dir> or camera=<tabletop camera>"
+        )
+    if c.camera:
+        from jepax.envs.tabletop.framing import framing_report
+        from jepax.envs.tabletop.scene import CAMERAS
+
+        names = [cam.name for cam in CAMERAS]
+        if c.camera not in names:
+            raise UsageError(f"jepax show: camera must be one of {names}, got {c.camera!r}")
+        report = framing_report(c.camera, c.image_size, c.layouts, c.episodes, list(c.configs))
+        return report.splitlines()
     return describe_run(c.run) if c.run else describe_corpus(c.corpus)

@@ -244,7 +244,8 @@ def compare_control(a: dict, b: dict, n_mc: int = 100_000, seed: int = 0) -> dic
     Scenarios are matched by id and must agree on source episode, configuration and family
     (i.e. both runs drew them from the same corpus with the same scenario seed). Reports, per
     family and over all scenarios, each run's success, the mean paired difference (a - b), the
-    episode-clustered sign-flip p-value and the exact McNemar p-value.
+    episode-clustered sign-flip p-value and the exact McNemar p-value; each success rate also
+    as k / N with its 95 % Wilson interval (``rate_a``, ``rate_b``).
     """
     sa = {s["id"]: s for s in a["scenarios"]}
     sb = {s["id"]: s for s in b["scenarios"]}
@@ -275,6 +276,9 @@ def compare_control(a: dict, b: dict, n_mc: int = 100_000, seed: int = 0) -> dic
         out[name] = {
             "success_a": float(ya[m].mean()),
             "success_b": float(yb[m].mean()),
+            "rate_a": success_summary(ya[m].astype(bool)),
+            "rate_b": success_summary(yb[m].astype(bool)),
+            "n": int(m.sum()),
             "sign_flip": sf.to_dict(),
             "mcnemar": mc.to_dict(),
         }

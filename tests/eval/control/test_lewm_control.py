@@ -148,3 +148,25 @@ def test_unsolved_only_draws_starts_that_do_not_meet_the_goal(setups):
     b = _control(setups, "cube", "planner=expert", "scenarios.unsolved_only=true")
     key = lambda s: (s["episode"], s["start_row"])  # noqa: E731
     assert [key(s) for s in a["scenarios"]] == [key(s) for s in b["scenarios"]]
+
+
+@pytest.mark.parametrize("rung", [["planner.dynamics=sim"], ["planner.cost=pixels"]])
+def test_simulator_rungs_are_refused_on_a_lewm_corpus(setups, tmp_path, rung):
+    from jepax.cli import main
+
+    env = ENVS[0]
+    with pytest.raises(SystemExit) as e:
+        main(
+            [
+                "control",
+                f"data={setups / env / 'corpus'}",
+                "preset=smoke",
+                "planner=cem",
+                f"run={setups / env / 'run'}",
+                f"out={tmp_path / 'x'}",
+                *rung,
+            ]
+        )
+    msg = str(e.value.code)
+    assert "\n" not in msg.strip() and "tabletop" in msg, msg
+    assert not (tmp_path / "x" / "control.json").exists()

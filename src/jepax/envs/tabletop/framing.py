@@ -6,7 +6,7 @@ layouts the suite's configurations actually sample, read off MuJoCo's segmentati
 geoms of the asset's slot), and (2) whether the gripper is in frame at every step of the scripted
 experts' episodes (the phases of every family: reach, grasp, lift, carry, place, push, toss).
 
-    jepax show camera=workspace image_size=64    # is what `framing_report` prints
+    jepax show camera=workspace image_size=64    # prints `framing_report`
 
 Numbers are per asset over all configurations containing it: the smallest, median and largest
 footprint (pixels, and the side of the equivalent square), so "a block is ~4 px" becomes a
@@ -173,19 +173,22 @@ def gripper_visibility(
     return out
 
 
-def framing_report(camera: str, image_size: int = 64, layouts: int = 12, episodes: int = 1) -> str:
-    """The footprints and gripper visibility of `camera` as a printable table."""
+def framing_report(
+    camera: str, image_size: int = 64, layouts: int = 12, episodes: int = 1, configs=None
+) -> str:
+    """The footprints and gripper visibility of `camera` as a printable table (`configs`: the
+    configurations measured, default all)."""
     lines = [f"camera {camera} at {image_size} px: asset footprints over sampled layouts"]
     lines.append(
         f"  {'asset':<14} {'layouts':>7} {'min px':>7} {'(side)':>7} {'median':>7} {'max':>5}"
     )
-    for f in asset_footprints(camera, image_size, layouts):
+    for f in asset_footprints(camera, image_size, layouts, configs=configs):
         lines.append(
             f"  {f.asset:<14} {f.n_layouts:>7} {f.min_px:>7} {f.min_side:>6.1f}p "
             f"{f.median_px:>7.0f} {f.max_px:>5}"
         )
     lines.append("gripper in frame over clean expert episodes (every env step)")
-    for g in gripper_visibility(camera, image_size, episodes):
+    for g in gripper_visibility(camera, image_size, episodes, configs=configs):
         lines.append(
             f"  {g.config:<24} in frame {g.steps_in_frame}/{g.steps} steps, fingers drawn "
             f"{g.steps_visible}/{g.steps} (fewest {g.min_px} px)"

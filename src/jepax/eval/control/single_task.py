@@ -168,6 +168,12 @@ def evaluate_lewm_control(c: LeWMControlConfig, log=print) -> dict:
     suite = env_suite.name
     if c.suite not in (None, suite):
         raise UsageError(f"{corpus} was collected in {suite!r}, not suite={c.suite!r}")
+    if c.planner.dynamics != "model" or c.planner.cost != "latent":
+        raise UsageError(
+            f"planner.dynamics={c.planner.dynamics} planner.cost={c.planner.cost} are rungs of "
+            f"the tabletop ladder (a restored tabletop simulator); {corpus} is a {suite} corpus: "
+            "plan with planner.dynamics=model planner.cost=latent"
+        )
     layout = m["action"]
     if c.planner.action_block != layout["frameskip"]:
         log(

@@ -41,9 +41,9 @@ class ReportConfig:
     on the runs' corpus, scenario protocol and camera; they may cover a prefix of the runs'
     scenario draw (each row states its N). The runs' own control results are its model rows."""
     control_result: str = "control"
-    """Which control result of each run is reported: ``eval/<control>.json`` or
-    ``eval/<control>/control.json`` (e.g. ``control_result=control-goal_offset`` for results written by
-    ``jepax control ... out=<run>/eval/control-goal_offset``)."""
+    """Which control result of each run is reported: ``eval/<name>.json`` or
+    ``eval/<name>/control.json`` (e.g. ``control_result=control-goal_offset`` for results
+    written by ``jepax control ... out=<run>/eval/control-goal_offset``)."""
     out: str | None = None
     """Report directory (report.md, report.json, figures/)."""
     n_mc: int = 100_000
