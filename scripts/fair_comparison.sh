@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The fair-comparison experiments of the README as one prepared script (for a GPU machine when
+# The fair-comparison experiments of docs/results.md as one prepared script (for a GPU machine when
 # one is lent; it runs on a CPU too, slowly): the Two-Room budget sweep, Two-Room arms x 3 seeds
 # at the chosen budget with control, and the tabletop slice arms x 3 seeds. Every stage resumes,
 # so the script can be rerun after an interruption or a time limit.

@@ -9,10 +9,12 @@
 #   bash scripts/tabletop_ladder.sh                          # out under runs/ladder, ~3 h on 2 cores
 #   PRESET=smoke OUT=/tmp/ladder bash scripts/tabletop_ladder.sh   # a few minutes: checks the script
 #
-# What is cut at CPU scale (state it beside any number): the simulator rungs search half the
-# iterations of the model rows (SIM_ITERS) and run the first SIM_PER_FAMILY scenarios per family
-# of the same draw, stopping a scenario at its first success (so their `end` reading is not
-# measured); sim + latent uses the seed-0 encoder of each arm.
+# What is cut at CPU scale (state it beside any number): the subtask protocol takes the first
+# SUB_PER_FAMILY segments per family (the goal-offset one GO_PER_FAMILY starts); the simulator
+# rungs search half the iterations of the model rows (SIM_ITERS) over the first SIM_PER_FAMILY
+# (sim + latent: SIM_LATENT_PER_FAMILY; subtask: SUB_SIM) scenarios per family of the same draw,
+# stopping a scenario at its first success (so their `end` reading is not measured); sim +
+# latent uses the seed-0 encoder of each arm.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 J=${JEPAX:-.venv/bin/jepax}
@@ -22,10 +24,11 @@ SEEDS=${SEEDS:-[0,1,2]}
 CAMERA=${CAMERA:-workspace}
 CONFIGS="[push-block,push-book,push-eraser,pick-place-block,pick-place-tennis-ball]"
 if [ "$PRESET" = smoke ]; then
-  EPISODES="{clean:4}"; STEPS=4; PER_FAMILY=2; SIM_PER_FAMILY=1; SIM_ITERS=1; SUB_SIM=1; WORKERS=1
+  EPISODES="{clean:4}"; STEPS=4; GO_PER_FAMILY=2; SUB_PER_FAMILY=2; SIM_PER_FAMILY=1
+  SIM_LATENT_PER_FAMILY=1; SIM_ITERS=1; SUB_SIM=1; WORKERS=1
 else
-  EPISODES="{clean:40,band:10,s50:10}"; STEPS=912; PER_FAMILY=50; SIM_PER_FAMILY=8; SIM_ITERS=5
-  SUB_SIM=2; WORKERS=2
+  EPISODES="{clean:40,band:10,s50:10}"; STEPS=912; GO_PER_FAMILY=50; SUB_PER_FAMILY=12
+  SIM_PER_FAMILY=8; SIM_LATENT_PER_FAMILY=4; SIM_ITERS=5; SUB_SIM=2; WORKERS=2
 fi
 C="$OUT/corpus"; S="$OUT/sweep"; L="$OUT/ladder"
 
@@ -41,8 +44,8 @@ control() {  # control <out dir> <overrides...>: skipped when <out dir>/control.
   [ -f "$dir/control.json" ] || $J control data="$C" preset="$PRESET" out="$dir" "$@"
 }
 for proto in goal_offset subtask; do
-  P=(scenarios.protocol="$proto" scenarios.per_family="$PER_FAMILY")
-  if [ "$proto" = goal_offset ]; then SIMN=$SIM_PER_FAMILY; else SIMN=$SUB_SIM; fi
+  if [ "$proto" = goal_offset ]; then N=$GO_PER_FAMILY; SIMN=$SIM_PER_FAMILY; else N=$SUB_PER_FAMILY; SIMN=$SUB_SIM; fi
+  P=(scenarios.protocol="$proto" scenarios.per_family="$N")
   SIM=(planner=zcem planner.prior="$PRIOR" planner.dynamics=sim planner.search.iterations="$SIM_ITERS"
        scenarios.protocol="$proto" scenarios.per_family="$SIMN" stop_at_success=true workers="$WORKERS")
   control "$L/$proto/expert" planner=expert "${P[@]}"
@@ -52,7 +55,7 @@ for proto in goal_offset subtask; do
     control "$L/$proto/sim-pixels" "${SIM[@]}" planner.cost=pixels
     for arm in visual jepax; do
       control "$L/$proto/sim-latent-$arm" "${SIM[@]}" planner.cost=latent \
-        run="$S/runs/${arm}_seed0_steps$STEPS"
+        scenarios.per_family="$SIM_LATENT_PER_FAMILY" run="$S/runs/${arm}_seed0_steps$STEPS"
     done
   fi
   for run in "$S"/runs/*_steps"$STEPS"; do  # the model rows: each run's own control result

@@ -179,7 +179,7 @@ class Stages:
         commands, skipped and resumed the same way, so a stopped parallel run continues with
         any ``workers``. Why: the tiny preset's step does not use two cores fully (one process
         at 2 threads keeps ~1.3 busy), so two runs side by side at one thread each finish
-        sooner than one after the other (README, "The demo's wall time"). When fewer jobs
+        sooner than one after the other (docs/results.md, "Two runs side by side"). When fewer jobs
         than ``workers`` remain, each starts its next stage with the threads the finished
         ones left (a job's training keeps the count it started with). Only thread-count
         rounding differs from ``workers=1``.

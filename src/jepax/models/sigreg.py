@@ -55,7 +55,7 @@ class _ECFSums(torch.autograd.Function):
     Autograd through ``(x[..., None] * t).cos().sum(1)`` would evaluate the sine and cosine of
     the (T, N, P, K) arguments again in the backward pass (d cos = -sin, d sin = cos); here both
     are kept from the forward, which halves the transcendental work, the largest elementwise
-    cost of a small model's training step (measured in the README). Same value; the gradient
+    cost of a small model's training step (measured in docs/results.md). Same value; the gradient
     equals autograd's up to float rounding (tests/models/test_sigreg.py).
     """
 

@@ -1,6 +1,6 @@
 # CPU default: 2736 optimizer steps of batch 32 (~17 min per arm alone on 2 cores), the
 # smallest budget measured at which both Visual and JEPA-x meet the convergence rule on
-# Two-Room tiny (README, "Measured numbers": the batch-32 budget sweep and the demo runs;
+# Two-Room tiny (docs/results.md, "Two-Room: choosing the training budget" and the demo runs;
 # the 3 epochs of batch 64 this preset had before are far from converged). A budget in steps
 # gives every corpus the same compute; `train.epochs=N` on the command line returns to an
 # epoch budget (jepax.train.compose_config), `train.steps=N` sets another.

@@ -52,7 +52,7 @@ class ControlRunConfig:
     """Scenarios planned together: one batched CEM solve (batch x samples candidates through
     the world model at once) per round, each scenario stepping its own simulator. 1 plans them
     one by one. Each scenario keeps its own sampling stream, so only the last bits of the
-    batched matrix products differ (README: batched control)."""
+    batched matrix products differ (docs/results.md: batched control evaluation)."""
     planner: PlannerConfig = field(default_factory=PlannerConfig)
 
 

@@ -181,7 +181,7 @@ def mpc_batch(planner, runs: list[MPCRun], history: int, receding: int) -> None:
     (``Planner.reset`` with one seed per scenario), so with a batch-invariant cost a batch gives
     exactly the plans a batch of one gives (tests/eval/control/test_control_batch.py); a world
     model's batched matrix products round differently in the last bits (measured in the
-    README). Scenarios whose observed history is shorter (a start near an episode's first row)
+    docs/results.md). Scenarios whose observed history is shorter (a start near an episode's first row)
     are planned in their own group, since a batch shares one history length.
     """
     planner.reset(seed=[r.seed for r in runs])

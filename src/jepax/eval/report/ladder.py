@@ -151,7 +151,7 @@ def ladder_tables(rows: list[dict]) -> tuple[list[str], dict]:
     numbers: dict = {}
     for reading in ("any", "end"):
         lines = [
-            "| Rung | seeds | search | scenarios | "
+            "| Rung | seed(s) | search | scenarios | "
             + " | ".join(f.capitalize() for f in families)
             + " | All (pooled, 95 % CI) |",
             "|---|---|---|---|" + "---|" * (len(families) + 1),
