@@ -146,8 +146,8 @@ def _scale_note(c: DemoConfig, corpus: Path, arms: list[str]) -> str:
         f"({_probe_test_words(c)}: drift moves < 5 % and R² < 0.01); a run passing either "
         "counts as converged, and a run failing both is still learning what the comparison "
         "measures. "
-        "The budget comes from the budget sweeps of docs/results.md (`conf/demo/<preset>.yaml` says "
-        "which; `jepax sweep steps=[N, 2N]` measures the same for your own corpus)."
+        "The budget comes from the budget sweeps of docs/results.md "
+        "(`conf/demo/<preset>.yaml` says which; `jepax sweep steps=[N, 2N]` measures the same for your own corpus)."
     )
 
 

@@ -180,9 +180,9 @@ def mpc_batch(planner, runs: list[MPCRun], history: int, receding: int) -> None:
     plan's first `receding` chunks. Each scenario draws its candidates from its own generator
     (``Planner.reset`` with one seed per scenario), so with a batch-invariant cost a batch gives
     exactly the plans a batch of one gives (tests/eval/control/test_control_batch.py); a world
-    model's batched matrix products round differently in the last bits (measured in the
-    docs/results.md). Scenarios whose observed history is shorter (a start near an episode's first row)
-    are planned in their own group, since a batch shares one history length.
+    model's batched matrix products round differently in the last bits (measured in
+    docs/results.md). Scenarios whose observed history is shorter (a start near an episode's
+    first row) are planned in their own group, since a batch shares one history length.
     """
     planner.reset(seed=[r.seed for r in runs])
     generators = list(planner.row_generators)
