@@ -147,7 +147,8 @@ def _scale_note(c: DemoConfig, corpus: Path, arms: list[str]) -> str:
         "counts as converged, and a run failing both is still learning what the comparison "
         "measures. "
         "The budget comes from the budget sweeps of docs/results.md "
-        "(`conf/demo/<preset>.yaml` says which; `jepax sweep steps=[N, 2N]` measures the same for your own corpus)."
+        "(`conf/demo/<preset>.yaml` says which; `jepax sweep steps=[N, 2N]` measures the same "
+        "for your own corpus)."
     )
 
 
