@@ -82,11 +82,13 @@ CAMERAS = (
     # Frontal, elevated: sees the whole working volume (x in [-0.25, 0.25], y in [0.45, 0.8]).
     Camera("front", pos=(0.0, 1.08, 0.5), lookat=(0.0, 0.62, 0.0), fovy=45.0),
     # Aimed at the working volume (objects and fingers fill more of a 64 px frame), chosen by
-    # measurement (`jepax.envs.tabletop.framing`, `jepax show framing=true`): every asset covers
-    # ~1.5x the pixels of `front` at the suite's sampled layouts (block 31 -> 45 px, eraser
-    # 23 -> 35, battery 24 -> 37 at 64 px), and the finger pads stay in frame at every step of
-    # the clean experts of every evaluated family (only the thermos righting / toppling lifts,
-    # training data, leave the top edge, as they also do in `front`).
+    # measurement (`jepax.envs.tabletop.framing`, `jepax show camera=workspace`): every asset
+    # covers ~1.5x the pixels of `front` at the suite's sampled layouts (smallest footprint at
+    # 64 px: block 24 -> 40 px, eraser 21 -> 30, battery 24 -> 36), and the finger pads stay in
+    # frame at every step of the clean experts of every evaluated family (only the thermos
+    # righting / toppling lifts, training data, leave the top edge, as they also do in `front`).
+    # At 224 px `front` already gives the smallest asset (peg) 184 px (13.6 px square), so the
+    # paper preset keeps `front`.
     Camera("workspace", pos=(0.0, 0.98, 0.52), lookat=(0.0, 0.64, 0.10), fovy=40.0),
     # Side view, for users who want a second view.
     Camera("side", pos=(0.75, 0.6, 0.45), lookat=(0.0, 0.62, 0.05), fovy=45.0),
