@@ -175,12 +175,31 @@ class TabletopPipeline:
         return _control(_structured(ControlConfig, cfg), run_control)
 
     def replay(self, suite, result, scenario, corpus, manifest, planner, history, receding):
+        from jepax.envs.tabletop.env import TabletopEnv
+        from jepax.envs.tabletop.tasks import get_config
         from jepax.eval.control.tabletop import _ScenarioData, run_scenario
 
-        env = suite.make_env(manifest["image_size"], config=scenario.config)
+        # the corpus's camera, and the result's protocol and success reading: a re-run must
+        # see the frames and apply the test the recorded run did
+        env = TabletopEnv(
+            get_config(scenario.config).asset_names,
+            manifest["image_size"],
+            camera=manifest.get("camera", "front"),
+        )
+        p = result["protocol"]
         data = _ScenarioData(corpus, manifest, scenario, history)
         try:
-            rec = run_scenario(scenario, data, env, planner, history, receding, record=True)
+            rec = run_scenario(
+                scenario,
+                data,
+                env,
+                planner,
+                history,
+                receding,
+                record=True,
+                protocol=(p.get("scenarios") or {}).get("protocol", "subtask"),
+                success_at=p.get("success_at", "end"),
+            )
         finally:
             env.close()
         return rec, data.goal_frame

@@ -30,7 +30,13 @@ frames, goal frame (S, S, 3)): `jepax.pipelines.Pipeline.replay` bound to the re
 def _rerun(result: dict, sc: Scenario, image_size: int, corpus: Path, manifest: dict, replay):
     p = result["protocol"]
     planner, history, receding, _ = make_planner(
-        p["planner_settings"], p.get("run"), "cpu", p["history"], image_size
+        p["planner_settings"],
+        p.get("run"),
+        "cpu",
+        p["history"],
+        image_size,
+        manifest.get("camera", "front"),
+        p.get("workers", 1),
     )
     return replay(result, sc, corpus, manifest, planner, history, receding)
 
