@@ -648,8 +648,12 @@ def tabletop_section(
         "",
         f"Protocol: planner {cp.get('planner', '?')}, settings "
         f"{json.dumps(cp.get('planner_settings', {}).get('search', {}))}, scenarios "
-        f"{json.dumps(cp.get('scenarios', {}))}. Random and Expert are reference rows on the "
-        "same scenarios (Expert replays the source episode's own segment).",
+        f"{json.dumps(cp.get('scenarios', {}))}, success reading "
+        f"`{cp.get('success_at', 'end')}` (`any`: the first executed chunk after which the test "
+        "holds; `end`: the end of the budget), camera "
+        f"{cp.get('camera', 'front')}. Random and Expert are reference rows on the same "
+        "scenarios (Expert replays the source episode's recorded actions from the start row "
+        "for the same budget).",
         "",
     ]
     if tp:
