@@ -214,8 +214,25 @@ def control_table(arms: dict[str, list[dict]], refs: dict[str, dict]) -> tuple[s
             numbers.setdefault(name, {})[fam] = vals
             cells.append(_fmt(vals, digits=1, scale=100.0))
         label = "All families" if fam == "overall" else fam.capitalize()
-        lines.append(f"| {label} | " + " | ".join(cells) + " |")
-    return head + "\n" + "\n".join(lines), numbers
+        n = _scenario_counts([c for _, cs in cols for c in cs], fam)
+        lines.append(f"| {label} (N {n}) | " + " | ".join(cells) + " |")
+    note = (
+        "\n\nN: scenarios per run (per seed); mean ± SD over seeds. Each rate's k / N and 95 % "
+        "Wilson interval: the control ladder below and each run's control.json."
+    )
+    return head + "\n" + "\n".join(lines) + note, numbers
+
+
+def _scenario_counts(controls: list[dict], family: str) -> str:
+    """The scenarios per control result in `family` ("overall": all), e.g. "50" or "24 / 50"
+    where the results differ."""
+    counts = sorted(
+        {
+            sum(1 for s in c.get("scenarios", []) if family in ("overall", s.get("family")))
+            for c in controls
+        }
+    )
+    return " / ".join(map(str, counts)) or "?"
 
 
 def _vs_baseline(arms: dict[str, list[dict]], baseline: str = "visual"):
