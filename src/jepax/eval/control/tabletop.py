@@ -441,18 +441,11 @@ def rung_label(protocol: dict) -> str:
 
 
 def check_control_inputs(c, manifest: dict) -> None:
-    """Refuse, before anything runs, a control config the corpus cannot serve."""
-    from jepax.envs.suites import suite_name
-
+    """Refuse, before anything runs, a control config the corpus cannot serve. (A LeWM-env
+    corpus never reaches this harness: its pipeline's harness refuses the simulator rungs.)"""
     p = c.planner
-    if getattr(p, "dynamics", "model") == "sim":
-        if suite_name(manifest) != "tabletop":
-            raise UsageError(
-                f"planner.dynamics=sim needs a tabletop corpus (its simulator is restored from "
-                f"sim_state); {c.data} is a {suite_name(manifest)} corpus"
-            )
-        if p.name not in ("cem", "zcem"):
-            raise UsageError(f"planner.dynamics=sim is a rung of cem or zcem, not planner={p.name}")
+    if getattr(p, "dynamics", "model") == "sim" and p.name not in ("cem", "zcem"):
+        raise UsageError(f"planner.dynamics=sim is a rung of cem or zcem, not planner={p.name}")
     if p.name != "expert":
         try:
             check_planner_config(p)
