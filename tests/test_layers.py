@@ -1,5 +1,5 @@
 """The import direction: every import in the package, at module level or inside a function,
-runs from a higher layer to a lower one (the layers `farm-studio look` draws)."""
+runs from a higher layer to a lower one (the layers listed below, lowest first)."""
 
 import ast
 from pathlib import Path

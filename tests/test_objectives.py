@@ -32,7 +32,7 @@ EXPECTED_TERMS = {
     "fut_abs": {"pred_o2o", "sigreg_o", "fut_abs"},
     "fut_delta": {"pred_o2o", "sigreg_o", "fut_delta"},
 }
-"""The arms of issue 3 / Appendix H-I, written out independently of jepax.objectives.ARMS."""
+"""The arms of the paper (Appendix H-I), written out independently of jepax.objectives.ARMS."""
 
 
 @pytest.fixture(scope="module")
