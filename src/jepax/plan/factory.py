@@ -20,6 +20,7 @@ def build_planner(
     cfg: PlannerConfig | Mapping,
     model: PlanningWorldModel | None = None,
     prior: ActionDecoder | None = None,
+    cost=None,
 ) -> Planner:
     """Build the planner ``cfg.name`` names.
 
@@ -28,6 +29,9 @@ def build_planner(
             (unknown keys and wrong types raise).
         model: the world model (cem, zcem); must be in eval mode.
         prior: the action prior (zcem); loaded from ``cfg.prior`` when None.
+        cost: the planning cost, with ``TerminalLatentCost``'s interface (``context``, then
+            ``cost(ctx, candidates)``); default ``TerminalLatentCost(model)``. The control
+            ladder's simulator rungs pass `jepax.eval.control.sim_rollout.SimulatorCost`.
 
     Returns:
         A ``CEMPlanner``, ``ZCEMPlanner`` or ``RandomPlanner``.
@@ -39,9 +43,10 @@ def build_planner(
     check_planner_config(cfg)
     if cfg.name == "random":
         return RandomPlanner(cfg)
-    if model is None:
-        raise ValueError(f"planner {cfg.name!r} needs a world model")
-    cost = TerminalLatentCost(model, bf16=cfg.bf16)
+    if cost is None:
+        if model is None:
+            raise ValueError(f"planner {cfg.name!r} needs a world model")
+        cost = TerminalLatentCost(model, bf16=cfg.bf16)
     if cfg.name == "cem":
         return CEMPlanner(cfg, cost)
     from jepax.plan.action_vae import load_action_prior

@@ -111,6 +111,21 @@ def _run(root, suite, arm, seed, corpus, control) -> str:
     return str(d)
 
 
+def _tworoom_pair(tmp_path, corpus, seed: int, outcome: int) -> list[str]:
+    """A Visual and a JEPA-x Two-Room run of `seed` with control outcomes number `outcome`."""
+    return [
+        _run(
+            tmp_path / "runs",
+            "tworoom",
+            arm,
+            seed,
+            corpus,
+            _control(OUTCOMES["tworoom"][arm][outcome], "tworoom"),
+        )
+        for arm in ("visual", "jepax")
+    ]
+
+
 @pytest.fixture()
 def lewm(tmp_path):
     """Runs of visual and jepax x 2 seeds on Two-Room and Cube, and random/expert refs.
@@ -235,17 +250,7 @@ def test_a_single_seed_3_run_reads_as_seed_3_not_three_seeds(tmp_path):
     """One run per arm, training seed 3: the pooled table says seed(s) 3, and the count
     column of the tabletop table (Table 5 layout) is "n seeds" with 1."""
     room = _corpus(tmp_path, "tworoom")
-    runs = [
-        _run(
-            tmp_path / "runs",
-            "tworoom",
-            arm,
-            3,
-            room,
-            _control(OUTCOMES["tworoom"][arm][1], "tworoom"),
-        )
-        for arm in ("visual", "jepax")
-    ]
+    runs = _tworoom_pair(tmp_path, room, seed=3, outcome=1)
     table = _corpus(tmp_path, None)
     runs += [_tabletop_run(tmp_path, table, a, 3, x) for a, x in (("visual", 0.36), ("jepax", 0.1))]
     build_report(runs, [], tmp_path / "r", n_mc=99)
@@ -270,17 +275,7 @@ def test_baseline_arm_of_the_paired_tests(tmp_path):
     from jepax.errors import UsageError
 
     corpus = _corpus(tmp_path, "tworoom")
-    runs = [
-        _run(
-            tmp_path / "runs",
-            "tworoom",
-            arm,
-            0,
-            corpus,
-            _control(OUTCOMES["tworoom"][arm][0], "tworoom"),
-        )
-        for arm in ("visual", "jepax")
-    ]
+    runs = _tworoom_pair(tmp_path, corpus, seed=0, outcome=0)
     build_report(runs, [], tmp_path / "a", n_mc=999)
     build_report(runs, [], tmp_path / "b", n_mc=999, baseline="jepax")
     a, b = (json.loads((tmp_path / d / "report.json").read_text()) for d in ("a", "b"))

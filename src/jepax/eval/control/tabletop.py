@@ -96,13 +96,20 @@ def success_readings(test: Callable[[dict], bool], traj: dict, stopped: bool) ->
     """Both readings of a scenario's success from its executed trajectory (one entry per env
     step, the restored state first): `success_chunk`, the first executed chunk (1-based) after
     which `test` holds, or None; `success_any`; `success_end`, the test at the end of the
-    budget (None when the scenario was stopped at its first success)."""
+    budget (None when the scenario was stopped at its first success: `stopped`, which also
+    says that first success is its last executed chunk)."""
     chunks = (len(traj["tcp"]) - 1) // CHUNK
-    first = None
-    for k in range(1, chunks + 1):
-        if test({key: v[: 1 + CHUNK * k] for key, v in traj.items()}):
-            first = k
-            break
+    if stopped:  # the stop test ran after every chunk and first held after the last one
+        first = chunks
+    else:
+        first = next(
+            (
+                k
+                for k in range(1, chunks + 1)
+                if test({key: v[: 1 + CHUNK * k] for key, v in traj.items()})
+            ),
+            None,
+        )
     return {
         "success_any": first is not None,
         "success_end": None if stopped else bool(chunks > 0 and test(traj)),
@@ -296,10 +303,7 @@ def run_scenarios(
     """Run scenarios side by side, scenario i in `envs[i]` (distinct simulators), planned
     together by `mpc_batch`; returns their outcome records in order, each with both success
     readings (`success_readings`) and `success` the `success_at` one."""
-    if success_at not in SUCCESS_AT:
-        raise ValueError(f"control.success_at must be one of {SUCCESS_AT}, got {success_at!r}")
-    if stop_at_success and success_at != "any":
-        raise ValueError("control.stop_at_success=true needs control.success_at=any")
+    check_success_settings(success_at, stop_at_success)
     tests = [success_test(sc, data, protocol) for sc, data in zip(scs, datas, strict=True)]
     for data, env in zip(datas, envs, strict=True):
         env.set_state(data.state)
@@ -330,6 +334,16 @@ def run_scenarios(
 
 
 SUCCESS_AT = ("any", "end")
+
+
+def check_success_settings(success_at: str, stop_at_success: bool) -> None:
+    """ValueError naming the setting when the success reading or early stop is inconsistent."""
+    if success_at not in SUCCESS_AT:
+        raise ValueError(f"control.success_at must be one of {SUCCESS_AT}, got {success_at!r}")
+    if stop_at_success and success_at != "any":
+        raise ValueError(
+            "stop_at_success=true needs success_at=any (the end reading is then not run)"
+        )
 
 
 def _executor(env: TabletopEnv) -> Callable[[np.ndarray], np.ndarray]:
@@ -406,9 +420,7 @@ def _deployed(run: str, device: str, image_size: int):
 def _sim_planner(cfg: PlannerConfig, run, device, image_size: int, camera: str, workers: int):
     """CEM / z-CEM with the simulator as its dynamics (a ceiling rung of the ladder)."""
     from jepax.eval.control.sim_rollout import SimulatorCost
-    from jepax.plan.cem import CEMPlanner
 
-    check_planner_config(cfg)
     model = None
     if cfg.cost == "latent":
         if not run:
@@ -417,17 +429,7 @@ def _sim_planner(cfg: PlannerConfig, run, device, image_size: int, camera: str, 
                 "embeds the rendered frames (cost=state or cost=pixels need none)"
             )
         model = _deployed(run, device, image_size)
-    cost = SimulatorCost(cfg.cost, image_size, camera, model, workers)
-    if cfg.name == "cem":
-        return CEMPlanner(cfg, cost)
-    from jepax.plan.action_vae import load_action_prior
-    from jepax.plan.zcem import ZCEMPlanner
-
-    if cfg.prior is None:
-        raise UsageError(
-            "planner zcem needs planner.prior=<dir written by jepax train-action-prior>"
-        )
-    return ZCEMPlanner(cfg, cost, load_action_prior(cfg.prior))
+    return build_planner(cfg, cost=SimulatorCost(cfg.cost, image_size, camera, model, workers))
 
 
 def rung_label(protocol: dict) -> str:
@@ -446,15 +448,12 @@ def check_control_inputs(c, manifest: dict) -> None:
     p = c.planner
     if getattr(p, "dynamics", "model") == "sim" and p.name not in ("cem", "zcem"):
         raise UsageError(f"planner.dynamics=sim is a rung of cem or zcem, not planner={p.name}")
-    if p.name != "expert":
-        try:
+    try:
+        if p.name != "expert":
             check_planner_config(p)
-        except ValueError as e:
-            raise UsageError(str(e)) from None
-    if c.success_at not in SUCCESS_AT:
-        raise UsageError(f"control.success_at must be one of {SUCCESS_AT}, got {c.success_at!r}")
-    if c.stop_at_success and c.success_at != "any":
-        raise UsageError("stop_at_success=true needs success_at=any (the end reading is not run)")
+        check_success_settings(c.success_at, c.stop_at_success)
+    except ValueError as e:
+        raise UsageError(str(e)) from None
     if c.workers < 1:
         raise UsageError(f"workers must be >= 1, got {c.workers}")
 
@@ -479,8 +478,6 @@ def evaluate_control(c, log=print) -> dict:
         raise UsageError(f"{corpus}: {e}") from None
     if not scenarios:
         raise UsageError(f"{corpus}: no {sp.split}-split segment the expert completed")
-    if c.planner.dynamics == "sim" and "sim_state" not in _row_columns(corpus, m):
-        raise UsageError(f"{corpus}: planner.dynamics=sim needs a corpus that stores sim_state")
     device = pick_device(c.device)
     if c.run and c.planner.name not in ("random", "expert"):
         check_evaluable(c.run, c.data, c.allow_partial)
@@ -564,11 +561,6 @@ def evaluate_control(c, log=print) -> dict:
         "protocol": protocol,
         "wall_s": time.time() - t_start,
     }
-
-
-def _row_columns(corpus: Path, m: dict) -> set[str]:
-    with h5py.File(corpus / m["shards"][0]["file"], "r") as h:
-        return set(h.keys())
 
 
 def success_rates(records: list[dict], key: str = "success") -> dict:

@@ -54,7 +54,7 @@ from jepax.errors import UsageError
 from jepax.eval.report import runs as report_runs
 from jepax.eval.report.html import write_html
 from jepax.eval.report.labels import ARM_LABEL, ARM_ORDER
-from jepax.eval.report.ladder import ladder_section, rung_of
+from jepax.eval.report.ladder import ladder_section, load_controls, rung_of
 from jepax.eval.report.runs import converged_text
 from jepax.eval.stats import compare_control, mean_sd
 from jepax.identity import comparison_identity
@@ -148,8 +148,7 @@ def load_refs(refs: list[str]) -> dict[str, dict[str, dict]]:
         c = _load(p)
         if c is None:
             raise FileNotFoundError(f"{p}: no control.json for a reference row")
-        label = rung_of(c)
-        out[record_suite(c).name][label] = {**c, "_path": str(p)}
+        out[record_suite(c).name][rung_of(c)] = c
     return dict(out)
 
 
@@ -826,8 +825,8 @@ def build_report(
         md += report_runs.mismatch_section(mixed)
     md += md_t
     if ladder or table_refs:
-        ref_dirs = [str(Path(c["_path"]).parent) for c in table_refs.values() if "_path" in c]
-        md_ladder, numbers["ladder"] = ladder_section([*ref_dirs, *(ladder or [])], tabletop)
+        rungs = [*table_refs.values(), *load_controls(ladder or [])]
+        md_ladder, numbers["ladder"] = ladder_section(rungs, tabletop)
         md += md_ladder
     numbers["protocol"] = _protocol(tabletop, table_refs, listed=loaded)
     numbers["protocol"]["paired_baseline"] = baseline  # the arm the paired tests compare with

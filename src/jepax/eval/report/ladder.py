@@ -20,7 +20,10 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from omegaconf import OmegaConf
+
 from jepax.errors import UsageError
+from jepax.eval.control.tabletop import rung_label
 from jepax.eval.report.labels import ARM_LABEL
 from jepax.eval.stats import success_summary
 
@@ -30,11 +33,8 @@ SHARED = ("data", "scenarios.protocol", "scenarios.goal_offset", "scenarios.spli
 
 
 def rung_of(control: dict) -> str:
-    """A control result's rung (``protocol.rung``; older results: from the planner name)."""
-    p = control["protocol"]
-    if "rung" in p:
-        return p["rung"]
-    return p["planner"] if p["planner"] in ("expert", "random") else "model+latent"
+    """A control result's rung (``protocol.rung``; older results: from their planner)."""
+    return control["protocol"].get("rung") or rung_label(control["protocol"])
 
 
 def _arm_of_run(run: str | None) -> tuple[str | None, int | None]:
@@ -42,13 +42,22 @@ def _arm_of_run(run: str | None) -> tuple[str | None, int | None]:
     cfg = Path(run) / "config.yaml" if run else None
     if cfg is None or not cfg.is_file():
         return None, None
-    found: dict[str, str] = {}
-    for line in cfg.read_text().splitlines():
-        key, _, value = line.partition(":")
-        if key in ("arm", "seed") and key not in found:
-            found[key] = value.strip()
-    seed = found.get("seed")
-    return found.get("arm"), int(seed) if seed and seed.isdigit() else None
+    c = OmegaConf.load(cfg)
+    return c.get("arm"), c.get("seed")
+
+
+def load_controls(dirs: list[str]) -> list[dict]:
+    """The control.json of each directory (or file) of a ladder row."""
+    out = []
+    for d in dirs:
+        p = Path(d) / "control.json" if Path(d).is_dir() else Path(d)
+        if not p.is_file():
+            raise UsageError(f"{p}: no control.json for a ladder row")
+        try:
+            out.append(json.loads(p.read_text()))
+        except ValueError as e:
+            raise UsageError(f"{p}: not valid JSON ({e})") from None
+    return out
 
 
 def _get(protocol: dict, dotted: str):
@@ -58,9 +67,9 @@ def _get(protocol: dict, dotted: str):
     return v
 
 
-def load_ladder(dirs: list[str], runs: list[dict]) -> list[dict]:
-    """Rows from control directories (`dirs`: rungs and references) and from the runs'
-    own control results (model+latent per arm, seeds pooled)."""
+def load_ladder(controls: list[dict], runs: list[dict]) -> list[dict]:
+    """Rows from control results (`controls`: rungs and references) and from the runs' own
+    control results (model+latent per arm, seeds pooled)."""
     rows: dict[tuple[str, str | None], dict] = {}
 
     def add(control: dict, arm: str | None, seed) -> None:
@@ -71,14 +80,7 @@ def load_ladder(dirs: list[str], runs: list[dict]) -> list[dict]:
         row["results"].append(control)
         row["seeds"].append(seed)
 
-    for d in dirs:
-        p = Path(d) / "control.json" if Path(d).is_dir() else Path(d)
-        if not p.is_file():
-            raise UsageError(f"{p}: no control.json for a ladder row")
-        try:
-            c = json.loads(p.read_text())
-        except ValueError as e:
-            raise UsageError(f"{p}: not valid JSON ({e})") from None
+    for c in controls:
         arm, seed = _arm_of_run(c["protocol"].get("run"))
         add(c, arm, seed if rung_of(c) == "model+latent" else None)
     for r in runs:
@@ -191,9 +193,10 @@ def ladder_tables(rows: list[dict]) -> tuple[list[str], dict]:
     return md, numbers
 
 
-def ladder_section(dirs: list[str], runs: list[dict]) -> tuple[list[str], dict]:
-    """The report's ladder section (empty when there is nothing to ladder)."""
-    rows = load_ladder(dirs, runs)
+def ladder_section(controls: list[dict], runs: list[dict]) -> tuple[list[str], dict]:
+    """The report's ladder section from rung results (`load_controls`) and the runs' own
+    control results (empty when there is nothing to ladder)."""
+    rows = load_ladder(controls, runs)
     if not rows:
         return [], {}
     md, numbers = ladder_tables(rows)
