@@ -8,7 +8,7 @@ SRC = Path(__file__).resolve().parents[1] / "src" / "jepax"
 
 LAYERS = [
     # lowest first; a module may import its own layer and the ones before it
-    ("errors", "signals", "locks", "atomic", "curves", "state"),
+    ("errors", "signals", "locks", "atomic", "dirkind", "curves", "state"),
     ("data", "stages"),
     ("models", "objectives", "testing"),
     ("envs",),

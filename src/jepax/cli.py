@@ -101,6 +101,7 @@ def main(argv: list[str] | None = None) -> None:
     from jepax.eval.probes.latents import LatentsFileError
     from jepax.identity import RunMismatchError
     from jepax.locks import LockedError
+    from jepax.models.lewm_interop import CheckpointError
 
     try:
         cfg = cmd.configure(overrides)  # composed and checked: nothing has run yet
@@ -137,11 +138,15 @@ def main(argv: list[str] | None = None) -> None:
         NotADirectoryError,
         PermissionError,
         UnknownSuiteError,
+        CheckpointError,
     ) as e:
         if _debug():
             raise
         # Anticipated faults: one clear line naming the file or value, not a traceback.
-        raise SystemExit(f"jepax {command}: {e}") from None
+        text = str(e)
+        raise SystemExit(
+            text if text.startswith("jepax ") else f"jepax {command}: {text}"
+        ) from None
     finally:
         signals.restore(previous)
 

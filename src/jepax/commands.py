@@ -58,6 +58,10 @@ class Command:
     lists), imported when asked."""
     run: Callable[[DictConfig], Any]
     """The function: composed config -> what it made (a directory or file, usually)."""
+    reuse: Callable[[DictConfig, Path], None] | None = None
+    """``reuse(cfg, done)``: raises `UsageError` unless the finished output ``done`` (a stage's
+    done file) was made by what ``cfg`` would make; `jepax.stages.Stages.run` calls it before
+    skipping a stage (None: the output's existence is enough)."""
 
     def configure(self, overrides: Sequence[str] = ()) -> DictConfig:
         """The config of ``jepax <name> <overrides>``: composed, schema-checked, ranges and
@@ -81,14 +85,18 @@ class Command:
 
 
 def command(
-    name: str, config: str, groups: tuple[str, ...], schema: Callable[[], type] | None = None
+    name: str,
+    config: str,
+    groups: tuple[str, ...],
+    schema: Callable[[], type] | None = None,
+    reuse: Callable[[DictConfig, Path], None] | None = None,
 ):
     """Make the decorated function the command ``name``. ``schema`` returns its schema class
     (default: a job command's, from ``_job_schemas``), imported when first asked, so that
-    importing this module stays cheap."""
+    importing this module stays cheap; ``reuse`` checks a finished output (`Command.reuse`)."""
 
     def wrap(fn: Callable[[DictConfig], Any]) -> Command:
-        return Command(name, config, groups, schema or _schema(name), fn)
+        return Command(name, config, groups, schema or _schema(name), fn, reuse)
 
     return wrap
 
@@ -132,6 +140,14 @@ def _explain(e: BaseException) -> str:
             None,
         )
         msg += f": {reason}" + (f" (key {key})" if key and key not in reason else "")
+    if "token recognition error" in msg:
+        # Hydra's override grammar takes unquoted ASCII only; a quoted value takes any text.
+        bad = next((o for o in msg.split(": ") if "=" in o and not o.isascii()), None)
+        key, _, value = (bad or "key=value").partition("=")
+        msg += (
+            f"; quote a value with non-ASCII or special characters: '{key}=\"{value}\"' "
+            "(shell quotes around Hydra's quotes)"
+        )
     return msg
 
 
@@ -212,14 +228,29 @@ def check_out(command: str, cfg) -> None:
     if not out:
         return
     p = Path(out)
+    long = [part for part in p.parts if len(os.fsencode(part)) > 255]
+    if long:
+        raise UsageError(
+            f"jepax {command}: out= has a path component of {len(os.fsencode(long[0]))} bytes "
+            f"({long[0][:40]}...); file systems allow 255: use a shorter out="
+        )
+    if len(os.fsencode(str(p.absolute()))) > 4000:
+        raise UsageError(
+            f"jepax {command}: out= is a path of {len(os.fsencode(str(p.absolute())))} bytes; "
+            "file systems allow 4096 (with the files written below it): use a shorter out="
+        )
     wants_file = command == "probe" and cfg.get("kind") == "latents"
     if wants_file and p.is_dir():
         raise UsageError(f"jepax {command}: out={out} is a directory; latents go to a .npz file")
     if not wants_file and p.exists() and not p.is_dir():
         raise UsageError(f"jepax {command}: out={out} is an existing file, not a directory")
     probe = p.parent if wants_file or not p.exists() else p
-    while not probe.exists():
+    while not probe.exists() and probe != probe.parent:
         probe = probe.parent
+    if probe.exists() and not probe.is_dir():
+        raise UsageError(
+            f"jepax {command}: out={out} is under {probe}, which is a file, not a directory"
+        )
     if not probe.is_dir() or not os.access(probe, os.W_OK | os.X_OK):
         raise UsageError(f"jepax {command}: out={out} is not writable ({probe} is read-only)")
 
@@ -263,7 +294,60 @@ def _job_schemas() -> dict[str, type]:
     }
 
 
-@command("collect", "collect", ("collect",))
+def _reuse_corpus(cfg: DictConfig, done: Path) -> None:
+    """A finished corpus is reused only if it was collected with this plan."""
+    from jepax.data.plan import check_plan
+
+    suite = command_suite("collect", dict(cfg))
+    settings = getattr(pipeline_of(suite), "collect_settings", None)
+    if settings is not None:
+        check_plan(done.parent, settings(suite, cfg))
+
+
+def _reuse_run(cfg: DictConfig, done: Path) -> None:
+    """A finished run is reused only if it was trained with this config on this corpus."""
+    from jepax.data.corpus import read_manifest
+    from jepax.identity import corpus_fingerprint
+    from jepax.train import check_run_dir, resolve_config
+
+    check_run_dir(done.parent, resolve_config(cfg), corpus_fingerprint(read_manifest(cfg.data)))
+
+
+def _reuse_control(cfg: DictConfig, done: Path) -> None:
+    """A finished control result is reused only if it was drawn on this corpus with this
+    planner and these scenario settings."""
+    from jepax.data.corpus import read_manifest
+    from jepax.identity import corpus_fingerprint, flatten
+
+    try:
+        old = json.loads(done.read_text())
+    except (OSError, ValueError) as e:
+        raise UsageError(f"{done}: not a readable control result ({e}); delete it") from None
+    how = f"delete {done.parent} or use another out="
+    here = corpus_fingerprint(read_manifest(cfg.data))
+    if old.get("corpus_fingerprint") not in (None, here):
+        raise UsageError(
+            f"{done} was evaluated on corpus {old['corpus_fingerprint']}, not on {cfg.data} "
+            f"({here}): not the same scenarios; {how}"
+        )
+    protocol = old.get("protocol") or {}
+    if protocol.get("planner") not in (None, cfg.planner.name):
+        raise UsageError(
+            f"{done} is a result of planner {protocol['planner']!r}, not {cfg.planner.name!r}; "
+            f"{how}"
+        )
+    asked = flatten(OmegaConf.to_container(cfg.scenarios, resolve=True))
+    differ = {
+        k: (v, asked[k])
+        for k, v in flatten(protocol.get("scenarios") or {}).items()
+        if k in asked and asked[k] != v
+    }
+    if differ:
+        shown = ", ".join(f"scenarios.{k}: {a!r} -> {b!r}" for k, (a, b) in differ.items())
+        raise UsageError(f"{done} was drawn with other scenarios ({shown}); {how}")
+
+
+@command("collect", "collect", ("collect",), reuse=_reuse_corpus)
 def collect(cfg: DictConfig) -> Path:
     """Calibrate, collect and merge a corpus (the suite's own collector); its directory."""
     suite = command_suite("collect", dict(cfg))
@@ -283,7 +367,7 @@ def experts(cfg: DictConfig) -> Path:
     return Path(path)
 
 
-@command("train", "jepax_train", ("model", "train"))
+@command("train", "jepax_train", ("model", "train"), reuse=_reuse_run)
 def train(cfg: DictConfig) -> Path:
     """Train one arm on a corpus; the run directory."""
     from jepax.data.corpus import open_corpus
@@ -373,7 +457,7 @@ def train_action_prior(cfg: DictConfig) -> Path:
     return Path(path)
 
 
-@command("control", "control", ("search", "control"))
+@command("control", "control", ("search", "control"), reuse=_reuse_control)
 def control(cfg: DictConfig) -> Path:
     """Closed-loop control on the corpus's scenarios (its suite's protocol); control.json."""
     suite = command_suite("control", dict(cfg))
@@ -493,6 +577,12 @@ def export(cfg: DictConfig) -> Path:
             "jepax export needs run=<jepax run dir or LeWM checkpoint> out=<folder> "
             "[layout=swm|lewm-repo]"
         )
+    from jepax.dirkind import check_kind
+    from jepax.identity import check_evaluable
+
+    run = Path(c.run)
+    check_evaluable(run.parent if run.name == "deploy" else run, None, c.allow_partial)
+    check_kind(Path(c.out), "export", "jepax export")
     try:
         out = export_checkpoint(c)
     except ValueError as e:

@@ -175,7 +175,7 @@ def run_lewm_demo(c: DemoConfig, suite: Suite) -> Path:
     the random / expert references -> report (Tables 1-2 layout), trained runs planned with
     the suite's planner (`Suite.control_defaults`: CEM, LeWM's)."""
     check_snapshots("jepax demo", c.snapshots, c.snapshot_cooldown)
-    with Experiment.start(c.out, c.fresh) as s:
+    with Experiment.start(c.out, c.fresh, plan={"command": "demo", "suite": suite.name}) as s:
         return _lewm_demo(c, s, c.arms or LEWM_ARMS, suite.control_defaults.planner)
 
 
@@ -209,7 +209,7 @@ def run_demo(c: DemoConfig, suite: Suite) -> Path:
     """`jepax demo suite=tabletop`: the multi-task suite's whole pipeline (22 configurations at
     the tiny preset), z-CEM control with an action prior, imagination (Figure 9)."""
     check_snapshots("jepax demo", c.snapshots, c.snapshot_cooldown)
-    with Experiment.start(c.out, c.fresh) as s:
+    with Experiment.start(c.out, c.fresh, plan={"command": "demo", "suite": suite.name}) as s:
         return _tabletop_demo(c, s, c.arms or TABLETOP_ARMS)
 
 

@@ -164,10 +164,15 @@ def check_evaluable(run: str | Path, data: str | Path | None, allow_partial: boo
     if meta is None:
         return
     t = meta.get("training")
-    if t is not None and not t.get("finished", True) and not allow_partial:
+    if not allow_partial and (t is None or not t.get("finished", True)):
+        done = (
+            f"trained {t.get('steps')} of {t.get('budget_steps')} steps"
+            if t is not None
+            else "has no training record in meta.json (stopped, killed or still running)"
+        )
         raise RunMismatchError(
-            f"{run} trained {t.get('steps')} of {t.get('budget_steps')} steps (unfinished): "
-            "finish it (the same `jepax train ... out=` resumes) or pass allow_partial=true"
+            f"{run} {done} (unfinished): finish it (the same `jepax train ... out=` resumes) "
+            "or pass allow_partial=true"
         )
     trained_on = meta.get("corpus_fingerprint")
     if data is None or not trained_on:

@@ -59,6 +59,12 @@ class Pipeline(Protocol):
         """`jepax collect` from its composed config; returns the corpus directory."""
         ...
 
+    def collect_settings(self, suite: Suite, cfg: Any) -> dict:
+        """The settings `collect` would record as its plan (``jepax.data.plan.plan_of``), so a
+        finished corpus is reused only by the plan that made it (optional: without it a
+        finished corpus is reused unchecked)."""
+        ...
+
     def control(self, suite: Suite, cfg: Any) -> Path:
         """`jepax control` from its composed config; returns control.json."""
         ...
@@ -114,6 +120,14 @@ class SingleTaskPipeline:
     def config(self, command: str) -> tuple[str, tuple[str, ...]] | None:
         return self.CONFIGS.get(command)
 
+    def collect_settings(self, suite: Suite, cfg: Any) -> dict:
+        """The settings `collect` records as the corpus's plan (`jepax.data.plan`)."""
+        from jepax.collect.single_task import LeWMCollectConfig, resolved
+
+        c = _structured(LeWMCollectConfig, cfg)
+        c.out = c.out or default_out(f"corpus-{c.suite}")
+        return dict(resolved(c).__dict__)
+
     def collect(self, suite: Suite, cfg: Any) -> Path:
         from jepax.collect.single_task import LeWMCollectConfig, collect_lewm
 
@@ -150,6 +164,17 @@ class TabletopPipeline:
 
     def config(self, command: str) -> tuple[str, tuple[str, ...]] | None:
         return None  # the commands' own configs (jepax.commands)
+
+    def collect_settings(self, suite: Suite, cfg: Any) -> dict:
+        """The settings `collect` records as the corpus's plan (`jepax.data.plan`)."""
+        import dataclasses
+
+        from jepax.collect.config import CollectConfig
+        from jepax.envs.tabletop.tasks import known_configs
+
+        c = _structured(CollectConfig, cfg)
+        c.configs = known_configs(c.configs)
+        return dataclasses.asdict(c)
 
     def collect(self, suite: Suite, cfg: Any) -> Path:
         from jepax.collect.config import CollectConfig

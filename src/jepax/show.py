@@ -66,7 +66,10 @@ def describe_run(run: str | Path) -> list[str]:
     loss = convergence(rows) if rows else {}
     probes = probe_settling(run, loss.get("last_step") or t.get("steps"))
     words = {True: "converged", False: "NOT converged", None: "no verdict"}
-    conv = words[run_verdict(loss, probes)]
+    finished = bool(t.get("finished"))
+    # A run that never wrote its finished training record (stopped, killed, still running) has
+    # no verdict: its curve is cut where it stopped, not where its budget ends.
+    conv = words[run_verdict(loss, probes)] if finished else "no convergence verdict"
     tests = []
     if loss.get("improvement") is not None:
         tests.append(
@@ -86,8 +89,13 @@ def describe_run(run: str | Path) -> list[str]:
     lines = [
         f"run {run}: arm {cfg.arm}, preset {cfg.preset}, seed {cfg.seed}, "
         f"{cfg.model.vision.image_size} px",
-        f"  trained {t.get('steps', '?')} of {t.get('budget_steps', '?')} steps "
-        f"({'finished' if t.get('finished') else 'unfinished'}); {conv}{nums}",
+        (
+            f"  trained {t.get('steps', '?')} of {t.get('budget_steps', '?')} steps "
+            f"({'finished' if finished else 'unfinished'}); {conv}{nums}"
+            if t
+            else f"  unfinished: no training record in meta.json (stopped, killed or still "
+            f"running; metrics reach step {loss.get('last_step', '?')}); {conv}"
+        ),
         f"  corpus {cfg.data} (fingerprint {meta.get('corpus_fingerprint', '?')}); "
         f"git {str(meta.get('git_commit') or '?')[:10]}",
     ]

@@ -23,7 +23,6 @@ import json
 import os
 import queue
 import re
-import shutil
 import sys
 import threading
 import time
@@ -34,6 +33,7 @@ from typing import Any, Protocol
 
 from jepax import signals
 from jepax.curves import check_snapshot_cooldown, check_snapshot_fractions
+from jepax.dirkind import check_kind, claim_dir
 from jepax.errors import JobFailedError, UsageError
 from jepax.locks import DirLock
 
@@ -52,6 +52,9 @@ class StageCommand(Protocol):
     def line(self, overrides: Sequence[str]) -> str:
         """The equivalent command line (``jepax train arm=visual ...``)."""
         ...
+
+    # Optional: ``reuse(cfg, done)`` raises when the finished output ``done`` was not made by
+    # this config (another corpus, plan or scenario draw); a stage calls it before skipping.
 
 
 def say(line: str, end: str = "\n") -> None:
@@ -95,6 +98,8 @@ class Stages:
         """Torch threads for the next stage (a job of ``parallel``: its share of the cores
         among the jobs still running); None leaves the count alone."""
         self.timings: dict[str, float] = {}
+        self.plan: dict | None = None
+        """What the experiment records of itself in its directory's marker (`Stages.start`)."""
 
     def run(
         self,
@@ -118,6 +123,9 @@ class Stages:
             and done.exists()
             and (after is None or done.stat().st_mtime >= after.stat().st_mtime)
         ):
+            reuse = getattr(command, "reuse", None)
+            if reuse is not None:  # what is reused must be what this stage would make
+                reuse(command.configure(overrides), done)
             say(f"{stamp} {name}: reusing {done}")
             return None
         t = time.time()
@@ -253,29 +261,36 @@ class Stages:
         return results
 
     @classmethod
-    def start(cls, out: str | Path, fresh: bool, label: str = "demo") -> Stages:
-        """A fresh or reused directory, at most 2 torch threads (the CPU default).
+    def start(
+        cls, out: str | Path, fresh: bool, label: str = "demo", plan: dict | None = None
+    ) -> Stages:
+        """A fresh or reused experiment directory, at most 2 torch threads (the CPU default).
 
         Use as ``with Stages.start(out, fresh) as s:``: the directory is locked for the block
         (a second demo or sweep on it refuses at once), and ``fresh`` empties it only once the
-        lock is held, so it never deletes what another live process is writing.
+        lock is held, so it never deletes what another live process is writing. A directory of
+        another kind (a corpus, a run), or an experiment of another ``plan`` (what the command
+        records of itself: ``{"command": "demo", "suite": "tworoom"}``), is refused
+        (`jepax.dirkind`).
         """
         import torch
 
         s = cls(Path(out), label, fresh)
+        s.plan = plan
         if torch.get_num_threads() > 2:
             torch.set_num_threads(2)
         return s
 
     def __enter__(self) -> Stages:
+        command = f"jepax {self.label}"
+        check_kind(self.out, "experiment", command)  # before the lock is written into it
         self.lock = DirLock(self.out, "experiment")
         self.lock.acquire()
-        if self.fresh:  # everything but our own lock
-            for p in self.out.iterdir():
-                if p.is_dir():
-                    shutil.rmtree(p)
-                elif p != self.lock.file:
-                    p.unlink()
+        try:  # fresh empties an experiment directory only, and only once the lock is held
+            claim_dir(self.out, "experiment", command, self.plan, self.fresh)
+        except BaseException:
+            self.lock.release()
+            raise
         where = "" if verbose() else f"; each stage's output in {self.out / 'logs'}/"
         print(f"jepax {self.label}: {self.out}{where}", flush=True)
         return self

@@ -132,7 +132,7 @@ def run_sweep(c: SweepConfig) -> Path:
         raise UsageError("jepax sweep needs data=<corpus dir> (made by `jepax collect`)")
     manifest = read_manifest(Path(c.data))
     corpus = Path(c.data).resolve()
-    with Experiment.start(c.out, c.fresh, label="sweep") as s:
+    with Experiment.start(c.out, c.fresh, label="sweep", plan={"command": "sweep"}) as s:
         _check_plan(c, s.out)
         return _sweep(c, s, manifest, corpus)
 

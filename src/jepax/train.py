@@ -70,6 +70,7 @@ from jepax.curves import (
 )
 from jepax.data.segments import EpochPlan, GroupBatchSampler, SegmentBatches, cache_groups
 from jepax.data.windows import WindowDataset, nonfinite_input
+from jepax.dirkind import check_kind, claim_dir
 from jepax.identity import HARDWARE_KEYS, RunMismatchError, flatten
 from jepax.locks import DirLock
 from jepax.models.config import ModelConfig
@@ -1176,6 +1177,7 @@ def train(
     args = (cfg, run_dir, train_dataset, val_dataset, corpus_fingerprint, composed, derived)
     if _env_rank() != 0:  # DDP children write into the directory their rank 0 holds
         return _train(*args)
+    check_kind(run_dir, "run", "jepax train")  # never into a corpus, an experiment, an export
     with DirLock(run_dir):
         if cfg.train.resume:
             check_run_dir(run_dir, cfg, corpus_fingerprint)
@@ -1192,7 +1194,7 @@ def _train(
     resume = ckpt if cfg.train.resume and ckpt.is_file() else None
     rank0 = _env_rank() == 0
     if rank0:
-        run_dir.mkdir(parents=True, exist_ok=True)
+        claim_dir(run_dir, "run", "jepax train")
         if resume is None and (run_dir / "metrics.jsonl").exists():
             (run_dir / "metrics.jsonl").unlink()  # a fresh start owns the directory
         OmegaConf.save(composed, run_dir / "config.yaml")

@@ -108,6 +108,7 @@ import numpy as np
 
 from jepax.collect.merge import merge
 from jepax.data.corpus import SHARD_SUFFIX, write_shard
+from jepax.dirkind import check_kind, claim_dir
 from jepax.envs.lewm.base import resize_frames
 from jepax.envs.lewm.mappings import MAPPINGS, LeWMImportError
 
@@ -375,6 +376,7 @@ def import_lewm(cfg: ImportLeWMConfig, log=print) -> Path:
     if cfg.image_size is not None and cfg.image_size < 1:
         raise LeWMImportError(f"image_size must be positive, got {cfg.image_size}")
     out = Path(cfg.out)
+    check_kind(out, "corpus", "jepax import-lewm")  # never into a run or an experiment
     shard_dir = out / "shards"
     if any(shard_dir.glob(f"*{SHARD_SUFFIX}")):
         raise LeWMImportError(
@@ -421,6 +423,7 @@ def import_lewm(cfg: ImportLeWMConfig, log=print) -> Path:
         )
         frame_bytes = size * size * 3
         per_shard_rows = max(1, FRAME_BUDGET_BYTES // frame_bytes)
+        claim_dir(out, "corpus", "jepax import-lewm")
         shard_dir.mkdir(parents=True, exist_ok=True)
         for stale in shard_dir.glob("*.tmp"):
             stale.unlink()

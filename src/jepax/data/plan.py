@@ -17,6 +17,7 @@ import shutil
 from pathlib import Path
 
 from jepax.data.corpus import MANIFEST, SCHEMA_VERSION, SHARD_SUFFIX, CorpusError, write_json_atomic
+from jepax.dirkind import MARKER, DirKindError, check_kind, claim_dir
 
 PLAN_FILE = "collect.json"
 NOT_PLAN = ("out", "workers", "shard_index", "shard_count", "stage", "fresh", "preset", "codec")
@@ -55,8 +56,12 @@ def claim(out: Path, settings: dict, fresh: bool, log=print) -> str:
     plan = plan_of(settings)
     path = out / PLAN_FILE
     how = "use another out=, or fresh=true to replace it"
+    try:
+        check_kind(out, "corpus", "jepax collect")  # never a run's or an experiment's files
+    except DirKindError as e:
+        raise CorpusError(str(e)) from None
     if fresh:
-        removed = [n for n in CORPUS_FILES if (out / n).exists()]
+        removed = [n for n in (*CORPUS_FILES, MARKER) if (out / n).exists()]
         for n in removed:
             (out / n).unlink()
         if (out / "shards").is_dir():
@@ -77,10 +82,35 @@ def claim(out: Path, settings: dict, fresh: bool, log=print) -> str:
         raise CorpusError(
             f"{out} holds a corpus without {PLAN_FILE} (another jepax version or an import); {how}"
         )
-    out.mkdir(parents=True, exist_ok=True)
+    claim_dir(out, "corpus", "jepax collect", plan={"plan": plan_fingerprint(plan)})
     if not path.is_file():
         write_json_atomic(path, plan)
     return plan_fingerprint(plan)
+
+
+def check_plan(out: Path, settings: dict) -> None:
+    """Refuse to reuse the corpus in ``out`` unless it was collected with the plan of
+    ``settings`` (what a finished `collect` stage of a demo checks before it is skipped).
+
+    Raises:
+        CorpusError: ``out`` holds a corpus of another plan, or one without a recorded plan.
+    """
+    path = Path(out) / PLAN_FILE
+    how = "use another out=, or fresh=true to start it over"
+    try:
+        old = json.loads(path.read_text())
+    except OSError:
+        raise CorpusError(
+            f"{out} holds a corpus without {PLAN_FILE} (another jepax version or an import), "
+            f"not one of this plan; {how}"
+        ) from None
+    except ValueError as e:
+        raise CorpusError(f"{path}: not valid JSON ({e}); {how}") from None
+    new = plan_of(settings)
+    if old != new:
+        raise CorpusError(
+            f"{out} is a corpus collected with another plan ({_diff(old, new)}); {how}"
+        )
 
 
 def check_shard_plan(shard: Path, fingerprint: str) -> None:

@@ -70,6 +70,11 @@ _LEGACY_BLOCK = re.compile(r"^encoder\.encoder\.layer\.(\d+)\.(.*)$")
 _MODERN_BLOCK = re.compile(r"^encoder\.layers\.(\d+)\.(.*)$")
 
 
+class CheckpointError(ValueError):
+    """A LeWM checkpoint folder is not what its files say: an unreadable or incomplete
+    config.json, or weights whose tensors disagree with it."""
+
+
 def _to_modern(key: str) -> str:
     m = _LEGACY_BLOCK.match(key)
     if not m:
@@ -118,7 +123,9 @@ def _unwrap(obj: Any, path: Path) -> dict[str, torch.Tensor]:
                 obj = obj[key]
                 break
     if not isinstance(obj, dict) or not all(isinstance(v, torch.Tensor) for v in obj.values()):
-        raise ValueError(f"{path}: expected a LeWM state dict (name -> tensor), got {type(obj)}")
+        raise CheckpointError(
+            f"{path}: expected a LeWM state dict (name -> tensor), got {type(obj)}"
+        )
     # Lightning / stable-pretraining wrappers save the JEPA under a "model." prefix.
     if obj and all(k.startswith("model.") for k in obj):
         obj = {k[len("model.") :]: v for k, v in obj.items()}
@@ -127,7 +134,7 @@ def _unwrap(obj: Any, path: Path) -> dict[str, torch.Tensor]:
 
 def _need(d: dict, key: str, where: str) -> Any:
     if key not in d:
-        raise ValueError(f"{where}: missing field {key!r} (LeWM config.json layout expected)")
+        raise CheckpointError(f"{where}: missing field {key!r} (LeWM config.json layout expected)")
     return d[key]
 
 
@@ -148,7 +155,9 @@ def model_config_from_lewm(cfg: dict[str, Any], where: str = "config.json") -> M
         enc = enc["config"]
     size = enc.get("size", "tiny")
     if size not in VIT_SIZES:
-        raise ValueError(f"{where}: encoder.size={size!r}, expected one of {sorted(VIT_SIZES)}")
+        raise CheckpointError(
+            f"{where}: encoder.size={size!r}, expected one of {sorted(VIT_SIZES)}"
+        )
     hidden, layers, heads = VIT_SIZES[size]
     hidden = enc.get("hidden_size", hidden)
     m = OmegaConf.structured(ModelConfig)
@@ -172,9 +181,11 @@ def model_config_from_lewm(cfg: dict[str, Any], where: str = "config.json") -> M
     for key, want in (("hidden_dim", m.embed_dim), ("output_dim", m.embed_dim)):
         got = pred.get(key, want)
         if int(got) != want:
-            raise ValueError(f"{where}: predictor.{key}={got}, jepax needs {want} (= input_dim)")
+            raise CheckpointError(
+                f"{where}: predictor.{key}={got}, jepax needs {want} (= input_dim)"
+            )
     if int(proj.get("input_dim", hidden)) != hidden:
-        raise ValueError(f"{where}: projector.input_dim must equal the ViT width {hidden}")
+        raise CheckpointError(f"{where}: projector.input_dim must equal the ViT width {hidden}")
     return OmegaConf.to_object(m)
 
 
@@ -303,12 +314,28 @@ def lewm_config(
     }
 
 
-def load_lewm_state(model: VisualWorldModel, state_dict: dict[str, torch.Tensor]) -> None:
-    """Copy a LeWM-layout state dict (either ViT naming) into ``model``, strictly."""
+def load_lewm_state(
+    model: VisualWorldModel, state_dict: dict[str, torch.Tensor], where: str = "checkpoint"
+) -> None:
+    """Copy a LeWM-layout state dict (either ViT naming) into ``model``, strictly.
+
+    Raises:
+        CheckpointError: a tensor is missing, unexpected or of another shape than the model
+            built from config.json (one line naming the first and how many).
+    """
     sd = to_installed_layout(state_dict, model)
+    own = model.state_dict()
+    wrong = [k for k, v in sd.items() if k in own and tuple(v.shape) != tuple(own[k].shape)]
+    if wrong:
+        k = wrong[0]
+        raise CheckpointError(
+            f"{where}: the weights and config.json disagree on {len(wrong)} tensor(s), e.g. "
+            f"{k} is {tuple(sd[k].shape)} in the weights but {tuple(own[k].shape)} in the model "
+            "config.json describes; restore the config.json written with these weights"
+        )
     missing, unexpected = model.load_state_dict(sd, strict=False)
     if missing or unexpected:
-        raise ValueError(
+        raise CheckpointError(
             "LeWM state dict does not match the model: "
             f"missing {sorted(missing)[:8]}{'...' if len(missing) > 8 else ''}, "
             f"unexpected {sorted(unexpected)[:8]}{'...' if len(unexpected) > 8 else ''}"
@@ -389,7 +416,7 @@ def load_lewm(
     cfg = model_config_from_lewm(lewm_model_section(raw), where=str(config))
     model = VisualWorldModel(cfg)
     obj = torch.load(weights, map_location=map_location, weights_only=True)
-    load_lewm_state(model, _unwrap(obj, weights))
+    load_lewm_state(model, _unwrap(obj, weights), where=str(weights.parent))
     return model.eval()
 
 
@@ -439,6 +466,8 @@ class ExportConfig:
     layout: str = "swm"
     """``swm`` (loads with stable-worldmodel 0.1.1's ``load_pretrained`` and the installed
     transformers) or ``lewm-repo`` (the le-wm repository's names, transformers-4.x keys)."""
+    allow_partial: bool = False
+    """Export a jepax run that has not finished its training budget (refused otherwise)."""
 
 
 _RUN_FIELDS = ("arm", "epoch", "step", "budget_steps", "finished", "run", "seed")

@@ -43,7 +43,7 @@ from jepax.errors import UsageError
 from jepax.eval.control.config import ControlRunConfig
 from jepax.eval.control.tabletop import MPCRun, drive, keep_record, make_planner, outcome
 from jepax.eval.probes.encode import pick_device
-from jepax.identity import check_evaluable
+from jepax.identity import check_evaluable, corpus_fingerprint
 
 
 @dataclass
@@ -251,6 +251,7 @@ def evaluate_lewm_control(c: LeWMControlConfig, log=print) -> dict:
     if c.run:
         protocol["run"] = str(Path(c.run).resolve())
     return {
+        "corpus_fingerprint": corpus_fingerprint(m),
         "success": {"overall": rate, suite: rate},
         "success_pooled": rate,
         "solved_at_start": at_start,

@@ -44,7 +44,7 @@ from jepax.envs.tabletop.tasks.base import Scenario as TaskScenario
 from jepax.errors import UsageError
 from jepax.eval.probes.encode import load_deployed, pick_device
 from jepax.eval.stats import format_rate, success_summary
-from jepax.identity import check_evaluable
+from jepax.identity import check_evaluable, corpus_fingerprint
 from jepax.plan.config import PlannerConfig, check_planner_config
 from jepax.plan.factory import build_planner
 
@@ -554,6 +554,7 @@ def evaluate_control(c, log=print) -> dict:
             close()
     plan_s = [t for r in records for t in r["plan_s"]]
     return {
+        "corpus_fingerprint": corpus_fingerprint(m),
         **success_rates(records),
         "n_scenarios": len(records),
         "median_plan_s": statistics.median(plan_s) if plan_s else None,
