@@ -11,6 +11,10 @@ PRESETS = ("smoke", "tiny", "paper")
 """The presets, listed once: sizes only, never code paths (tests/test_cli_help.py checks that
 every preset group has exactly these files)."""
 
+DEFAULT_PRESET = "tiny"
+"""The preset of every command given no ``preset=`` (the CPU-sized one); the schemas' ``preset``
+fields default to it and `expand_presets` selects it for every preset group."""
+
 
 def expand_presets(overrides: Sequence[str], groups: Sequence[str], field: bool) -> list[str]:
     """``overrides`` with each ``preset=<name>`` replaced by ``<group>=<name>`` for every
