@@ -66,10 +66,16 @@ def test_a_stage_calls_the_command_function_with_its_composed_config(tmp_path, m
     log = (tmp_path / "logs" / "train-regress.log").read_text()
     assert f"$ jepax train arm=regress preset=tiny out={tmp_path / 'run'}\n" in log
     assert "training ..." in log
-    # Done is skipped without composing or calling anything.
+    # Done is not run again; a command with a reuse check composes to check what it reuses.
     (tmp_path / "done").touch()
-    assert s.run("train regress", tmp_path / "done", train, ["no_such_key=1"]) is None
-    assert len(seen) == 1
+    checked = []
+    train = dataclasses.replace(train, reuse=lambda cfg, done: checked.append((cfg.arm, done)))
+    assert s.run("train regress", tmp_path / "done", train, overrides) is None
+    assert len(seen) == 1 and checked == [("regress", tmp_path / "done")]
+    with pytest.raises(UsageError, match="no_such_key"):  # checked, so never silently skipped
+        s.run("train regress", tmp_path / "done", train, ["no_such_key=1"])
+    plain = dataclasses.replace(train, reuse=None)  # no check: skipped without composing
+    assert s.run("train regress", tmp_path / "done", plain, ["no_such_key=1"]) is None
 
 
 def test_a_stage_with_a_bad_override_fails_like_the_command_line(tmp_path, monkeypatch):

@@ -58,6 +58,9 @@ class Command:
     lists), imported when asked."""
     run: Callable[[DictConfig], Any]
     """The function: composed config -> what it made (a directory or file, usually)."""
+    prepare: Callable[[list[str]], list[str]] | None = None
+    """Rewrites the expanded overrides before composition (``train``: an epoch budget given as
+    ``train.epochs=`` turns the preset's step budget off, `jepax.train.epoch_budget`)."""
     reuse: Callable[[DictConfig, Path], None] | None = None
     """``reuse(cfg, done)``: raises `UsageError` unless the finished output ``done`` (a stage's
     done file) was made by what ``cfg`` would make; `jepax.stages.Stages.run` calls it before
@@ -90,13 +93,14 @@ def command(
     groups: tuple[str, ...],
     schema: Callable[[], type] | None = None,
     reuse: Callable[[DictConfig, Path], None] | None = None,
+    prepare: Callable[[list[str]], list[str]] | None = None,
 ):
     """Make the decorated function the command ``name``. ``schema`` returns its schema class
     (default: a job command's, from ``_job_schemas``), imported when first asked, so that
     importing this module stays cheap; ``reuse`` checks a finished output (`Command.reuse`)."""
 
     def wrap(fn: Callable[[DictConfig], Any]) -> Command:
-        return Command(name, config, groups, schema or _schema(name), fn, reuse)
+        return Command(name, config, groups, schema or _schema(name), fn, prepare, reuse)
 
     return wrap
 
@@ -110,19 +114,26 @@ def compose(cmd: Command, overrides: list[str]) -> DictConfig:
     bad = [o for o in overrides if "=" not in o]
     if bad:
         raise UsageError(f"arguments are key=value overrides, got {bad[0]!r}")
-    try:  # `preset` is a plain field of the schema too for train and the group-less commands
-        out = conf.expand_presets(overrides, groups, field=cmd.name == "train" or not groups)
+    try:  # the one way presets are set (jepax.conf.expand_presets)
+        out = conf.expand_presets(overrides, groups, field=_has_preset_field(cmd))
     except ValueError as e:
         raise UsageError(str(e)) from None
-    if cmd.name == "train":
-        from jepax.train import epoch_budget
-
-        out = epoch_budget(out)
+    if cmd.prepare is not None:
+        out = cmd.prepare(out)
     register_schemas(cmd)
     try:
         return conf.compose(name, out)
     except Exception as e:  # Hydra's own errors already name the bad key / group option
         raise UsageError(f"jepax {cmd.name}: bad arguments: {_explain(e)}") from None
+
+
+def _has_preset_field(cmd: Command) -> bool:
+    import dataclasses
+
+    schema = cmd.schema()
+    return dataclasses.is_dataclass(schema) and any(
+        f.name == "preset" for f in dataclasses.fields(schema)
+    )
 
 
 def _explain(e: BaseException) -> str:
@@ -185,8 +196,7 @@ def register_schemas(cmd: Command) -> None:
     register_train_configs()  # jepax_train_schema
     register_plan_configs()  # action_prior_schema, planner/schema
     cs = ConfigStore.instance()
-    if cmd.name not in ("train", "train-action-prior"):  # registered just above
-        cs.store(name=f"{cmd.config}_schema", node=cmd.schema())
+    cs.store(name=f"{cmd.config}_schema", node=cmd.schema())  # train's: the same RunConfig
     cs.store(name="collect_single_task_schema", node=LeWMCollectConfig)
     cs.store(name="control_single_task_schema", node=LeWMControlConfig)
 
@@ -308,9 +318,23 @@ def _reuse_run(cfg: DictConfig, done: Path) -> None:
     """A finished run is reused only if it was trained with this config on this corpus."""
     from jepax.data.corpus import read_manifest
     from jepax.identity import corpus_fingerprint
-    from jepax.train import check_run_dir, resolve_config
+    from jepax.train import apply_derived, check_run_dir, resolve_config
 
-    check_run_dir(done.parent, resolve_config(cfg), corpus_fingerprint(read_manifest(cfg.data)))
+    cfg, manifest = resolve_config(cfg), read_manifest(cfg.data)
+    resolved = apply_derived(cfg, _derived_from_corpus(cfg, manifest))  # as the run was built
+    check_run_dir(done.parent, resolved, corpus_fingerprint(manifest))
+
+
+def _derived_from_corpus(cfg: DictConfig, manifest: dict) -> list:
+    """The values a run takes from its corpus (`jepax.train.Derived`): the action encoder's
+    input width is the corpus's action chunk; recorded in resolved.yaml and meta.json, not
+    written into config.yaml."""
+    from jepax.train import Derived
+
+    chunk = manifest.get("action", {}).get("chunk_dim", cfg.model.action_dim)
+    if chunk == cfg.model.action_dim:
+        return []
+    return [Derived("model.action_dim", chunk, "the corpus's action chunk width")]
 
 
 def _reuse_control(cfg: DictConfig, done: Path) -> None:
@@ -367,14 +391,20 @@ def experts(cfg: DictConfig) -> Path:
     return Path(path)
 
 
-@command("train", "jepax_train", ("model", "train"), reuse=_reuse_run)
+def _epoch_budget(overrides: list[str]) -> list[str]:
+    from jepax.train import epoch_budget
+
+    return epoch_budget(overrides)
+
+
+@command("train", "jepax_train", ("model", "train"), reuse=_reuse_run, prepare=_epoch_budget)
 def train(cfg: DictConfig) -> Path:
     """Train one arm on a corpus; the run directory."""
     from jepax.data.corpus import open_corpus
     from jepax.data.windows import WindowDataset
     from jepax.identity import corpus_fingerprint
     from jepax.objectives import get_arm
-    from jepax.train import Derived, resolve_config
+    from jepax.train import resolve_config
     from jepax.train import train as train_run
 
     try:
@@ -390,15 +420,9 @@ def train(cfg: DictConfig) -> Path:
             f"{cfg.model.vision.image_size} px (model.vision.image_size); collect with the same "
             "preset or override one of them"
         )
-    # The corpus fixes the action encoder's input width: a derived value, recorded in the run's
-    # resolved.yaml and meta.json, not written into its config.yaml.
-    chunk = manifest.get("action", {}).get("chunk_dim", cfg.model.action_dim)
-    derived = []
-    if chunk != cfg.model.action_dim:
-        print(
-            f"jepax train: model.action_dim {cfg.model.action_dim} -> {chunk} (the corpus's chunk)"
-        )
-        derived.append(Derived("model.action_dim", chunk, "the corpus's action chunk width"))
+    derived = _derived_from_corpus(cfg, manifest)
+    for d in derived:
+        print(f"jepax train: {d.key} {OmegaConf.select(cfg, d.key)} -> {d.value} ({d.source})")
     partner = cfg.seed if get_arm(cfg.arm).partner else None
     # The cache budget is for all processes: every DataLoader worker holds its own copy.
     cache = cfg.train.frame_cache_mb / max(1, cfg.train.num_workers)

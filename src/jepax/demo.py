@@ -27,6 +27,7 @@ from pathlib import Path
 from omegaconf import DictConfig
 
 from jepax import commands
+from jepax.conf import DEFAULT_PRESET
 from jepax.data.corpus import read_manifest
 from jepax.envs.suites import Suite
 from jepax.errors import UsageError
@@ -39,7 +40,7 @@ from jepax.stages import check_snapshots
 class DemoConfig:
     """`jepax demo [preset=tiny] [out=runs/demo] [fresh=false]`."""
 
-    preset: str = "tiny"
+    preset: str = DEFAULT_PRESET
     """smoke | tiny | paper, passed to every stage."""
     suite: str = "tworoom"
     """tworoom (the default: LeWM's Two-Room, where the tiny models train to convergence in

@@ -36,6 +36,7 @@ from pathlib import Path
 from omegaconf import DictConfig
 
 from jepax import commands
+from jepax.conf import DEFAULT_PRESET
 from jepax.data.corpus import read_manifest, write_json_atomic
 from jepax.envs.suites import suite_of
 from jepax.errors import UsageError
@@ -59,7 +60,7 @@ class SweepConfig:
     train_overrides: list[str] = field(default_factory=list)
     """Extra `jepax train` overrides applied to every run, quoted for Hydra:
     ``"train_overrides=['train.optim.lr=5e-4','model.vision.patch_size=16']"``."""
-    preset: str = "tiny"
+    preset: str = DEFAULT_PRESET
     """smoke | tiny | paper, for every stage."""
     out: str | None = None
     """Sweep directory (default runs/sweep-<time>)."""

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from jepax.conf import DEFAULT_PRESET
+
 
 @dataclass
 class CalibrationConfig:
@@ -24,7 +26,7 @@ class CollectConfig:
     suite: str = "tabletop"
     """tabletop (this config), or a single-task suite: LeWM's pusht | tworoom | cube | reacher
     or any other registered one (`jepax.collect.single_task.LeWMCollectConfig`)."""
-    preset: str = "tiny"
+    preset: str = DEFAULT_PRESET
     """smoke | tiny | paper: sizes only, never code paths."""
     out: str | None = None
     """Corpus directory (default: a new directory under runs/)."""

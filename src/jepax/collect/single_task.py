@@ -32,6 +32,7 @@ import numpy as np
 
 from jepax.collect.lewm_import import episode_record, shard_attrs
 from jepax.collect.merge import check_split, merge
+from jepax.conf import DEFAULT_PRESET
 from jepax.data.corpus import (
     SHARD_SUFFIX,
     CorpusError,
@@ -52,7 +53,7 @@ class LeWMCollectConfig:
     suite: str = "tworoom"
     """A single-task suite: pusht | tworoom | cube | reacher, or a registered one
     (`jepax.envs.suites.known_suites()`)."""
-    preset: str = "tiny"
+    preset: str = DEFAULT_PRESET
     """smoke | tiny | paper: sizes only."""
     out: str | None = None
     """Corpus directory (default: a new directory under runs/)."""

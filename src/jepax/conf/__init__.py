@@ -17,19 +17,23 @@ fields default to it and `expand_presets` selects it for every preset group."""
 
 
 def expand_presets(overrides: Sequence[str], groups: Sequence[str], field: bool) -> list[str]:
-    """``overrides`` with each ``preset=<name>`` replaced by ``<group>=<name>`` for every
-    group it selects, plus ``preset=<name>`` itself when the schema has a ``preset`` field
-    (``field``). Raises ValueError for an unknown preset."""
-    out: list[str] = []
-    for o in overrides:
-        key, _, value = o.partition("=")
-        if key != "preset":
-            out.append(o)
-            continue
-        if value not in PRESETS:
-            raise ValueError(f"preset must be one of {', '.join(PRESETS)}, got {value!r}")
-        out += [f"{g}={value}" for g in groups] + ([o] if field else [])
-    return out
+    """``overrides`` with ``preset=<name>`` (the last one given, else `DEFAULT_PRESET`)
+    replaced by ``<group>=<name>`` for every group it selects, plus ``preset=<name>`` itself
+    when the schema has a ``preset`` field (``field``): the one way a preset is set, for every
+    command (the primary configs leave their preset groups ``???``); a group the overrides
+    select by name (``model=smoke``) keeps that choice. A command with neither
+    groups nor the field gets a given ``preset=`` through unchanged (its schema refuses it).
+    Raises ValueError for an unknown preset."""
+    given = [o.partition("=")[2] for o in overrides if o.partition("=")[0] == "preset"]
+    out = [o for o in overrides if o.partition("=")[0] != "preset"]
+    value = given[-1] if given else DEFAULT_PRESET
+    if value not in PRESETS:
+        raise ValueError(f"preset must be one of {', '.join(PRESETS)}, got {value!r}")
+    if not groups and not field:
+        return list(overrides)
+    chosen = {o.partition("=")[0] for o in out}  # a group set by name wins over the preset
+    picked = [f"{g}={value}" for g in groups if g not in chosen]
+    return out + picked + ([f"preset={value}"] if field else [])
 
 
 def compose(config_name: str, overrides: Sequence[str]):

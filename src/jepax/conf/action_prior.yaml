@@ -2,5 +2,5 @@
 # defaults) is jepax.plan.config.ActionPriorRunConfig; prior/<preset>.yaml overrides the budget.
 defaults:
   - action_prior_schema
-  - prior: tiny
+  - prior: ???
   - _self_

@@ -2,5 +2,5 @@
 # the schema (every field, documented) is jepax.collect.config.CollectConfig.
 defaults:
   - collect_schema
-  - collect: tiny
+  - collect: ???
   - _self_

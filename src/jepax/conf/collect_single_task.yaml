@@ -3,5 +3,5 @@
 # documented) is jepax.collect.single_task.LeWMCollectConfig.
 defaults:
   - collect_single_task_schema
-  - collect_single_task: tiny
+  - collect_single_task: ???
   - _self_

@@ -3,6 +3,6 @@
 defaults:
   - control_schema
   - planner: zcem
-  - search: tiny
-  - control: tiny
+  - search: ???
+  - control: ???
   - _self_

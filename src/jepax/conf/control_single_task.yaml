@@ -4,6 +4,6 @@
 defaults:
   - control_single_task_schema
   - planner: cem
-  - search: paper
-  - control_single_task: paper
+  - search: ???
+  - control_single_task: ???
   - _self_

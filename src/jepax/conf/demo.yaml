@@ -2,5 +2,5 @@
 # conf/demo/<preset>.yaml (the demo's training budget and jobs) and is passed to every stage.
 defaults:
   - demo_schema
-  - demo: tiny
+  - demo: ???
   - _self_

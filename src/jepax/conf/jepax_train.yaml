@@ -3,6 +3,6 @@
 # train/ groups are size presets that only override sizes. `preset=<name>` selects both.
 defaults:
   - jepax_train_schema
-  - model: tiny
-  - train: tiny
+  - model: ???
+  - train: ???
   - _self_

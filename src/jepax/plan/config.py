@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from jepax.conf import DEFAULT_PRESET
 from jepax.data.batch import ACTION_DIM, CHUNK
 
 PLANNERS = ("cem", "zcem", "random")
@@ -113,7 +114,7 @@ class ActionPriorConfig:
 class ActionPriorRunConfig:
     """``jepax train-action-prior data=<corpus> out=<dir> [preset=...] [prior.steps=...]``."""
 
-    preset: str = "tiny"
+    preset: str = DEFAULT_PRESET
     """smoke | tiny | paper: selects conf/prior/<preset>.yaml (sizes only)."""
     data: str | None = None
     """Corpus directory (with manifest.json); chunks come from its training split only."""

@@ -80,8 +80,11 @@ def test_probe_rank(latents_file, tmp_path):
     assert r["skipped"][0]["k"] == 57 and r["protocol"]["ks"] == [57, 3]
 
 
-def test_paper_protocol_is_the_default_and_bad_arguments_fail(latents_file):
-    cfg = compose("probe", ["kind=forecast"])
+def test_the_default_preset_and_the_paper_protocol_and_bad_arguments_fail(latents_file):
+    from jepax.conf import DEFAULT_PRESET
+
+    assert compose("probe", ["kind=forecast"]).preset == DEFAULT_PRESET  # as every command
+    cfg = compose("probe", ["kind=forecast", "preset=paper"])
     assert cfg.preset == "paper" and cfg.probe.steps is None and cfg.probe.width == 512
     with pytest.raises(SystemExit, match="bad arguments"):
         compose("probe", ["probe.stepz=3"])

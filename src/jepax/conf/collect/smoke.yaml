@@ -1,7 +1,6 @@
 # @package _global_
 # Seconds: a tiny real corpus for tests: one configuration of each of three evaluated groups, and
 # topple-can of the righting/toppling group (training data only: control never samples it).
-preset: smoke
 configs: [push-block, pick-place-block, stack-block-on-book, topple-can]
 episodes: {clean: 3, band: 1}
 episodes_per_shard: 4

@@ -1,6 +1,5 @@
 # @package _global_
 # LeWM's image size (224 px) and frameskip (5); size the episode count to your cluster.
-preset: paper
 episodes: 10000
 episode_steps: 200
 episodes_per_shard: 100

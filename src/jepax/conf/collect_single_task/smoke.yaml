@@ -1,6 +1,5 @@
 # @package _global_
 # Seconds: a handful of short episodes, for tests.
-preset: smoke
 episodes: 6
 episode_steps: 40
 episodes_per_shard: 3

@@ -1,6 +1,5 @@
 # @package _global_
 # The CPU default (`jepax demo suite=tworoom`): 64 px frames at LeWM's frameskip 5.
-preset: tiny
 episodes: 160
 episode_steps: 200
 episodes_per_shard: 40

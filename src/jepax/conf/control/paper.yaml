@@ -1,4 +1,3 @@
 # @package _global_
 # Appendix A: 50 held-out scenarios per family.
-preset: paper
 scenarios: {per_family: 50}

@@ -1,3 +1,2 @@
 # @package _global_
-preset: smoke
 scenarios: {per_family: 2}

@@ -1,3 +1,2 @@
 # @package _global_
-preset: tiny
 scenarios: {per_family: 6}

@@ -1,4 +1,3 @@
 # @package _global_
 # LeWM's protocol: 150 paired scenarios, goal offset 25, budget 50 (the schema's defaults).
-preset: paper
 scenarios: {n: 150}

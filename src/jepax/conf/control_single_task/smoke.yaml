@@ -1,3 +1,2 @@
 # @package _global_
-preset: smoke
 scenarios: {n: 2}

@@ -1,6 +1,5 @@
 # @package _global_
 # Seconds, for tests: the train preset's own (epoch) budget, one arm at a time.
-preset: smoke
 steps: null
 batch_size: null
 jobs: 1

@@ -6,7 +6,6 @@
 # (-3.6 %) but Visual's drift still rises by 14 %. 21 min 47 s on 2 cores.
 # jobs: 2 arms side by side (Stages.parallel): on a 2-core CPU two tiny runs at one torch
 # thread each finish sooner than one after the other at two.
-preset: tiny
 steps: 2736
 batch_size: 32
 jobs: 2

@@ -1,6 +1,5 @@
 # @package _global_
 # Seconds, for tests.
-preset: smoke
 prior:
   steps: 50
   batch_size: 64

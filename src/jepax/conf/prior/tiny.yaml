@@ -1,5 +1,4 @@
 # @package _global_
 # The CPU default: the paper's VAE on a twentieth of its schedule (about a minute on one core).
-preset: tiny
 prior:
   steps: 1000

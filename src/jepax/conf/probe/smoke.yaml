@@ -1,6 +1,5 @@
 # @package _global_
 # Seconds, for tests.
-preset: smoke
 progress: false
 probe:
   steps: 100

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from jepax.conf import DEFAULT_PRESET
 from jepax.plan.config import PlannerConfig
 
 
@@ -32,7 +33,7 @@ class ScenarioConfig:
 class ControlRunConfig:
     """What every `jepax control` run needs, whichever suite's protocol it follows."""
 
-    preset: str = "tiny"
+    preset: str = DEFAULT_PRESET
     """smoke | tiny | paper: search budget and scenario count only."""
     run: str | None = None
     """Run directory (its deploy/) or LeWM checkpoint folder; not needed for random/expert."""

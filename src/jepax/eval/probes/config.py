@@ -10,6 +10,8 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
 
+from jepax.conf import DEFAULT_PRESET
+
 PROBE_KINDS = ("forecast", "decode", "rank")
 """Probe kinds that `jepax probe <kind>` runs on a latents file."""
 
@@ -137,7 +139,7 @@ class ProbeConfig:
     kind: str = "forecast"
     """Which probe: latents | forecast | decode | rank | imagine (the first positional token of
     `jepax probe`)."""
-    preset: str = "paper"
+    preset: str = DEFAULT_PRESET
     """smoke | tiny | paper: probe budgets only (paper = the paper's protocol)."""
     latents: str | None = None
     """The latents file (.npz, layout in jepax.eval.probes.latents)."""
