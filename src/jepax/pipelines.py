@@ -144,11 +144,12 @@ class SingleTaskPipeline:
         return _control(_structured(LeWMControlConfig, cfg), run_lewm_control, " (LeWM protocol)")
 
     def replay(self, suite, result, scenario, corpus, manifest, planner, history, receding):
-        from jepax.eval.control.single_task import _ScenarioRows, run_lewm_scenario
+        from jepax.eval.control.mpc import ScenarioRows
+        from jepax.eval.control.single_task import run_lewm_scenario
 
         seed = result["protocol"]["scenarios"]["seed"]
         env = suite.make_env(manifest["image_size"], seed=seed)
-        rows = _ScenarioRows(corpus, manifest, scenario, history)
+        rows = ScenarioRows(corpus, manifest, scenario, history)
         try:
             rec = run_lewm_scenario(scenario, rows, env, planner, history, receding, record=True)
         finally:
@@ -202,7 +203,7 @@ class TabletopPipeline:
     def replay(self, suite, result, scenario, corpus, manifest, planner, history, receding):
         from jepax.envs.tabletop.env import TabletopEnv
         from jepax.envs.tabletop.tasks import get_config
-        from jepax.eval.control.tabletop import _ScenarioData, run_scenario
+        from jepax.eval.control.tabletop import TabletopScenarioRows, run_scenario
 
         # the corpus's camera, and the result's protocol and success reading: a re-run must
         # see the frames and apply the test the recorded run did
@@ -212,7 +213,7 @@ class TabletopPipeline:
             camera=manifest.get("camera", "front"),
         )
         p = result["protocol"]
-        data = _ScenarioData(corpus, manifest, scenario, history)
+        data = TabletopScenarioRows(corpus, manifest, scenario, history)
         try:
             rec = run_scenario(
                 scenario,

@@ -19,7 +19,7 @@ A action chunk (25), I iterations.
 
 from __future__ import annotations
 
-import time
+from abc import abstractmethod
 from collections.abc import Callable, Sequence
 
 import torch
@@ -134,46 +134,45 @@ def clip_actions(x: torch.Tensor) -> torch.Tensor:
     return x.clamp(ACTION_LOW, ACTION_HIGH)
 
 
-class CEMPlanner(Planner):
-    """CEM over the (T, A) action chunks directly (LeWM's released planner).
+class CEMSearchPlanner(Planner):
+    """A planner whose plan is one `cem_search` over a search variable of shape
+    ``search_shape`` that ``decode`` maps to (T, A) action plans: CEM in action space
+    (`CEMPlanner`) and in the action prior's latent (`jepax.plan.zcem.ZCEMPlanner`).
 
     Args:
-        cfg: planner config (``name="cem"``).
+        cfg: planner config.
         cost: the planning cost over the world model.
     """
+
+    mean_row_steps = 1
+    """Macro-steps one row of the search variable covers (`PlanResult.mean_row_steps`)."""
 
     def __init__(self, cfg: PlannerConfig, cost: TerminalLatentCost) -> None:
         super().__init__(cfg)
         self.cost = cost
 
-    def plan(
-        self,
-        obs: torch.Tensor,
-        goal: torch.Tensor,
-        action_hist: torch.Tensor | None = None,
-        *,
-        encoded: bool = False,
-        init_mean: torch.Tensor | None = None,
-    ) -> PlanResult:
-        """See ``Planner.plan``; ``init_mean`` is (B, T', A) actions."""
-        t0 = time.perf_counter()
+    @property
+    @abstractmethod
+    def search_shape(self) -> tuple[int, ...]:
+        """(T', ...) shape of one scenario's search variable."""
+
+    @abstractmethod
+    def decode(self, x: torch.Tensor) -> torch.Tensor:
+        """(B, S, *search_shape) search variables -> (B, S, T, A) candidate plans."""
+
+    @property
+    def project(self) -> Callable[[torch.Tensor], torch.Tensor] | None:
+        """The map onto the feasible search set (`cem_search`'s ``project``), or None."""
+        return None
+
+    def _plan(self, obs, goal, action_hist, encoded, init_mean) -> PlanResult:
+        """``init_mean``: (B, T'', *search_shape[1:]) warm-start rows of the search mean."""
         ctx = self.cost.context(obs, goal, action_hist, encoded=encoded)
         s = self.cfg.search
-        mean, std = init_distribution(
-            ctx.batch_size, (self.cfg.horizon, self.chunk_dim), s.init_std, init_mean
-        )
-        chosen, d = cem_search(
-            self.cost,
-            ctx,
-            mean,
-            std,
-            s,
-            self.noise,
-            decode=lambda x: x,
-            project=clip_actions if s.clip else None,  # None: swm's CEMSolver, unclipped
-        )
+        mean, std = init_distribution(ctx.batch_size, self.search_shape, s.init_std, init_mean)
+        chosen, d = cem_search(self.cost, ctx, mean, std, s, self.noise, self.decode, self.project)
         return PlanResult(
-            actions=chosen.to(ctx.device),
+            actions=self.decode(chosen[:, None])[:, 0].to(ctx.device),
             cost=d["cost"],
             best_costs=d["best_costs"],
             mean_costs=d["mean_costs"],
@@ -181,5 +180,27 @@ class CEMPlanner(Planner):
             mean=d["mean"],
             std=d["std"],
             evaluations=s.samples * s.iterations,
-            wall_s=time.perf_counter() - t0,
+            mean_row_steps=self.mean_row_steps,
         )
+
+
+class CEMPlanner(CEMSearchPlanner):
+    """CEM over the (T, A) action chunks directly (LeWM's released planner); candidates are
+    clipped to the action bounds during the search unless ``search.clip`` is false (swm's
+    CEMSolver, unclipped).
+
+    Args:
+        cfg: planner config (``name="cem"``).
+        cost: the planning cost over the world model.
+    """
+
+    @property
+    def search_shape(self) -> tuple[int, ...]:
+        return (self.cfg.horizon, self.chunk_dim)
+
+    def decode(self, x: torch.Tensor) -> torch.Tensor:
+        return x
+
+    @property
+    def project(self) -> Callable[[torch.Tensor], torch.Tensor] | None:
+        return clip_actions if self.cfg.search.clip else None  # None: swm's CEMSolver

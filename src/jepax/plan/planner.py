@@ -59,7 +59,7 @@ class PlanResult:
     mean: torch.Tensor | None
     std: torch.Tensor | None
     evaluations: int
-    wall_s: float
+    wall_s: float = 0.0
     mean_row_steps: int = 1
 
     def env_actions(self, action_dim: int = ACTION_DIM) -> torch.Tensor:
@@ -99,7 +99,7 @@ def draw_rows(
 
 
 class Planner(ABC):
-    """A seeded planner. Subclasses implement ``plan``.
+    """A seeded planner. Subclasses implement ``_plan`` (``plan`` times it).
 
     Args:
         cfg: the planner config (checked here).
@@ -134,7 +134,6 @@ class Planner(ABC):
         """The generator(s) a plan draws from: one, or one per batch row (``reset``)."""
         return self.generator if self.row_generators is None else self.row_generators
 
-    @abstractmethod
     def plan(
         self,
         obs: torch.Tensor,
@@ -156,8 +155,23 @@ class Planner(ABC):
                 warm start, e.g. ``previous.tail(receding_horizon)``); the rest start at zero.
 
         Returns:
-            The plan and its diagnostics.
+            The plan and its diagnostics (``wall_s``: this call, encoding included).
         """
+        t0 = time.perf_counter()
+        result = self._plan(obs, goal, action_hist, encoded, init_mean)
+        result.wall_s = time.perf_counter() - t0
+        return result
+
+    @abstractmethod
+    def _plan(
+        self,
+        obs: torch.Tensor,
+        goal: torch.Tensor,
+        action_hist: torch.Tensor | None,
+        encoded: bool,
+        init_mean: torch.Tensor | None,
+    ) -> PlanResult:
+        """`plan` without its timing: what a planner implements (arguments as `plan`'s)."""
 
 
 class RandomPlanner(Planner):
@@ -166,16 +180,7 @@ class RandomPlanner(Planner):
     It never evaluates the world model (``model`` is not needed); ``obs`` only fixes B.
     """
 
-    def plan(
-        self,
-        obs: torch.Tensor,
-        goal: torch.Tensor,
-        action_hist: torch.Tensor | None = None,
-        *,
-        encoded: bool = False,
-        init_mean: torch.Tensor | None = None,
-    ) -> PlanResult:
-        t0 = time.perf_counter()
+    def _plan(self, obs, goal, action_hist, encoded, init_mean) -> PlanResult:
         B = obs.shape[0]
         u = draw_rows(torch.rand, B, (self.cfg.horizon, self.chunk_dim), self.noise)
         empty = torch.zeros(0, B)
@@ -188,5 +193,4 @@ class RandomPlanner(Planner):
             mean=None,
             std=None,
             evaluations=0,
-            wall_s=time.perf_counter() - t0,
         )

@@ -11,19 +11,16 @@ Shape letters: B batch, S samples, K latents per plan, L prior latent, T horizon
 
 from __future__ import annotations
 
-import time
-
 import torch
 from torch import nn
 
-from jepax.plan.cem import cem_search, clip_actions, init_distribution
+from jepax.plan.cem import CEMSearchPlanner, clip_actions
 from jepax.plan.config import PlannerConfig
 from jepax.plan.cost import TerminalLatentCost
-from jepax.plan.planner import Planner, PlanResult
 from jepax.plan.protocols import ActionDecoder
 
 
-class ZCEMPlanner(Planner):
+class ZCEMPlanner(CEMSearchPlanner):
     """CEM in the action-prior latent space.
 
     Args:
@@ -34,7 +31,7 @@ class ZCEMPlanner(Planner):
     """
 
     def __init__(self, cfg: PlannerConfig, cost: TerminalLatentCost, prior: ActionDecoder) -> None:
-        super().__init__(cfg)
+        super().__init__(cfg, cost)
         if not isinstance(prior, ActionDecoder):
             raise TypeError(
                 f"z-CEM needs an action decoder (latent_dim, macro_steps, chunk_dim, decode), got "
@@ -52,9 +49,14 @@ class ZCEMPlanner(Planner):
             )
         if isinstance(prior, nn.Module) and prior.training:
             raise RuntimeError("the action prior is in training mode; call prior.eval()")
-        self.cost = cost
         self.prior = prior
         self.latents = cfg.horizon // prior.macro_steps
+        self.mean_row_steps = prior.macro_steps
+
+    @property
+    def search_shape(self) -> tuple[int, ...]:
+        """(K, L): K = T / M prior latents per plan."""
+        return (self.latents, self.prior.latent_dim)
 
     def decode(self, u: torch.Tensor) -> torch.Tensor:
         """(B, S, K, L) latents -> (B, S, T, A) clipped plans (on the prior's device)."""
@@ -67,33 +69,3 @@ class ZCEMPlanner(Planner):
         with torch.inference_mode():
             a = self.prior.decode(u if dev is None else u.to(dev))  # (B, S, K, M, A)
         return clip_actions(a.float().reshape(B, S, self.cfg.horizon, self.chunk_dim))
-
-    def plan(
-        self,
-        obs: torch.Tensor,
-        goal: torch.Tensor,
-        action_hist: torch.Tensor | None = None,
-        *,
-        encoded: bool = False,
-        init_mean: torch.Tensor | None = None,
-    ) -> PlanResult:
-        """See ``Planner.plan``; ``init_mean`` is (B, K', L) prior latents."""
-        t0 = time.perf_counter()
-        ctx = self.cost.context(obs, goal, action_hist, encoded=encoded)
-        s = self.cfg.search
-        mean, std = init_distribution(
-            ctx.batch_size, (self.latents, self.prior.latent_dim), s.init_std, init_mean
-        )
-        chosen, d = cem_search(self.cost, ctx, mean, std, s, self.noise, decode=self.decode)
-        return PlanResult(
-            actions=self.decode(chosen[:, None])[:, 0].to(ctx.device),
-            cost=d["cost"],
-            best_costs=d["best_costs"],
-            mean_costs=d["mean_costs"],
-            elite_costs=d["elite_costs"],
-            mean=d["mean"],
-            std=d["std"],
-            evaluations=s.samples * s.iterations,
-            wall_s=time.perf_counter() - t0,
-            mean_row_steps=self.prior.macro_steps,
-        )

@@ -14,8 +14,9 @@ from jepax.data.corpus import open_corpus
 from jepax.envs.tabletop.env import TabletopEnv
 from jepax.envs.tabletop.scenarios import sample_scenarios
 from jepax.envs.tabletop.tasks import get_config
+from jepax.eval.control.mpc import MPCRun
 from jepax.eval.control.sim_rollout import Roller, SimulatorCost, state_cost
-from jepax.eval.control.tabletop import MPCRun, _ScenarioData, success_readings
+from jepax.eval.control.tabletop import TabletopScenarioRows, success_readings
 from jepax.eval.stats import success_summary, wilson_interval
 
 
@@ -89,7 +90,7 @@ def test_goal_offset_refuses_offsets_no_segment_has(smoke_corpus, tmp_path):
 def test_restored_rollout_equals_executing_in_the_scenarios_own_env(smoke_corpus):
     m = open_corpus(smoke_corpus)
     sc = sample_scenarios(smoke_corpus, 1, 0, "test")[0]
-    data = _ScenarioData(smoke_corpus, m, sc, 1)
+    data = TabletopScenarioRows(smoke_corpus, m, sc, 1)
     assets = get_config(sc.config).asset_names
     plan = np.random.default_rng(0).uniform(-1, 1, (3, 25)).astype(np.float32)
     roller = Roller(m["image_size"], m.get("camera", "front"))
@@ -113,7 +114,7 @@ def test_simulator_cost_is_the_same_in_one_process_or_two(smoke_corpus):
     scs = sample_scenarios(smoke_corpus, 1, 0, "test")[:2]
     envs, runs = [], []
     for sc in scs:
-        data = _ScenarioData(smoke_corpus, m, sc, 1)
+        data = TabletopScenarioRows(smoke_corpus, m, sc, 1)
         env = TabletopEnv(get_config(sc.config).asset_names, m["image_size"])
         env.set_state(data.state)
         envs.append(env)

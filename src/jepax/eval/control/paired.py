@@ -17,7 +17,7 @@ import numpy as np
 
 from jepax.data.corpus import open_corpus
 from jepax.envs.scenarios import Scenario
-from jepax.eval.control.tabletop import make_planner
+from jepax.eval.control.mpc import make_planner
 
 _FIELDS = ("id", "episode", "config", "family", "start_row", "goal_row", "budget_rows")
 

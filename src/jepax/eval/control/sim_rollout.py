@@ -252,7 +252,7 @@ class SimulatorCost:
         if self._bound is None or len(self._bound) != obs.shape[0]:
             raise RuntimeError(
                 "the simulator cost has no scenarios bound for this plan: the MPC loop binds "
-                "them (jepax.eval.control.tabletop.mpc_batch)"
+                "them (jepax.eval.control.mpc.mpc_batch)"
             )
         z_goal = None
         if self.kind == "latent":

@@ -41,7 +41,7 @@ from jepax.envs.scenarios import Scenario
 from jepax.envs.suites import suite_of
 from jepax.errors import UsageError
 from jepax.eval.control.config import ControlRunConfig
-from jepax.eval.control.tabletop import MPCRun, drive, keep_record, make_planner, outcome
+from jepax.eval.control.mpc import MPCRun, ScenarioRows, drive, keep_record, make_planner, outcome
 from jepax.eval.probes.encode import pick_device
 from jepax.identity import check_evaluable, corpus_fingerprint
 
@@ -83,26 +83,9 @@ def _start_and_goal_states(corpus: Path, manifest: dict, sc: Scenario):
         return h["sim_state"][o + sc.start_row], h["sim_state"][o + sc.goal_row]
 
 
-class _ScenarioRows:
-    """What one scenario reads from the corpus."""
-
-    def __init__(self, corpus: Path, manifest: dict, sc: Scenario, history: int):
-        e = manifest["episodes"][sc.episode]
-        first = max(0, sc.start_row - history + 1)
-        with h5py.File(corpus / manifest["shards"][e["shard"]]["file"], "r") as h:
-            o = e["offset"]
-            self.state = h["sim_state"][o + sc.start_row]
-            self.goal_state = h["sim_state"][o + sc.goal_row]
-            self.frames = list(h["pixels"][o + first : o + sc.start_row + 1])
-            self.actions = list(h["action"][o + first : o + sc.start_row])
-            self.goal_frame = h["pixels"][o + sc.goal_row]
-            stop = min(o + sc.start_row + sc.budget_rows, o + e["length"] - 1)
-            self.recorded = h["action"][o + sc.start_row : stop]
-
-
 def run_lewm_scenario(
     sc: Scenario,
-    rows: _ScenarioRows,
+    rows: ScenarioRows,
     env,
     planner,
     history: int,
@@ -116,7 +99,7 @@ def run_lewm_scenario(
 
 def run_lewm_scenarios(
     scs: list[Scenario],
-    rows: list[_ScenarioRows],
+    rows: list[ScenarioRows],
     envs: list,
     planner,
     history: int,
@@ -214,7 +197,7 @@ def evaluate_lewm_control(c: LeWMControlConfig, log=print) -> dict:
             group = scenarios[first : first + batch]
             while len(envs) < len(group):
                 envs.append(env_suite.make_env(image_size=m["image_size"], seed=c.scenarios.seed))
-            rows = [_ScenarioRows(corpus, m, sc, history) for sc in group]
+            rows = [ScenarioRows(corpus, m, sc, history) for sc in group]
             recs = run_lewm_scenarios(
                 group,
                 rows,

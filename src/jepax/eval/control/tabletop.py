@@ -26,14 +26,11 @@ import json
 import statistics
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import h5py
 import numpy as np
-import torch
 
-from jepax.atomic import atomic_path
 from jepax.data.batch import ACTION_DIM, CHUNK
 from jepax.data.corpus import check_finite, open_corpus, write_json_atomic
 from jepax.envs.scenarios import Scenario
@@ -42,44 +39,33 @@ from jepax.envs.tabletop.scenarios import sample_scenarios
 from jepax.envs.tabletop.tasks import get_config
 from jepax.envs.tabletop.tasks.base import Scenario as TaskScenario
 from jepax.errors import UsageError
-from jepax.eval.probes.encode import load_deployed, pick_device
+from jepax.eval.control.mpc import MPCRun, ScenarioRows, drive, keep_record, make_planner, outcome
+from jepax.eval.probes.encode import pick_device
 from jepax.eval.stats import format_rate, success_summary
 from jepax.identity import check_evaluable, corpus_fingerprint
-from jepax.plan.config import PlannerConfig, check_planner_config
-from jepax.plan.factory import build_planner
+from jepax.plan.config import check_planner_config
 
 GOAL_STATE_KEYS = ("obj_pos", "obj_rot", "ee_pos", "ee_open")
 """The goal row's privileged state kept for the state cost and the goal-offset test."""
 
 
-class _ScenarioData:
-    """What one scenario needs from the corpus: start state, history, goal frame and goal state,
-    the task goal, and the recorded expert chunks from the start row over the whole budget."""
+class TabletopScenarioRows(ScenarioRows):
+    """`ScenarioRows` with the tabletop's goal: the goal row's object poses, tool centre and
+    finger opening (`GOAL_STATE_KEYS`, rotations as (K, 3, 3)) and the task goal of its
+    episode (``task``); the start state and the recorded chunks checked finite."""
 
-    def __init__(self, corpus: Path, manifest: dict, sc: Scenario, history: int):
-        e = manifest["episodes"][sc.episode]
-        first = max(0, sc.start_row - history + 1)
-        # The expert's recorded chunks over the budget, as far as its episode goes (the last
-        # row of an episode has no action).
-        last = min(sc.start_row + sc.budget_rows, e["length"] - 1)
-        with h5py.File(corpus / manifest["shards"][e["shard"]]["file"], "r") as h:
-            o = e["offset"]
-            self.state = h["sim_state"][o + sc.start_row]
-            self.frames = list(h["pixels"][o + first : o + sc.start_row + 1])
-            self.actions = list(h["action"][o + first : o + sc.start_row])
-            self.goal_frame = h["pixels"][o + sc.goal_row]
-            self.goal_state = {k: h[k][o + sc.goal_row] for k in GOAL_STATE_KEYS}
-            self.expert_actions = h["action"][o + sc.start_row : o + last]
-            goal = json.loads(h["goal"][e["index"]])
+    def read_goal(self, h: h5py.File, episode: dict, sc: Scenario) -> None:
+        o = episode["offset"]
+        self.goal_state = {k: h[k][o + sc.goal_row] for k in GOAL_STATE_KEYS}
         k = self.goal_state["obj_rot"].shape[0]
         self.goal_state["obj_rot"] = self.goal_state["obj_rot"].reshape(k, 3, 3)
-        path = corpus / manifest["shards"][e["shard"]]["file"]
-        check_finite(path, "sim_state", self.state[None], o + sc.start_row)
-        check_finite(path, "action", np.asarray(self.expert_actions), o + sc.start_row)
+        goal = json.loads(h["goal"][episode["index"]])
         self.task = TaskScenario([], {k: np.asarray(v) for k, v in goal.items()})
+        check_finite(self.path, "sim_state", self.state[None], o + sc.start_row)
+        check_finite(self.path, "action", np.asarray(self.recorded), o + sc.start_row)
 
 
-def success_test(sc: Scenario, data: _ScenarioData, protocol: str) -> Callable[[dict], bool]:
+def success_test(sc: Scenario, data: TabletopScenarioRows, protocol: str) -> Callable[[dict], bool]:
     """The scenario's success test on an executed trajectory (a `StepLog.arrays()` dict, read at
     its last step): the family's predicate (subtask protocol) or the goal-offset pose test."""
     cfg = get_config(sc.config)
@@ -117,153 +103,9 @@ def success_readings(test: Callable[[dict], bool], traj: dict, stopped: bool) ->
     }
 
 
-@dataclass
-class MPCRun:
-    """One scenario's controller in a (batched) MPC loop.
-
-    Attributes:
-        seed: the planner's seed for this scenario (its id).
-        goal_frame: (S, S, 3) uint8 goal image.
-        frames: observed (S, S, 3) frames so far, extended in place.
-        actions: (A,) chunks taken between them, extended in place.
-        budget_rows: chunks this scenario may execute.
-        execute: runs one (A,) chunk in this scenario's simulator, returns the next frame.
-        plan_times: wall time of each of its plans (s; a batched plan's time is shared equally
-            by the scenarios planned in it).
-        done: chunks executed so far.
-        stop: called after every executed chunk; True ends the scenario early (its first
-            success, with `control.stop_at_success`). None: run the whole budget.
-        stopped: whether `stop` ended it.
-        sim_state: the scenario simulator's current state (`TabletopEnv.get_state`), for the
-            simulator rungs; None where there is none.
-        goal: what a simulator-rung cost compares against (`jepax.eval.control.sim_rollout`).
-    """
-
-    seed: int
-    goal_frame: np.ndarray
-    frames: list[np.ndarray]
-    actions: list[np.ndarray]
-    budget_rows: int
-    execute: Callable[[np.ndarray], np.ndarray]
-    plan_times: list[float] = field(default_factory=list)
-    done: int = 0
-    stop: Callable[[], bool] | None = None
-    stopped: bool = False
-    sim_state: Callable[[], np.ndarray] | None = None
-    goal: dict | None = None
-
-    @property
-    def finished(self) -> bool:
-        return self.stopped or self.done >= self.budget_rows
-
-    def step(self, chunk: np.ndarray) -> None:
-        """Execute one (A,) chunk, record its frame, and check the stop test."""
-        self.frames.append(self.execute(chunk))
-        self.actions.append(np.asarray(chunk, np.float32))
-        self.done += 1
-        if self.stop is not None and self.stop():
-            self.stopped = True
-
-
-def drive(planner, runs: list[MPCRun], recorded: list, history: int, receding: int) -> None:
-    """The controllers of `runs`: planner "expert" replays each run's `recorded` chunks, any
-    other planner runs `mpc_batch`. Extends every run's frames in place."""
-    if planner == "expert":
-        for run, chunks in zip(runs, recorded, strict=True):
-            for chunk in chunks[: run.budget_rows]:
-                if run.finished:
-                    break
-                run.step(chunk)
-    else:
-        mpc_batch(planner, runs, history, receding)
-
-
-def mpc_batch(planner, runs: list[MPCRun], history: int, receding: int) -> None:
-    """Receding-horizon MPC of several scenarios at once, shared by the tabletop and the
-    LeWM-environment harnesses.
-
-    Every round plans all unfinished scenarios in one batched call (B scenarios x S candidates
-    through the world model together), then steps each scenario's own simulator through the
-    plan's first `receding` chunks. Each scenario draws its candidates from its own generator
-    (``Planner.reset`` with one seed per scenario), so with a batch-invariant cost a batch gives
-    exactly the plans a batch of one gives (tests/eval/control/test_control_batch.py); a world
-    model's batched matrix products round differently in the last bits (measured in
-    docs/results.md). Scenarios whose observed history is shorter (a start near an episode's
-    first row) are planned in their own group, since a batch shares one history length.
-    """
-    planner.reset(seed=[r.seed for r in runs])
-    generators = list(planner.row_generators)
-    bind = getattr(getattr(planner, "cost", None), "bind", None)  # the simulator rungs' cost
-    while True:
-        active = [i for i, r in enumerate(runs) if not r.finished]
-        if not active:
-            return
-        groups: dict[int, list[int]] = {}
-        for i in active:
-            groups.setdefault(min(history, len(runs[i].frames)), []).append(i)
-        for h0, idx in groups.items():
-            obs = torch.from_numpy(np.stack([np.stack(runs[i].frames[-h0:]) for i in idx]))
-            goal = torch.from_numpy(np.stack([runs[i].goal_frame for i in idx]))
-            hist = None
-            if h0 > 1:
-                hist = torch.from_numpy(
-                    np.stack([np.stack(runs[i].actions[-(h0 - 1) :]) for i in idx])
-                )
-            planner.row_generators = [generators[i] for i in idx]
-            if bind is not None:
-                bind([runs[i] for i in idx])
-            t0 = time.perf_counter()
-            result = planner.plan(obs, goal, hist)
-            dt = (time.perf_counter() - t0) / len(idx)
-            plans = result.actions[:, :receding].cpu().numpy()
-            for k, i in enumerate(idx):
-                r = runs[i]
-                r.plan_times.append(dt)
-                for chunk in plans[k]:
-                    if r.finished:
-                        break
-                    r.step(chunk)
-
-
-def outcome(
-    sc: Scenario, success: bool, frames: list, n_given: int, plan_times, record: bool, **extra
-) -> dict:
-    """A scenario's record: the scenario, success, executed rows and plans (`n_given` of
-    `frames` were the observed history); the executed frames too when `record`."""
-    out = {
-        **sc.to_json(),
-        "success": bool(success),
-        **extra,
-        "rows": len(frames) - n_given,
-        "plans": len(plan_times),
-        "plan_s": plan_times,
-    }
-    if record:
-        out["frames"] = frames[n_given - 1 :]
-    return out
-
-
-def keep_record(
-    rec: dict, records: list, goal_frame, video: Path, n: int, label: str, t0: float, log=print
-) -> None:
-    """Append `rec` to `records`, writing its GIF to `video` when it carries frames, and log
-    progress every tenth of the `n` scenarios."""
-    if "frames" in rec:
-        video.parent.mkdir(parents=True, exist_ok=True)
-        write_video(video, rec.pop("frames"), goal_frame)
-    records.append(rec)
-    i = len(records)
-    if i % max(1, n // 10) == 0 or i == n:
-        done = np.mean([r["success"] for r in records])
-        log(
-            f"control {label}: {i}/{n} scenarios, success so far {done:.2f} "
-            f"({time.time() - t0:.0f}s)"
-        )
-
-
 def run_scenario(
     sc: Scenario,
-    data: _ScenarioData,
+    data: TabletopScenarioRows,
     env: TabletopEnv,
     planner,
     history: int,
@@ -290,7 +132,7 @@ def run_scenario(
 
 def run_scenarios(
     scs: list[Scenario],
-    datas: list[_ScenarioData],
+    datas: list[TabletopScenarioRows],
     envs: list[TabletopEnv],
     planner,
     history: int,
@@ -301,7 +143,7 @@ def run_scenarios(
     stop_at_success: bool = False,
 ) -> list[dict]:
     """Run scenarios side by side, scenario i in `envs[i]` (distinct simulators), planned
-    together by `mpc_batch`; returns their outcome records in order, each with both success
+    together by `jepax.eval.control.mpc.mpc_batch`; returns their outcome records in order, each with both success
     readings (`success_readings`) and `success` the `success_at` one."""
     check_success_settings(success_at, stop_at_success)
     tests = [success_test(sc, data, protocol) for sc, data in zip(scs, datas, strict=True)]
@@ -322,7 +164,7 @@ def run_scenarios(
         for sc, data, env, test in zip(scs, datas, envs, tests, strict=True)
     ]
     # Expert: the recorded episode from the start row, for the same budget as every planner.
-    drive(planner, runs, [d.expert_actions for d in datas], history, receding)
+    drive(planner, runs, [d.recorded for d in datas], history, receding)
     out = []
     for sc, data, env, run, rec, test in zip(scs, datas, envs, runs, record, tests, strict=True):
         readings = success_readings(test, env.log.arrays(), run.stopped)
@@ -352,84 +194,6 @@ def _executor(env: TabletopEnv) -> Callable[[np.ndarray], np.ndarray]:
         return env.render()
 
     return execute
-
-
-def write_video(path: Path, frames: list[np.ndarray], goal: np.ndarray, fps: int = 4) -> Path:
-    """A GIF of the executed frames, each shown beside the goal image."""
-    import imageio.v2 as imageio
-
-    side = [
-        np.concatenate([f, np.full((f.shape[0], 2, 3), 255, np.uint8), goal], 1) for f in frames
-    ]
-    with atomic_path(path) as tmp:
-        imageio.mimsave(tmp, side, duration=1000 / fps, loop=0)
-    return path
-
-
-def make_planner(
-    planner_cfg,
-    run: str | None,
-    device: str,
-    history: int,
-    image_size: int,
-    camera: str = "front",
-    workers: int = 1,
-):
-    """The MPC planner for a planner config: (planner | "expert", history, receding, settings).
-
-    `planner_cfg` is a `PlannerConfig` or a dict of its fields (as stored in control.json).
-    ``dynamics=sim`` builds the same solver over a `SimulatorCost` (frames rendered at
-    `image_size` by `camera`, candidates over `workers` processes).
-    """
-    from omegaconf import OmegaConf
-
-    cfg = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(PlannerConfig), planner_cfg))
-    settings = OmegaConf.to_container(OmegaConf.structured(cfg))
-    if cfg.name == "expert":
-        return "expert", 1, 0, settings
-    if cfg.name == "random":
-        return build_planner(cfg), 1, cfg.receding_horizon, settings
-    if cfg.dynamics == "sim":
-        return (
-            _sim_planner(cfg, run, device, image_size, camera, workers),
-            1,
-            cfg.receding_horizon,
-            settings,
-        )
-    if not run:
-        raise UsageError(f"jepax control planner={cfg.name} needs run=<run dir>")
-    model = _deployed(run, device, image_size)
-    return (
-        build_planner(cfg, model),
-        min(history, model.cfg.history),
-        cfg.receding_horizon,
-        settings,
-    )
-
-
-def _deployed(run: str, device: str, image_size: int):
-    model = load_deployed(run, device)
-    if image_size != model.cfg.vision.image_size:
-        raise UsageError(
-            f"the corpus has {image_size} px frames, the model expects "
-            f"{model.cfg.vision.image_size} px"
-        )
-    return model
-
-
-def _sim_planner(cfg: PlannerConfig, run, device, image_size: int, camera: str, workers: int):
-    """CEM / z-CEM with the simulator as its dynamics (a ceiling rung of the ladder)."""
-    from jepax.eval.control.sim_rollout import SimulatorCost
-
-    model = None
-    if cfg.cost == "latent":
-        if not run:
-            raise UsageError(
-                "planner.dynamics=sim planner.cost=latent needs run=<run dir>: its encoder "
-                "embeds the rendered frames (cost=state or cost=pixels need none)"
-            )
-        model = _deployed(run, device, image_size)
-    return build_planner(cfg, cost=SimulatorCost(cfg.cost, image_size, camera, model, workers))
 
 
 def rung_label(protocol: dict) -> str:
@@ -525,7 +289,7 @@ def evaluate_control(c, log=print) -> dict:
                         get_config(sc.config).asset_names, m["image_size"], camera=camera
                     )
                 slots.append(envs[key])
-            datas = [_ScenarioData(corpus, m, sc, history) for sc in group]
+            datas = [TabletopScenarioRows(corpus, m, sc, history) for sc in group]
             recs = run_scenarios(
                 group,
                 datas,
