@@ -148,16 +148,19 @@ def test_collect_smoke(tmp_path):
 
 
 def test_the_pusher_module_is_the_only_place_that_names_it():
-    """Adding the environment touched one module: nothing else under src/ mentions it."""
+    """Adding the environment was one module and its registration line: nothing else under
+    src/ mentions it."""
     src = REPO / "src" / "jepax"
     hits = [
-        str(p.relative_to(src))
+        f"{p.relative_to(src)}:{n}"
         for p in sorted(src.rglob("*"))
-        if p.is_file()
-        and p.suffix in (".py", ".yaml", ".yml", ".json", ".txt", ".md", ".toml")
-        and re.search("pusher", p.read_text(), re.IGNORECASE)
+        if p.is_file() and p.suffix in (".py", ".yaml", ".yml", ".json", ".txt", ".md", ".toml")
+        for n, line in enumerate(p.read_text().splitlines(), 1)
+        if re.search("pusher", line, re.IGNORECASE) and p.name != "pusher.py"
     ]
-    assert hits == ["envs/pusher.py"], hits
+    line = (src / "envs" / "suites.py").read_text().splitlines()[int(hits[0].split(":")[1]) - 1]
+    assert len(hits) == 1 and hits[0].startswith("envs/suites.py:"), hits
+    assert line.strip() == '"pusher": "jepax.envs.pusher:JEPAX_SUITES",'  # in REGISTRY
     pyproject = (REPO / "pyproject.toml").read_text()
     assert not re.search("pusher", pyproject, re.IGNORECASE)
 

@@ -38,6 +38,25 @@ def test_every_registered_suite_implements_the_protocol(name):
             "collect_single_task",
             ("collect_single_task",),
         )
+        # what the single-task collector reads, promised by the protocol
+        assert isinstance(s.seed_key, int) and s.corpus_config and s.corpus_group
+    else:
+        assert s.seed_key is None and s.corpus_config is None and s.corpus_group is None
+
+
+def test_single_task_seed_keys_and_corpus_labels_are_unchanged():
+    """Episode seeds and corpus labels of every corpus collected so far."""
+    names = ("tabletop", "pusht", "tworoom", "cube", "reacher", "pusher")
+    got = {n: (suite_named(n).seed_key, suite_named(n).corpus_config) for n in names}
+    assert got == {
+        "tabletop": (None, None),
+        "pusht": (0, "lewm-pusht"),
+        "tworoom": (1, "lewm-tworoom"),
+        "cube": (2, "lewm-cube"),
+        "reacher": (3, "lewm-reacher"),
+        "pusher": (303946181, "pusher"),  # zlib.crc32(b"pusher"), the default
+    }
+    assert {suite_named(n).corpus_group for n in ("pusht", "cube")} == {"lewm"}
 
 
 def test_unknown_suite_is_one_line_naming_the_known_ones():

@@ -1,10 +1,12 @@
 """Gymnasium's MuJoCo `Pusher-v5` as a suite: the worked example of adding an environment.
 
-This module is the whole integration (README, "Adding your own environment"): an env class with
-the single-task surface (`jepax.envs.lewm.base.LeWMEnv`), its mapping into the unified
-privileged interface, a scripted pusher, the success test, and the registration
-(`JEPAX_SUITES`, discovered by `jepax.envs.suites`). After it, `jepax collect suite=pusher`,
-`train`, `probe`, `control`, `report` and `jepax demo suite=pusher` work unchanged.
+This module is the whole integration but one line (README, "Adding your own environment"): an
+env class with the single-task surface (`jepax.envs.single_task.SingleTaskEnv`), its mapping
+into the unified privileged interface, a scripted pusher, the success test, and its suite
+(`JEPAX_SUITES`); the line is its entry `"pusher": "jepax.envs.pusher:JEPAX_SUITES"` in
+`jepax.envs.suites.REGISTRY` (an installed package would declare an entry point instead).
+After it, `jepax collect suite=pusher`, `train`, `probe`, `control`, `report` and
+`jepax demo suite=pusher` work unchanged.
 
     env = PusherEnv(image_size=64)
     env.reset(seed=3)
@@ -44,13 +46,11 @@ Collection policies: `expert`, a scripted pusher with Gaussian action noise (`_P
 from __future__ import annotations
 
 import functools
-import zlib
 from collections.abc import Callable
 
 import numpy as np
 
-from jepax.envs.lewm.base import LeWMEnv, split_qpos_qvel
-from jepax.envs.single_task import SingleTaskSuite
+from jepax.envs.single_task import SingleTaskEnv, SingleTaskSuite, split_qpos_qvel
 from jepax.envs.suites import CollectDefaults
 from jepax.state.schema import GEOM_DIM, NUM_SLOTS
 from jepax.state.sdf import Primitive, primitives_descriptor
@@ -86,7 +86,7 @@ def puck_geometry(radius: float, half_height: float) -> tuple[np.ndarray, np.nda
     return g.astype(np.float32), half.astype(np.float32)
 
 
-class PusherEnv(LeWMEnv):
+class PusherEnv(SingleTaskEnv):
     """`Pusher-v5` behind the single-task env surface (module docstring).
 
     Args:
@@ -96,6 +96,7 @@ class PusherEnv(LeWMEnv):
 
     name = "pusher"
     gym_id = "Pusher-v5"
+    """The gymnasium id."""
     action_dim = 7
     policies = ("expert", "random")
 
@@ -184,6 +185,9 @@ class PusherEnv(LeWMEnv):
 
     def frame(self) -> np.ndarray:
         return np.ascontiguousarray(self.u.render(), np.uint8)
+
+    def close(self) -> None:
+        self.env.close()
 
     def next_goal(self, seed: int) -> None:
         """Move the goal disc to a new position in the band, at least GOAL_MIN_DISTANCE from
@@ -410,13 +414,11 @@ JEPAX_SUITES = (
         name=PusherEnv.name,
         env_class=f"{__name__}:PusherEnv",
         label="Pusher",
-        report_order=10,  # after LeWM's four environments (0-3)
-        seed_key=zlib.crc32(PusherEnv.name.encode()),  # a stream no other suite keys
         collect_defaults=CollectDefaults(
             policy="expert", noise=0.1, episode_steps=200, stop_on_success=False
         ),
-        corpus_config=PusherEnv.name,
-        corpus_group=PusherEnv.name,
     ),
 )
-"""Registered by `jepax.envs.suites`' discovery (a module under jepax.envs with JEPAX_SUITES)."""
+"""The suite, registered by its line in `jepax.envs.suites.REGISTRY`; the defaults place its
+rows after LeWM's four environments (`report_order` 10), key its episode seeds by the CRC-32
+of its name and label its corpora `pusher`."""

@@ -1,21 +1,27 @@
-"""The environment seam: what a suite provides (``Suite``), and the one place that decides which
-suite a corpus, a config or a control record belongs to.
+"""The environment seam: what a suite provides (``Suite``), the registry of suites, and the one
+place that decides which suite a corpus, a config or a control record belongs to.
 
 A *suite* is one kind of environment the pipeline collects from, trains on, probes, plans in
 and reports: the multi-task tabletop suite (`jepax.envs.tabletop.suite`), each of LeWM's four
-single-task environments (`jepax.envs.lewm`), or your own (README, "Adding your own
-environment"). Every command asks the suite object; none reads the manifest's ``suite`` key or
-branches on a suite's name itself:
+single-task environments (`jepax.envs.lewm`), another single-task environment of this package
+(`jepax.envs.single_task`), or your own (README, "Adding your own environment"). Every command
+asks the suite object; none reads the manifest's ``suite`` key or branches on a suite's name
+itself:
 
     suite = suite_of(open_corpus(path))      # the manifest's `suite`, decided here
     env = suite.make_env(image_size=64, seed=0)
     suite.report_section                     # "multitask" | "singletask"
     suite.pipeline                           # its commands: jepax.pipelines
 
-Registration is discovery: every module or package directly under `jepax.envs` that defines
-``JEPAX_SUITES`` (an iterable of Suite objects) contributes them, and so does every entry point
-of the group ``jepax.suites`` of an installed package (the object it names: a Suite or an
-iterable of them). Adding an environment is adding one module; no other file names it.
+Registration is explicit and lazy: a suite is a name and a ``"module:attribute"`` target, the
+attribute a Suite or an iterable of Suites (a module's ``JEPAX_SUITES``) among which the one of
+that name is taken. The targets are `REGISTRY` (this package's suites, in the order
+`known_suites()` lists them), then every entry point of the group ``jepax.suites`` of an
+installed package (its name is the suite's name, its value the target:
+``myenv = "mypkg.myenv:SUITE"``). A target's module is imported only when its suite is asked
+for (`suite_named`), so listing suites imports no env module, and a module that fails to import
+breaks only its own suite: asking for it raises `SuiteLoadError`, one line naming the module
+and its exception.
 
 Shapes: S image side, A native action width, K = `jepax.state.schema.NUM_SLOTS` object slots,
 G = `GEOM_DIM`, R rows of an episode, D the length of a restore vector (`sim_state`).
@@ -26,8 +32,7 @@ from __future__ import annotations
 import functools
 import importlib
 import inspect
-import pkgutil
-from collections.abc import Callable, Iterable
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
@@ -38,13 +43,27 @@ DEFAULT_SUITE = "tabletop"
 """The suite of a manifest without a ``suite`` key (corpora collected before the key existed)
 and of a control record without ``protocol.suite`` (the tabletop harness writes none)."""
 ENTRY_POINT_GROUP = "jepax.suites"
-FIRST = ("tabletop", "lewm")
-"""Discovery order of the built-in modules, so `known_suites()` lists them first (the error
-messages and help name suites in this order); other modules follow by name."""
+"""Entry-point group of installed packages' suites: name = suite name, value = its target."""
+REGISTRY: dict[str, str] = {
+    "tabletop": "jepax.envs.tabletop:JEPAX_SUITES",
+    "pusht": "jepax.envs.lewm:JEPAX_SUITES",
+    "tworoom": "jepax.envs.lewm:JEPAX_SUITES",
+    "cube": "jepax.envs.lewm:JEPAX_SUITES",
+    "reacher": "jepax.envs.lewm:JEPAX_SUITES",
+    "pusher": "jepax.envs.pusher:JEPAX_SUITES",
+}
+"""name -> "module:attribute" of this package's suites, in the order `known_suites()` (and so
+the error messages and help) lists them; entry points follow."""
 
 
 class UnknownSuiteError(LookupError):
     """A suite name no registered suite has; the message names the known ones."""
+
+
+class SuiteLoadError(UnknownSuiteError):
+    """A registered suite that cannot be loaded (its module fails to import, its target is not
+    a Suite); one line naming the module and the exception. An UnknownSuiteError, so whatever
+    reports an unusable suite name reports this too."""
 
 
 @dataclass(frozen=True)
@@ -105,6 +124,15 @@ class Suite(Protocol):
     """Defaults of the single-task collector, None where the suite plans its own collection
     (tabletop: tiers per configuration, conf/collect)."""
     control_defaults: ControlDefaults
+    seed_key: int | None
+    """Keys the episode seeds of the single-task collector (`jepax.collect.single_task.
+    episode_seed`); None where `collect_defaults` is None."""
+    corpus_config: str | None
+    """Configuration label of the single-task collector's corpora (the manifest's
+    `configs`); None where `collect_defaults` is None."""
+    corpus_group: str | None
+    """Group label of those corpora (the shards' `group`); None where `collect_defaults` is
+    None."""
 
     def make_env(self, image_size: int = 64, seed: int = 0, config: str | None = None) -> Any:
         """A live env rendering (S, S, 3) uint8 frames; `config` names a configuration where
@@ -112,7 +140,8 @@ class Suite(Protocol):
         ...
 
     def record(self, env: Any) -> dict[str, np.ndarray]:
-        """A snapshot of `env`'s current state, what `privileged` maps (1-D float arrays)."""
+        """A snapshot of `env`'s current state (name -> array, copies), what `privileged`
+        maps."""
         ...
 
     def privileged(self, states: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
@@ -154,58 +183,93 @@ def _missing(obj: Any) -> list[str]:
 _ABSENT = object()
 
 
-def _contributions(obj: Any, where: str) -> list[Suite]:
-    """The suites a module's JEPAX_SUITES (or an entry point) contributes, each checked."""
-    items = [obj] if not _missing(obj) else list(obj)
-    for s in items:
-        if _missing(s):
-            raise TypeError(
-                f"{where}: {s!r} does not implement jepax.envs.suites.Suite (missing "
-                f"{', '.join(_missing(s))})"
-            )
-    return items
-
-
-def _discover() -> Iterable[tuple[str, Any]]:
-    """(where, contribution) of every module under jepax.envs and every entry point."""
-    import jepax.envs
-
-    names = sorted(
-        (m.name for m in pkgutil.iter_modules(jepax.envs.__path__)),
-        key=lambda n: (FIRST.index(n) if n in FIRST else len(FIRST), n),
-    )
-    for name in names:
-        module = importlib.import_module(f"jepax.envs.{name}")
-        if hasattr(module, "JEPAX_SUITES"):
-            yield module.__name__, module.JEPAX_SUITES
-    from importlib.metadata import entry_points
-
-    for ep in entry_points(group=ENTRY_POINT_GROUP):
-        yield f"entry point {ep.name}", ep.load()
+def _one_line(e: BaseException) -> str:
+    return f"{type(e).__name__}: {' '.join(str(e).split())}"
 
 
 @functools.cache
-def registry() -> dict[str, Suite]:
-    """name -> Suite of every registered suite, in discovery order."""
-    out: dict[str, Suite] = {}
-    for where, contribution in _discover():
-        for s in _contributions(contribution, where):
-            if s.name in out:
-                raise ValueError(f"{where}: a suite named {s.name!r} is already registered")
-            out[s.name] = s
+def _entry_points() -> tuple[tuple[str, str, str], ...]:
+    """(suite name, target, distribution) of every entry point of `ENTRY_POINT_GROUP`, read
+    from the installed packages' metadata (nothing is imported)."""
+    from importlib.metadata import entry_points
+
+    return tuple(
+        (ep.name, ep.value, getattr(ep.dist, "name", None) or "?")
+        for ep in entry_points(group=ENTRY_POINT_GROUP)
+    )
+
+
+def targets() -> dict[str, str]:
+    """name -> "module:attribute" of every registered suite: `REGISTRY`, then the entry
+    points (one whose name `REGISTRY` has, or another entry point has, is a conflict that
+    `suite_named` reports for that name only)."""
+    out = dict(REGISTRY)
+    for name, target, _ in _entry_points():
+        out.setdefault(name, target)
     return out
 
 
 def known_suites() -> tuple[str, ...]:
-    return tuple(registry())
+    """The names of the registered suites, `REGISTRY`'s first; imports no env module."""
+    return tuple(targets())
+
+
+@functools.cache
+def _load(name: str, target: str) -> Suite:
+    """The suite `name` of `target` ("module:attribute"), checked; cached once loaded (a
+    failure is not: asking again imports again)."""
+    module_name, _, attr = target.partition(":")
+    where = f"suite {name!r} ({target})"
+    if not module_name or not attr:
+        raise SuiteLoadError(f"{where}: a target is 'module:attribute'")
+    try:
+        module = importlib.import_module(module_name)
+    except Exception as e:  # any fault of the module's import breaks only this suite
+        raise SuiteLoadError(
+            f"{where}: module {module_name} failed to import: {_one_line(e)}"
+        ) from e
+    obj = getattr(module, attr, _ABSENT)
+    if obj is _ABSENT:
+        raise SuiteLoadError(f"{where}: module {module_name} has no attribute {attr!r}")
+    if not _missing(obj):
+        candidates = [obj]
+    else:
+        try:
+            candidates = list(obj)
+        except TypeError:
+            raise SuiteLoadError(
+                f"{where} is neither a jepax.envs.suites.Suite (missing "
+                f"{', '.join(_missing(obj))}) nor an iterable of them"
+            ) from None
+    named = [s for s in candidates if getattr(s, "name", None) == name]
+    if not named:
+        names = [getattr(s, "name", repr(s)) for s in candidates]
+        raise SuiteLoadError(f"{where} has no suite named {name!r} (it has {', '.join(names)})")
+    suite = named[0]
+    if _missing(suite):
+        raise SuiteLoadError(
+            f"{where}: {suite!r} does not implement jepax.envs.suites.Suite (missing "
+            f"{', '.join(_missing(suite))})"
+        )
+    return suite
 
 
 def suite_named(name: str) -> Suite:
-    """The registered suite `name`, or UnknownSuiteError naming the known ones."""
-    suites = registry()
-    if name not in suites:
-        raise UnknownSuiteError(f"unknown suite {name!r}; suites: {', '.join(suites)}")
-    return suites[name]
+    """The registered suite `name` (its module imported now, once).
+
+    Raises:
+        UnknownSuiteError: no suite has that name; the message names the known ones.
+        SuiteLoadError: its module fails to import or its target is not a Suite, or more than
+            one registration claims the name (each named).
+    """
+    known = targets()
+    if name not in known:
+        raise UnknownSuiteError(f"unknown suite {name!r}; suites: {', '.join(known)}")
+    claims = [f"jepax.envs.suites.REGISTRY ({REGISTRY[name]})"] if name in REGISTRY else []
+    claims += [f"entry point of {dist} ({t})" for n, t, dist in _entry_points() if n == name]
+    if len(claims) > 1:
+        raise SuiteLoadError(f"suite {name!r} is registered more than once: {'; '.join(claims)}")
+    return _load(name, known[name])
 
 
 def suite_name(manifest: dict) -> str:

@@ -1,13 +1,15 @@
 """LeWM's four single-task environments (Push-T, Two-Room, OGBench-Cube, Reacher) as jepax
 environments: adapters over stable-worldmodel 0.1.1 with privileged state in the unified
-interface (`base.LeWMEnv`; per-environment token contents are documented in each module and in
+interface (`base.LeWMEnv`, a `jepax.envs.single_task.SingleTaskEnv` mapped by LeWM's column
+mappings; per-environment token contents are documented in each module and in
 `jepax.envs.lewm.mappings`).
 
     env = make_env("tworoom", image_size=64)
     env.reset(seed=3); env.step(np.zeros(2)); env.frame()   # (64, 64, 3) uint8
 
-Each is registered as a suite (`JEPAX_SUITES`, `jepax.envs.single_task.SingleTaskSuite`) with
-LeWM's collection policy, the report's label and the paper's row order.
+Each is a suite (`JEPAX_SUITES`, `jepax.envs.single_task.SingleTaskSuite`, registered by
+`jepax.envs.suites.REGISTRY`) with LeWM's collection policy, the report's label, the paper's
+row order, and the seed keys and corpus labels of every corpus collected so far.
 """
 
 from __future__ import annotations
@@ -57,8 +59,8 @@ JEPAX_SUITES = tuple(
         env_class=ADAPTERS[name],
         label=LABELS[name],
         report_order=REPORT_ORDER.index(name),
-        seed_key=i,  # the index in SUITES: the episode seeds of every corpus collected so far
         collect_defaults=COLLECT_DEFAULTS[name],
+        seed_key=i,  # the index in SUITES: the episode seeds of every corpus collected so far
         corpus_config=f"lewm-{name}",
         corpus_group="lewm",
     )

@@ -1,108 +1,66 @@
-"""The adapter every LeWM single-task environment implements, and the bridge from its live state
-to jepax's privileged interface.
+"""LeWM's single-task environments on top of the generic surface, and the stable-worldmodel
+helpers their adapters share.
 
-An adapter wraps one stable-worldmodel 0.1.1 gymnasium env (`jepax.envs.lewm.swm`) behind a
-small, explicit surface: reset / step / frame for collection, `columns` (the env's state in the
-column names of LeWM's datasets), `sim_state` / `restore` / `set_goal` / `success` for planning
-from dataset rows. The privileged tokens of a live state are computed by *the same* column
-mapping that reads LeWM's released files (`jepax.envs.lewm.mappings.MAPPINGS`), through
+An adapter (`LeWMEnv`, a `jepax.envs.single_task.SingleTaskEnv`) wraps one stable-worldmodel
+0.1.1 env (`jepax.envs.lewm.swm`) behind that surface: reset / step / frame for collection,
+`columns` (the env's state in the column names of LeWM's datasets), `sim_state` / `restore` /
+`set_goal` / `success` for planning from dataset rows. What it adds is its privileged mapping:
+the tokens of a live state are computed by *the same* column mapping that reads LeWM's
+released files (`jepax.envs.lewm.mappings.MAPPINGS`, keyed by the env's `name`), through
 `ArraySource`, so a collected corpus and an imported one cannot disagree.
+
+Helpers: `SwmGymEnv` (a gymnasium env stepped directly), `render_without_shadows` (ogbench /
+dm_control MJCF), `OneEnvBatch` (one env seen as the vector env stable-worldmodel's policies
+index into), `resize_frames`, `ArraySource` and `privileged_episode` (the mapping of an env
+name).
 
 Shapes: S image side, A native action dim (2 or 5), R rows of an episode.
 """
 
 from __future__ import annotations
 
-from abc import ABC, abstractmethod
-from collections.abc import Callable
+from abc import abstractmethod
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 
 from jepax.envs.lewm.mappings import MAPPINGS, LeWMImportError
+from jepax.envs.single_task import SingleTaskEnv
+from jepax.errors import UsageError
 
 
-class LeWMEnv(ABC):
-    """One LeWM single-task environment.
+class LeWMEnv(SingleTaskEnv):
+    """One LeWM single-task environment: `SingleTaskEnv` whose `columns()` are LeWM's dataset
+    columns and whose privileged state is LeWM's mapping of them (`MAPPINGS[name]`).
 
     Args:
         image_size: side S of the frames `frame()` returns (64 on CPU, 224 in LeWM's configs).
         seed: seed of the env's own RNG streams (layouts come from `reset(seed)`).
     """
 
-    name: str
-    """The suite name (LeWM's envs: pusht | tworoom | cube | reacher, the keys of
-    `jepax.envs.lewm.mappings.MAPPINGS`)."""
-    gym_id: str
+    name: ClassVar[str]
+    """The suite name: pusht | tworoom | cube | reacher, the keys of
+    `jepax.envs.lewm.mappings.MAPPINGS`."""
+    gym_id: ClassVar[str]
     """The stable-worldmodel gymnasium id."""
-    action_dim: int
-    """A: width of one env action (Box(-1, 1, A))."""
-    policies: tuple[str, ...]
-    """Collection policies `make_policy` accepts; the first is LeWM's."""
-
-    def __init__(self, image_size: int = 64, seed: int = 0) -> None:
-        self.image_size = int(image_size)
-        self.seed = int(seed)
-
-    @abstractmethod
-    def reset(self, seed: int) -> None:
-        """Start a new episode with the layout that `seed` draws (collection)."""
-
-    @abstractmethod
-    def step(self, action: np.ndarray) -> bool:
-        """Apply one env action (A,) in [-1, 1]; return the env's own `terminated` flag."""
-
-    @abstractmethod
-    def frame(self) -> np.ndarray:
-        """(S, S, 3) uint8 RGB frame of the current state."""
 
     @abstractmethod
     def columns(self) -> dict[str, np.ndarray]:
         """The current state as LeWM dataset columns (1-D arrays), named as in LeWM's files,
         exactly what `MAPPINGS[self.name]` reads (e.g. Push-T `state` (7,))."""
 
-    @abstractmethod
-    def sim_state(self) -> np.ndarray:
-        """float64 vector that `restore` accepts (equal to the mapping's `sim_state` column)."""
-
-    @abstractmethod
-    def restore(self, sim_state: np.ndarray) -> None:
-        """Put the simulator in the state `sim_state` (a corpus row's `sim_state`)."""
-
-    @abstractmethod
-    def set_goal(self, sim_state: np.ndarray) -> None:
-        """Make the state `sim_state` the goal that `success` tests against."""
-
-    @abstractmethod
-    def success(self) -> bool:
-        """The environment's own success predicate: current state vs the goal `set_goal` set
-        (LeWM's evaluation reads the same test through the env's `terminated`)."""
-
-    @abstractmethod
-    def make_policy(
-        self, kind: str, rng: np.random.Generator, noise: float
-    ) -> Callable[[], np.ndarray]:
-        """A collection policy: a callable returning the next action (A,) for the current state.
-
-        Args:
-            kind: one of `policies`.
-            rng: the policy's random stream (per episode).
-            noise: standard deviation of Gaussian action noise added to an expert's actions
-                (coverage); ignored by random policies.
-        """
-
     @classmethod
     def privileged_episode(cls, rows: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
-        """The unified interface of R recorded states (`columns()` each): see the module
-        function `privileged_episode` for the keys and shapes. LeWM's envs map them with the
-        column mapping of their released datasets; another env overrides this."""
+        """The unified interface of R recorded states (`columns()` each), mapped by the column
+        mapping of the env's released datasets (the module function `privileged_episode`)."""
+        if cls.name not in MAPPINGS:
+            raise UsageError(
+                f"{cls.__name__}: LeWM has no column mapping named {cls.name!r} (mappings: "
+                f"{', '.join(MAPPINGS)}); a new environment subclasses "
+                "jepax.envs.single_task.SingleTaskEnv"
+            )
         return privileged_episode(cls.name, rows)
-
-    def next_goal(self, seed: int) -> None:
-        """Draw a new goal for the policy after it reached the current one, keeping the
-        current state (collection with `stop_on_success=false`); a no-op where the policy
-        does not pursue goals."""
-        return None
 
     def close(self) -> None:
         env = getattr(self, "env", None)
@@ -130,17 +88,6 @@ class SwmGymEnv(LeWMEnv):
     def step(self, action: np.ndarray) -> bool:
         _, _, terminated, _, _ = self.u.step(np.asarray(action, np.float32))
         return bool(terminated)
-
-
-def split_qpos_qvel(sim_state: np.ndarray, nq: int, nv: int, env: str):
-    """(nq + nv,) restore vector -> (qpos (nq,), qvel (nv,)), or a ValueError naming `env`."""
-    s = np.asarray(sim_state, np.float64).reshape(-1)
-    if s.shape != (nq + nv,):
-        raise ValueError(
-            f"{env} sim_state must have shape ({nq + nv},) = qpos ({nq}) | qvel ({nv}), "
-            f"got {s.shape}"
-        )
-    return s[:nq], s[nq:]
 
 
 def render_without_shadows(env) -> None:

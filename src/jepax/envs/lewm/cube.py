@@ -47,13 +47,9 @@ from collections.abc import Callable
 
 import numpy as np
 
-from jepax.envs.lewm.base import (
-    LeWMEnv,
-    OneEnvBatch,
-    render_without_shadows,
-    split_qpos_qvel,
-)
+from jepax.envs.lewm.base import LeWMEnv, OneEnvBatch, render_without_shadows
 from jepax.envs.lewm.swm import load_swm, require_module
+from jepax.envs.single_task import split_qpos_qvel
 
 COLUMNS = {
     "privileged/block_0_pos": 3,

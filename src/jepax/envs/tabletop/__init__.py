@@ -3,3 +3,4 @@
 from jepax.envs.tabletop.suite import TabletopSuite
 
 JEPAX_SUITES = (TabletopSuite(),)
+"""The target of `jepax.envs.suites.REGISTRY`'s `tabletop`."""

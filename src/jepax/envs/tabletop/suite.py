@@ -39,6 +39,7 @@ class TabletopSuite:
     """The waypoint experts, collected at the noise tiers of conf/collect."""
     collect_defaults = None  # tiers per configuration: conf/collect/*.yaml
     control_defaults = ControlDefaults(planner="zcem", action_prior=True)
+    seed_key = corpus_config = corpus_group = None  # the single-task collector's only
 
     # ---------------------------------------------------------------- the env
     def make_env(self, image_size: int = 64, seed: int = 0, config: str | None = None):
