@@ -86,12 +86,22 @@ def command_help(cmd) -> str:
     if presets:
         lines += ["", f"presets (preset=<name>, sets {', '.join(groups)}): {', '.join(presets)}"]
     if command == "collect":
-        from jepax.envs.suites import known_suites, suite_named
+        from jepax.envs.suites import SuiteLoadError, known_suites, suite_named
 
-        single = [n for n in known_suites() if suite_named(n).collect_defaults is not None]
+        single, broken = [], []
+        for n in known_suites():  # a suite whose module fails to load must not break --help
+            try:
+                if suite_named(n).collect_defaults is not None:
+                    single.append(n)
+            except SuiteLoadError:
+                broken.append(n)
         lines += [
             "",
             f"suite={'|'.join(single)} collects a single-task env "
             "(jepax.collect.single_task.LeWMCollectConfig).",
         ]
+        if broken:
+            lines.append(
+                f"not loadable: {', '.join(broken)} (`jepax collect suite=<name>` says why)"
+            )
     return "\n".join(lines)

@@ -121,3 +121,12 @@ def test_listing_suites_imports_no_env_module():
         for m in r["asked"]
     )
     assert not any(m.startswith(("mujoco", "gymnasium")) for m in r["asked"]), r["asked"]
+
+
+def test_collect_help_survives_a_broken_suite(broken, capsys):
+    from jepax.cli import main
+
+    main(["collect", "--help"])
+    out = capsys.readouterr().out
+    assert "suite=pusht|tworoom|cube|reacher|pusher collects" in out
+    assert "not loadable: broken" in out

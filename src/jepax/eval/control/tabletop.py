@@ -143,8 +143,8 @@ def run_scenarios(
     stop_at_success: bool = False,
 ) -> list[dict]:
     """Run scenarios side by side, scenario i in `envs[i]` (distinct simulators), planned
-    together by `jepax.eval.control.mpc.mpc_batch`; returns their outcome records in order, each with both success
-    readings (`success_readings`) and `success` the `success_at` one."""
+    together by `jepax.eval.control.mpc.mpc_batch`; returns their outcome records in order,
+    each with both success readings (`success_readings`) and `success` the `success_at` one."""
     check_success_settings(success_at, stop_at_success)
     tests = [success_test(sc, data, protocol) for sc, data in zip(scs, datas, strict=True)]
     for data, env in zip(datas, envs, strict=True):
