@@ -49,7 +49,7 @@ def test_missing_corpus_is_one_clear_line(tmp_path):
 def test_shuffle_is_validated_on_its_own_pairing(smoke_corpus, tmp_path, monkeypatch, arm):
     """Regression: shuffle's validation used the true pairing, so its val curve was not its
     training objective. Both splits are now deranged (with the run's seed) for shuffle only."""
-    import jepax.train
+    import jepax.train.trainer
     from jepax.cli import main as jepax_main
 
     seen = {}
@@ -58,7 +58,7 @@ def test_shuffle_is_validated_on_its_own_pairing(smoke_corpus, tmp_path, monkeyp
         seen.update(train=train_ds, val=val_ds)
         return tmp_path
 
-    monkeypatch.setattr(jepax.train, "train", fake_train)
+    monkeypatch.setattr(jepax.train.trainer, "train", fake_train)
     jepax_main(
         [
             "train",

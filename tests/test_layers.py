@@ -63,3 +63,64 @@ def test_no_import_runs_up_a_layer():
                 if there in LAYER and LAYER[there] > LAYER[here]:
                     up.append(f"{path.relative_to(SRC)}:{line} imports {m}")
     assert not up, "\n".join(up)
+
+
+def _module_name(path: Path) -> str:
+    rel = path.relative_to(SRC.parent).with_suffix("")
+    return ".".join(rel.parts[:-1] if rel.name == "__init__" else rel.parts)
+
+
+def _import_graph() -> dict[str, set[str]]:
+    """Module -> the jepax modules its module-level imports load (what runs at import time)."""
+    paths = {_module_name(p): p for p in SRC.rglob("*.py")}
+
+    def known(m: str) -> str | None:
+        while m and m not in paths:
+            m = m.rpartition(".")[0]
+        return m or None
+
+    graph = {}
+    for name, path in paths.items():
+        package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+        targets = set()
+        for node in ast.parse(path.read_text()).body:
+            if isinstance(node, ast.Import):
+                targets |= {known(a.name) for a in node.names}
+            elif isinstance(node, ast.ImportFrom):
+                base = node.module or ""
+                if node.level:
+                    parts = package.split(".")
+                    base = ".".join([*parts[: len(parts) - node.level + 1], base]).rstrip(".")
+                for a in node.names:  # `from jepax.train import config` loads the submodule
+                    sub = f"{base}.{a.name}"
+                    targets.add(sub if sub in paths else known(base))
+        graph[name] = {t for t in targets if t is not None and t != name}
+    return graph
+
+
+def test_no_import_cycle():
+    """No module is imported, at module level, by one it imports (directly or not): a cycle
+    fails or half-initialises at import, depending on which side is imported first."""
+    graph, state, cycles = _import_graph(), {}, []
+
+    def visit(module: str, path: list[str]) -> None:
+        state[module] = "open"
+        for dep in sorted(graph[module]):
+            if state.get(dep) == "open":
+                cycles.append(" -> ".join([*path[path.index(dep) :], dep]))
+            elif dep not in state:
+                visit(dep, [*path, dep])
+        state[module] = "done"
+
+    for module in sorted(graph):
+        if module not in state:
+            visit(module, [module])
+    assert not cycles, "\n".join(cycles)
+
+
+def test_the_train_package_is_one_layer():
+    """Every submodule of `jepax.train` is at the train layer, so the layer rule holds for each."""
+    subs = sorted(p for p in (SRC / "train").glob("*.py"))
+    assert len(subs) > 1
+    here = {_top(_module_name(p)) for p in subs}
+    assert here == {"train"}, here

@@ -12,6 +12,7 @@ import pytest
 import torch
 from torch.utils.data import Dataset, default_collate
 
+from jepax.identity import git_commit
 from jepax.models.lewm_interop import load_lewm
 from jepax.models.world_model import VisualWorldModel
 from jepax.objectives import (
@@ -25,7 +26,7 @@ from jepax.objectives import (
     loss_weights,
 )
 from jepax.testing import SyntheticWindows
-from jepax.train import JepaxModule, compose_config, git_commit, train
+from jepax.train import JepaxModule, compose_config, train
 
 
 def _cfg(out: Path, *overrides: str):

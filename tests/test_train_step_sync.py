@@ -82,8 +82,9 @@ def test_training_step_has_no_host_reads(arm, host_reads, tmp_path, monkeypatch)
     unexpected = {
         k: n
         for k, n in calls.items()
-        if not k[1].startswith("torch/optim/") and not k[1].endswith("jepax/train.py:_emit")
+        if not k[1].startswith("torch/optim/")
+        and not k[1].endswith("jepax/train/callbacks.py:_emit")
     }
     assert not unexpected, f"host reads in the training step: {unexpected}"
-    emits = sum(n for k, n in calls.items() if k[1].endswith("jepax/train.py:_emit"))
+    emits = sum(n for k, n in calls.items() if k[1].endswith("jepax/train/callbacks.py:_emit"))
     assert emits == 2  # one deferred read per step: steps 1 and 2 read during steps 2 and 3

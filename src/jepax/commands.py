@@ -318,23 +318,11 @@ def _reuse_run(cfg: DictConfig, done: Path) -> None:
     """A finished run is reused only if it was trained with this config on this corpus."""
     from jepax.data.corpus import read_manifest
     from jepax.identity import corpus_fingerprint
-    from jepax.train import apply_derived, check_run_dir, resolve_config
+    from jepax.train import apply_derived, check_run_dir, derived_from_corpus, resolve_config
 
     cfg, manifest = resolve_config(cfg), read_manifest(cfg.data)
-    resolved = apply_derived(cfg, _derived_from_corpus(cfg, manifest))  # as the run was built
+    resolved = apply_derived(cfg, derived_from_corpus(cfg, manifest))  # as the run was built
     check_run_dir(done.parent, resolved, corpus_fingerprint(manifest))
-
-
-def _derived_from_corpus(cfg: DictConfig, manifest: dict) -> list:
-    """The values a run takes from its corpus (`jepax.train.Derived`): the action encoder's
-    input width is the corpus's action chunk; recorded in resolved.yaml and meta.json, not
-    written into config.yaml."""
-    from jepax.train import Derived
-
-    chunk = manifest.get("action", {}).get("chunk_dim", cfg.model.action_dim)
-    if chunk == cfg.model.action_dim:
-        return []
-    return [Derived("model.action_dim", chunk, "the corpus's action chunk width")]
 
 
 def _reuse_control(cfg: DictConfig, done: Path) -> None:
@@ -400,59 +388,9 @@ def _epoch_budget(overrides: list[str]) -> list[str]:
 @command("train", "jepax_train", ("model", "train"), reuse=_reuse_run, prepare=_epoch_budget)
 def train(cfg: DictConfig) -> Path:
     """Train one arm on a corpus; the run directory."""
-    from jepax.data.corpus import open_corpus
-    from jepax.data.windows import WindowDataset
-    from jepax.identity import corpus_fingerprint
-    from jepax.objectives import get_arm
-    from jepax.train import resolve_config
-    from jepax.train import train as train_run
+    from jepax.train import train_on_corpus
 
-    try:
-        cfg = resolve_config(cfg)
-    except ValueError as e:
-        raise UsageError(f"jepax train: {e}") from None
-    if not cfg.data:
-        raise UsageError("jepax train needs data=<corpus dir> (made by `jepax collect`)")
-    manifest = open_corpus(Path(cfg.data))
-    if manifest["image_size"] != cfg.model.vision.image_size:
-        raise UsageError(
-            f"corpus {cfg.data} has {manifest['image_size']} px frames but the model expects "
-            f"{cfg.model.vision.image_size} px (model.vision.image_size); collect with the same "
-            "preset or override one of them"
-        )
-    derived = _derived_from_corpus(cfg, manifest)
-    for d in derived:
-        print(f"jepax train: {d.key} {OmegaConf.select(cfg, d.key)} -> {d.value} ({d.source})")
-    partner = cfg.seed if get_arm(cfg.arm).partner else None
-    # The cache budget is for all processes: every DataLoader worker holds its own copy.
-    cache = cfg.train.frame_cache_mb / max(1, cfg.train.num_workers)
-    train_ds = WindowDataset(
-        cfg.data, "train", history=cfg.model.history, partner_seed=partner, frame_cache_mb=cache
-    )
-    # Validation evaluates the arm's own objective on held-out episodes: for shuffle, with the
-    # validation episodes deranged the same way, so its val curve is its training loss's.
-    val_partner = partner
-    eps = manifest["episodes"]
-    long_enough = [
-        i for i in manifest["splits"].get("val", []) if eps[i]["length"] > cfg.model.history
-    ]
-    if partner is not None and len(long_enough) < 2:
-        print(
-            "jepax train: the val split has < 2 episodes, too few to derange: shuffle is "
-            "validated on the true pairing"
-        )
-        val_partner = None
-    val_ds = WindowDataset(
-        cfg.data, "val", history=cfg.model.history, partner_seed=val_partner, frame_cache_mb=cache
-    )
-    cfg.out = cfg.out or default_out(f"train-{cfg.arm}")
-    print(
-        f"jepax train: arm={cfg.arm} preset={cfg.preset} data={cfg.data} "
-        f"({len(train_ds)} train / {len(val_ds)} val windows) -> {cfg.out}"
-    )
-    run_dir = train_run(
-        cfg, train_ds, val_ds, corpus_fingerprint=corpus_fingerprint(manifest), derived=derived
-    )
+    run_dir = train_on_corpus(cfg, default_out=default_out)
     print(f"run directory: {run_dir} (deployed model: {run_dir / 'deploy'})")
     return Path(run_dir)
 

@@ -185,3 +185,28 @@ def check_evaluable(run: str | Path, data: str | Path | None, allow_partial: boo
             file=sys.stderr,
             flush=True,
         )
+
+
+def git_commit(start: Path | None = None) -> str | None:
+    """The commit checked out in the repository holding ``start`` (read from .git, no git)."""
+    here = (start or Path(__file__)).resolve()
+    for d in [here, *here.parents]:
+        git = d / ".git"
+        if git.is_file():  # worktree / submodule: "gitdir: <path>"
+            git = (d / git.read_text().split(":", 1)[1].strip()).resolve()
+        if not git.is_dir():
+            continue
+        head = (git / "HEAD").read_text().strip()
+        if not head.startswith("ref:"):
+            return head
+        ref = head.split(" ", 1)[1]
+        for base in (git, git.parent / "commondir"):
+            if (base / ref).is_file():
+                return (base / ref).read_text().strip()
+        packed = git / "packed-refs"
+        if packed.is_file():
+            for line in packed.read_text().splitlines():
+                if line.endswith(" " + ref):
+                    return line.split(" ", 1)[0]
+        return None
+    return None

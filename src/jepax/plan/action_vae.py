@@ -284,7 +284,7 @@ def train_action_prior(cfg: ActionPriorRunConfig) -> Path:
     Returns:
         The ``action_prior`` directory.
     """
-    from jepax.train import git_commit
+    from jepax.identity import git_commit
 
     if not cfg.data:
         raise ValueError("train-action-prior needs data=<corpus directory>")
