@@ -6,23 +6,17 @@ from pathlib import Path
 
 SRC = Path(__file__).resolve().parents[1] / "src" / "jepax"
 
-LAYERS = [
-    # lowest first; a module may import its own layer and the ones before it
-    ("errors", "signals", "locks", "atomic", "dirkind", "curves", "state"),
-    ("data", "stages"),
-    ("models", "objectives", "testing"),
-    ("envs",),
-    ("collect", "identity"),
-    ("train", "show"),
-    ("plan",),
-    ("eval",),
-    ("pipelines",),
-    ("commands",),
-    ("experiment",),
-    ("demo", "sweep"),
-    ("cli_help",),
-    ("cli",),
-]
+FLOORS = {
+    # lowest first; a module may import its own floor and the ones below it
+    "foundations": ("errors", "signals", "locks", "atomic", "dirkind", "curves"),
+    "environments and data": ("state", "data", "stages", "envs", "collect", "identity"),
+    "models and objectives": ("models", "objectives", "testing"),
+    "training": ("train", "show"),
+    "planning and evaluation": ("plan", "eval"),
+    "commands": ("pipelines", "commands", "experiment", "demo", "sweep"),
+    "command line": ("cli_help", "cli"),
+}
+LAYERS = list(FLOORS.values())
 LAYER = {name: i for i, names in enumerate(LAYERS) for name in names}
 
 
