@@ -399,8 +399,10 @@ def train(cfg: DictConfig) -> Path:
 def probe(cfg: DictConfig) -> Any:
     """One probe (``kind=``: latents, forecast, decode, rank, imagine); what it wrote."""
     from jepax.eval.probes.dispatch import run_probe
+    from jepax.pipelines import probe_protocol_of
 
-    return run_probe(cfg, default_out=default_out(f"probe-{cfg.kind}"))
+    out = default_out(f"probe-{cfg.kind}")
+    return run_probe(cfg, default_out=out, protocol_of=probe_protocol_of)
 
 
 @command("train-action-prior", "action_prior", ("prior",))
@@ -476,6 +478,7 @@ def report(cfg: DictConfig) -> Path:
     """The paper-layout tables, figures and paired tests of runs; report.md."""
     from jepax.eval.report.build import build_report
     from jepax.eval.report.config import ReportConfig
+    from jepax.pipelines import family_of
 
     c = structured(ReportConfig, cfg)
     if not c.runs:
@@ -491,6 +494,7 @@ def report(cfg: DictConfig) -> Path:
         allow_mixed=c.allow_mixed,
         ladder=list(c.ladder),
         control=c.control_result,
+        family_of=family_of,
     )
     print(f"report written to {path}")
     return Path(path)

@@ -20,6 +20,12 @@ them. A new environment of an existing family is one module under `jepax.envs` (
 "Adding your own environment"); a new family adds a `Pipeline` here or through the entry-point
 group ``jepax.pipelines`` of an installed package (with a ``demo(config, suite)`` method, its
 `jepax demo`).
+
+A pipeline is its family's one object: besides the commands it carries what the evaluation
+asks of the family, its ``probe_protocol`` (`probe.protocol=auto` on its suites' latents) and
+its ``report_section`` (the tables its runs fill, `jepax.eval.report.section.Section`);
+`family_of` finds it from a suite's name, for the evaluation below this module, which is
+handed it (`jepax report`, `jepax probe`) instead of importing it.
 """
 
 from __future__ import annotations
@@ -28,12 +34,15 @@ import functools
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from jepax.envs.suites import Suite
+from jepax.envs.suites import Suite, suite_named
 from jepax.errors import UsageError
+
+if TYPE_CHECKING:
+    from jepax.eval.report.section import Section
 
 ENTRY_POINT_GROUP = "jepax.pipelines"
 
@@ -49,6 +58,12 @@ class Pipeline(Protocol):
 
     name: str
     """The value of `Suite.pipeline` that selects it."""
+
+    # Also, read where present (not required of a pipeline, so an installed one without them
+    # still loads): ``probe_protocol: str``, the forecast probe protocol of its suites'
+    # latents (``multitask`` | ``singletask``, `jepax.eval.probes.config`), and
+    # ``report_section``, the `jepax.eval.report.section.Section` its runs fill (None or
+    # absent: `jepax report` refuses its runs, naming them).
 
     def config(self, command: str) -> tuple[str, tuple[str, ...]] | None:
         """(primary Hydra config, groups ``preset=`` selects) of `command` in this family, or
@@ -111,6 +126,8 @@ class SingleTaskPipeline:
     """Collect and control (LeWM's protocol) of the single-task suites."""
 
     name = "single_task"
+    probe_protocol = "singletask"
+    """`probe.protocol=auto` on its suites' latents."""
     CONFIGS = {
         "collect": ("collect_single_task", ("collect_single_task",)),
         "control": ("control_single_task", ("search", "control_single_task")),
@@ -119,6 +136,13 @@ class SingleTaskPipeline:
 
     def config(self, command: str) -> tuple[str, tuple[str, ...]] | None:
         return self.CONFIGS.get(command)
+
+    @property
+    def report_section(self) -> Section:
+        """Tables 1-2, a row per environment (`jepax.eval.report.singletask`)."""
+        from jepax.eval.report.singletask import SECTION
+
+        return SECTION
 
     def collect_settings(self, suite: Suite, cfg: Any) -> dict:
         """The settings `collect` records as the corpus's plan (`jepax.data.plan`)."""
@@ -162,9 +186,18 @@ class TabletopPipeline:
     multi-task tabletop suite."""
 
     name = "tabletop"
+    probe_protocol = "multitask"
+    """`probe.protocol=auto` on its suites' latents."""
 
     def config(self, command: str) -> tuple[str, tuple[str, ...]] | None:
         return None  # the commands' own configs (jepax.commands)
+
+    @property
+    def report_section(self) -> Section:
+        """Tables 4-5, per family, and the control ladder (`jepax.eval.report.multitask`)."""
+        from jepax.eval.report.multitask import SECTION
+
+        return SECTION
 
     def collect_settings(self, suite: Suite, cfg: Any) -> dict:
         """The settings `collect` records as the corpus's plan (`jepax.data.plan`)."""
@@ -255,3 +288,15 @@ def pipeline_of(suite: Suite) -> Pipeline:
             f"suite {suite.name!r} names pipeline {suite.pipeline!r}; pipelines: {', '.join(known)}"
         )
     return known[suite.pipeline]
+
+
+def family_of(name: str) -> Pipeline:
+    """The family of the suite named `name`: its pipeline (`pipeline_of`), which carries its
+    ``report_section`` and ``probe_protocol``; an unknown suite is one line naming the known."""
+    return pipeline_of(suite_named(name))
+
+
+def probe_protocol_of(name: str) -> str:
+    """The forecast probe protocol of the family of the suite named `name` (what
+    ``probe.protocol=auto`` resolves to on its latents); multitask where the family names none."""
+    return getattr(family_of(name), "probe_protocol", "multitask")

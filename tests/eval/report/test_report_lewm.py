@@ -8,8 +8,10 @@ import numpy as np
 import pytest
 from omegaconf import OmegaConf
 
-from jepax.eval.report.build import build_report, run_suite
+from jepax.eval.report.build import build_report
+from jepax.eval.report.load import run_suite
 from jepax.eval.stats import mcnemar_exact
+from jepax.pipelines import family_of
 
 # env -> arm -> per-seed numbers (seeds 0 and 1); Two-Room has no object (effector_pos only).
 DRIFT = {
@@ -144,7 +146,7 @@ def lewm(tmp_path):
             _write(d / "control.json", _control(rate, suite, planner))
             refs.append(str(d))
     out = tmp_path / "report"
-    build_report(runs, refs, out, n_mc=999)
+    build_report(runs, refs, out, n_mc=999, family_of=family_of)
     md = (out / "report.md").read_text()
     return md, json.loads((out / "report.json").read_text())
 
@@ -253,7 +255,7 @@ def test_a_single_seed_3_run_reads_as_seed_3_not_three_seeds(tmp_path):
     runs = _tworoom_pair(tmp_path, room, seed=3, outcome=1)
     table = _corpus(tmp_path, None)
     runs += [_tabletop_run(tmp_path, table, a, 3, x) for a, x in (("visual", 0.36), ("jepax", 0.1))]
-    build_report(runs, [], tmp_path / "r", n_mc=99)
+    build_report(runs, [], tmp_path / "r", n_mc=99, family_of=family_of)
     md = (tmp_path / "r" / "report.md").read_text()
     tp = _section(md, "## Paired tests over all training seeds")
     rows = [x for x in tp.splitlines() if x.startswith("| ")]
@@ -276,8 +278,8 @@ def test_baseline_arm_of_the_paired_tests(tmp_path):
 
     corpus = _corpus(tmp_path, "tworoom")
     runs = _tworoom_pair(tmp_path, corpus, seed=0, outcome=0)
-    build_report(runs, [], tmp_path / "a", n_mc=999)
-    build_report(runs, [], tmp_path / "b", n_mc=999, baseline="jepax")
+    build_report(runs, [], tmp_path / "a", n_mc=999, family_of=family_of)
+    build_report(runs, [], tmp_path / "b", n_mc=999, baseline="jepax", family_of=family_of)
     a, b = (json.loads((tmp_path / d / "report.json").read_text()) for d in ("a", "b"))
     baselines = (a["protocol"]["paired_baseline"], b["protocol"]["paired_baseline"])
     assert baselines == ("visual", "jepax")
@@ -288,7 +290,7 @@ def test_baseline_arm_of_the_paired_tests(tmp_path):
     assert "| Two-Room | Visual − JEPA-x | 0 |" in md and "(arm : JEPA-x)" in md
     assert "JEPA-x − Visual" not in md
     with pytest.raises(UsageError, match="baseline='regress' is not an arm of these runs"):
-        build_report(runs, [], tmp_path / "c", n_mc=99, baseline="regress")
+        build_report(runs, [], tmp_path / "c", n_mc=99, baseline="regress", family_of=family_of)
 
 
 def test_report_json_has_every_lewm_number(lewm):
@@ -348,7 +350,7 @@ def _tabletop_run(root, corpus, arm, seed, drift) -> str:
 def test_tabletop_only_report_keeps_its_structure(tmp_path):
     corpus = _corpus(tmp_path, None)  # no `suite` key: the tabletop suite
     runs = [_tabletop_run(tmp_path, corpus, a, 0, x) for a, x in (("visual", 0.36), ("jepax", 0.1))]
-    build_report(runs, [], tmp_path / "r", n_mc=99)
+    build_report(runs, [], tmp_path / "r", n_mc=99, family_of=family_of)
     md = (tmp_path / "r" / "report.md").read_text()
     numbers = json.loads((tmp_path / "r" / "report.json").read_text())
     assert set(numbers) == {
@@ -374,7 +376,7 @@ def test_mixed_report_keeps_the_suites_apart(tmp_path):
     for arm in ("visual", "jepax"):
         ctl = _control(OUTCOMES["tworoom"][arm][0], "tworoom")
         runs.append(_run(tmp_path / "runs", "tworoom", arm, 0, room, ctl))
-    build_report(runs, [], tmp_path / "r", n_mc=99)
+    build_report(runs, [], tmp_path / "r", n_mc=99, family_of=family_of)
     md = (tmp_path / "r" / "report.md").read_text()
     numbers = json.loads((tmp_path / "r" / "report.json").read_text())
     assert numbers["forecast_decode"]["visual"]["drift"] == [0.36]  # tabletop run only

@@ -13,6 +13,7 @@ from jepax.cli import main
 from jepax.errors import UsageError
 from jepax.eval.report.build import build_report
 from jepax.identity import comparison_identity, identity_differences
+from jepax.pipelines import family_of
 
 PROBE = {"kind": "forecast", "head": "residual", "steps": 1500, "horizon": 10, "threads": 2}
 
@@ -102,7 +103,7 @@ def test_runs_that_differ_are_refused_before_anything_is_written(tmp_path, visua
     runs = [_run(tmp_path, "visual", 0, **visual), _run(tmp_path, "jepax", 0)]
     out = tmp_path / "report"
     with pytest.raises(UsageError, match="differ in more than arm and seed") as e:
-        build_report(runs, [], out, n_mc=99)
+        build_report(runs, [], out, n_mc=99, family_of=family_of)
     assert needle in str(e.value) and "allow_mixed=true" in str(e.value)
     assert not out.exists()
     with pytest.raises(SystemExit, match="allow_mixed=true") as e:  # the CLI: one line
@@ -131,13 +132,13 @@ def test_seeds_and_a_budget_sweep_are_like_for_like(tmp_path):
         for seed in (0, 1)
         for n in (50, 100)
     ]
-    build_report(runs, [], tmp_path / "report", n_mc=99)
+    build_report(runs, [], tmp_path / "report", n_mc=99, family_of=family_of)
     report = json.loads((tmp_path / "report" / "report.json").read_text())
     assert report["protocol"]["mixed"] == {}
     # a budget sweep whose runs also differ in batch is refused
     odd = _run(tmp_path, "visual", 2, budget=50, batch=64)
     with pytest.raises(UsageError, match="train.batch_size"):
-        build_report([*runs, odd], [], tmp_path / "report2", n_mc=99)
+        build_report([*runs, odd], [], tmp_path / "report2", n_mc=99, family_of=family_of)
 
 
 def _control(planner: str, n: int = 4) -> dict:
@@ -187,11 +188,12 @@ def test_reference_rows_must_draw_the_runs_scenarios(tmp_path):
             },
         },
     )
-    build_report(runs, [str(same)], tmp_path / "ok", n_mc=99)  # same draw: fine
+    # the same draw: fine
+    build_report(runs, [str(same)], tmp_path / "ok", n_mc=99, family_of=family_of)
     with pytest.raises(
         UsageError, match=r"control protocol.scenarios.seed .*expert \(reference\): 1"
     ):
-        build_report(runs, [str(same), str(other)], tmp_path / "bad", n_mc=99)
+        build_report(runs, [str(same), str(other)], tmp_path / "bad", n_mc=99, family_of=family_of)
 
 
 def test_an_unfinished_last_budget_compares_at_the_largest_common_one(tmp_path):
@@ -199,7 +201,7 @@ def test_an_unfinished_last_budget_compares_at_the_largest_common_one(tmp_path):
     runs = [_run(tmp_path, "visual", 0, budget=n) for n in (50, 100)] + [
         _run(tmp_path, "jepax", 0, budget=50)
     ]
-    build_report(runs, [], tmp_path / "report", n_mc=99)
+    build_report(runs, [], tmp_path / "report", n_mc=99, family_of=family_of)
     report = json.loads((tmp_path / "report" / "report.json").read_text())
     assert report["protocol"]["mixed"] == {}
     compared = {r["dir"] for r in report["protocol"]["runs"]}

@@ -1,8 +1,11 @@
 """`jepax probe <kind>`: run one probe from a composed
 :class:`~jepax.eval.probes.config.ProbeConfig`.
 
-Each kind is a function ``ProbeConfig -> dict`` in :data:`PROBES`; the dispatcher
-(:func:`run_probe`) writes the dict as ``<out>/<kind>.json`` (atomically) and prints a summary.
+Each kind is a function ``(ProbeConfig, protocol_of) -> dict`` in :data:`PROBES`; the
+dispatcher (:func:`run_probe`) writes the dict as ``<out>/<kind>.json`` (atomically) and prints
+a summary. ``protocol_of`` (:data:`ProtocolOf`, None: each suite's declared one) gives the
+forecast protocol ``probe.protocol=auto`` resolves to; the kinds without a forecast fit ignore
+it.
 The kinds that read a latents file share :func:`load_inputs`, so their ``protocol`` records
 carry the same file, split and fit description. Kinds that need a run directory or a corpus
 (``latents``, ``imagine``) register here the same way.
@@ -51,9 +54,22 @@ def load_inputs(c: ProbeConfig) -> tuple[Latents, np.ndarray, dict]:
     return lat, split, protocol
 
 
-def auto_protocol(latents: str | Path) -> str:
-    """The probe protocol of the suite of the corpus the latents were encoded from
-    (`Suite.probe_protocol`: singletask for LeWM's and other single-task envs), else multitask.
+ProtocolOf = Callable[[str], str]
+"""A suite's name -> the forecast probe protocol of its family (``multitask`` | ``singletask``):
+`jepax probe` is handed its pipeline's (`jepax.pipelines.Pipeline.probe_protocol`), as this
+layer is below the pipelines."""
+
+
+def _declared_protocol(name: str) -> str:
+    """The suite's own declared protocol (`Suite.probe_protocol`), where no `ProtocolOf` is
+    given (a caller below the pipelines)."""
+    return suite_named(name).probe_protocol
+
+
+def auto_protocol(latents: str | Path, protocol_of: ProtocolOf | None = None) -> str:
+    """The probe protocol of the suite of the corpus the latents were encoded from, as its
+    family says (`protocol_of`; singletask for LeWM's and other single-task envs), else
+    multitask.
 
     The corpus is the ``data`` entry of the latents file's sidecar JSON (written by
     ``jepax probe latents``); without a sidecar or a readable manifest: multitask.
@@ -63,29 +79,30 @@ def auto_protocol(latents: str | Path) -> str:
         name = corpus_suite_name(json.loads(sidecar.read_text())["data"])
     except (OSError, KeyError, ValueError):
         return "multitask"
-    return suite_named(name).probe_protocol if name else "multitask"
+    return (protocol_of or _declared_protocol)(name) if name else "multitask"
 
 
-def _forecast_fit(c: ProbeConfig) -> ResolvedFit:
+def _forecast_fit(c: ProbeConfig, protocol_of: ProtocolOf | None = None) -> ResolvedFit:
     """The forecast fit settings with ``probe.protocol=auto`` resolved from the latents' suite:
     a resolved record (``protocol`` in the result), the config itself left as given."""
     asked = str(c.probe.protocol)
-    return resolve_fit(c.probe, "forecast", auto_protocol(c.latents) if asked == "auto" else None)
+    auto = auto_protocol(c.latents, protocol_of) if asked == "auto" else None
+    return resolve_fit(c.probe, "forecast", auto)
 
 
-def probe_forecast(c: ProbeConfig) -> dict:
+def probe_forecast(c: ProbeConfig, protocol_of: ProtocolOf | None = None) -> dict:
     """Fresh-predictor forecast probe -> ``forecast.json`` (:mod:`jepax.eval.probes.forecast`)."""
     from jepax.eval.probes.forecast import forecast_probe
 
     lat, split, protocol = load_inputs(c)
-    fit = _forecast_fit(c)
+    fit = _forecast_fit(c, protocol_of)
     t0 = time.perf_counter()
     r = forecast_probe(lat.z, lat.action, lat.episode, split, fit, progress=c.progress)
     protocol.update(fit.to_dict(), **r.pop("data"), wall_s=time.perf_counter() - t0)
     return {**r, "protocol": protocol}
 
 
-def probe_decode(c: ProbeConfig) -> dict:
+def probe_decode(c: ProbeConfig, protocol_of: ProtocolOf | None = None) -> dict:
     """Decoding probe -> ``decode.json`` (:mod:`jepax.eval.probes.decode`)."""
     from jepax.eval.probes.decode import decode_probe
 
@@ -102,12 +119,12 @@ def probe_decode(c: ProbeConfig) -> dict:
     return {**r, "protocol": protocol}
 
 
-def probe_rank(c: ProbeConfig) -> dict:
+def probe_rank(c: ProbeConfig, protocol_of: ProtocolOf | None = None) -> dict:
     """Rank-controlled forecastability -> ``rank.json`` (:mod:`jepax.eval.probes.rank`)."""
     from jepax.eval.probes.rank import rank_probe
 
     lat, split, protocol = load_inputs(c)
-    fit = _forecast_fit(c)
+    fit = _forecast_fit(c, protocol_of)
     t0 = time.perf_counter()
     r = rank_probe(
         lat.z,
@@ -129,7 +146,7 @@ def probe_rank(c: ProbeConfig) -> dict:
     return {**r, "protocol": protocol}
 
 
-def probe_latents(c: ProbeConfig) -> dict:
+def probe_latents(c: ProbeConfig, protocol_of: ProtocolOf | None = None) -> dict:
     """Encode a corpus with a frozen deployed encoder -> the latents file ``c.out``."""
     from jepax.eval.probes.encode import encode_corpus
 
@@ -140,7 +157,7 @@ def probe_latents(c: ProbeConfig) -> dict:
     return encode_corpus(c.run, c.data, c.out, tuple(e.splits), e.batch, e.device, e.max_episodes)
 
 
-def probe_imagine(c: ProbeConfig) -> dict:
+def probe_imagine(c: ProbeConfig, protocol_of: ProtocolOf | None = None) -> dict:
     """Imagined trajectories of a run's own predictor -> ``imagine.json`` + ``imagine.png``
     (:mod:`jepax.eval.probes.imagine`)."""
     from jepax.eval.probes.encode import pick_device
@@ -163,7 +180,7 @@ def probe_imagine(c: ProbeConfig) -> dict:
     )
 
 
-PROBES: dict[str, Callable[[ProbeConfig], dict]] = {
+PROBES: dict[str, Callable[[ProbeConfig, ProtocolOf | None], dict]] = {
     "latents": probe_latents,
     "forecast": probe_forecast,
     "decode": probe_decode,
@@ -222,12 +239,18 @@ def _summary(kind: str, r: dict) -> str:
     return ""
 
 
-def run_probe(cfg: DictConfig | ProbeConfig, default_out: str | None = None) -> Path:
+def run_probe(
+    cfg: DictConfig | ProbeConfig,
+    default_out: str | None = None,
+    protocol_of: ProtocolOf | None = None,
+) -> Path:
     """Run the probe ``cfg.kind`` and write ``<out>/<kind>.json``.
 
     Args:
         cfg: the composed config (schema :class:`ProbeConfig`).
         default_out: output directory when ``cfg.out`` is unset.
+        protocol_of: the forecast protocol of a suite's family (:data:`ProtocolOf`), what
+            ``probe.protocol=auto`` resolves to; None: each suite's declared one.
 
     Returns:
         The JSON file written.
@@ -241,7 +264,7 @@ def run_probe(cfg: DictConfig | ProbeConfig, default_out: str | None = None) -> 
     source = f"run={cfg.run} data={cfg.data}" if by_run else f"latents={cfg.latents}"
     print(f"jepax probe {cfg.kind}: {source} -> {out}", file=sys.stderr)
     try:
-        result = PROBES[cfg.kind](cfg)
+        result = PROBES[cfg.kind](cfg, protocol_of)
     except ValueError as e:  # bad data or settings: report without a traceback
         raise UsageError(f"jepax probe {cfg.kind}: {e}") from e
     if cfg.kind == "latents":  # the protocol goes beside the latents file

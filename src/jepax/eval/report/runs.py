@@ -3,7 +3,7 @@ training budget and convergence of every run, loss curves, the budget sweep (dri
 against optimizer steps), R² per axis, per-arm bars with one dot per seed, and the paired
 tests pooled over training seeds.
 
-Every function takes the loaded runs of ``jepax.eval.report.build.load_run`` (dicts with ``arm``,
+Every function takes the loaded runs of ``jepax.eval.report.load.load_run`` (dicts with ``arm``,
 ``seed``, ``steps``, ``training``, ``forecast``, ``decode``, ``control``, ``dir``).
 """
 
