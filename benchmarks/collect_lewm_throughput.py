@@ -28,7 +28,8 @@ ENVS = ("pusht", "tworoom", "cube", "reacher")
 
 
 def measure(env: str, size: int, episodes: int, steps: int) -> dict:
-    defaults = suite_named(env).collect_defaults
+    suite = suite_named(env)
+    defaults = suite.collect_defaults
     policy, noise = defaults.policy, defaults.noise
     with tempfile.TemporaryDirectory() as d:
         path = Path(d) / "shard.h5"
@@ -41,10 +42,10 @@ def measure(env: str, size: int, episodes: int, steps: int) -> dict:
             "env": env,
         }
         job = _Job(
-            env,
+            suite,
             0,
             list(range(episodes)),
-            [episode_seed(0, env, i) for i in range(episodes)],
+            [episode_seed(0, suite.seed_key, i) for i in range(episodes)],
             str(path),
             steps,
             5,

@@ -177,17 +177,17 @@ def run_lewm_demo(c: DemoConfig, suite: Suite) -> Path:
     the suite's planner (`Suite.control_defaults`: CEM, LeWM's)."""
     check_snapshots("jepax demo", c.snapshots, c.snapshot_cooldown)
     with Experiment.start(c.out, c.fresh, plan={"command": "demo", "suite": suite.name}) as s:
-        return _lewm_demo(c, s, c.arms or LEWM_ARMS, suite.control_defaults.planner)
+        return _lewm_demo(c, s, suite, c.arms or LEWM_ARMS)
 
 
-def _lewm_demo(c: DemoConfig, s: Experiment, arms: list[str], planner: str) -> Path:
-    corpus = s.out / "corpus"
+def _lewm_demo(c: DemoConfig, s: Experiment, suite: Suite, arms: list[str]) -> Path:
+    corpus, planner = s.out / "corpus", suite.control_defaults.planner
     s.run(
         "collect",
         corpus / "manifest.json",
         commands.collect,
         [
-            f"suite={c.suite}",
+            f"suite={suite.name}",
             f"preset={c.preset}",
             f"out={corpus}",
             f"seed={c.data_seed}",
@@ -211,17 +211,17 @@ def run_demo(c: DemoConfig, suite: Suite) -> Path:
     the tiny preset), z-CEM control with an action prior, imagination (Figure 9)."""
     check_snapshots("jepax demo", c.snapshots, c.snapshot_cooldown)
     with Experiment.start(c.out, c.fresh, plan={"command": "demo", "suite": suite.name}) as s:
-        return _tabletop_demo(c, s, c.arms or TABLETOP_ARMS)
+        return _tabletop_demo(c, s, suite, c.arms or TABLETOP_ARMS)
 
 
-def _tabletop_demo(c: DemoConfig, s: Experiment, arms: list[str]) -> Path:
+def _tabletop_demo(c: DemoConfig, s: Experiment, suite: Suite, arms: list[str]) -> Path:
     corpus, prior = s.out / "corpus", s.out / "action_prior"
     p = f"preset={c.preset}"
     s.run(
         "collect",
         corpus / "manifest.json",
         commands.collect,
-        [p, f"out={corpus}", f"seed={c.data_seed}"],
+        [f"suite={suite.name}", p, f"out={corpus}", f"seed={c.data_seed}"],
     )
     s.run(
         "action prior",

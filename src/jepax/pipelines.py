@@ -150,7 +150,7 @@ class SingleTaskPipeline:
 
         c = _structured(LeWMCollectConfig, cfg)
         c.out = c.out or default_out(f"corpus-{c.suite}")
-        return dict(resolved(c).__dict__)
+        return dict(resolved(c, suite).__dict__)
 
     def collect(self, suite: Suite, cfg: Any) -> Path:
         from jepax.collect.single_task import LeWMCollectConfig, collect_lewm
@@ -158,14 +158,15 @@ class SingleTaskPipeline:
         c = _structured(LeWMCollectConfig, cfg)
         c.out = c.out or default_out(f"corpus-{c.suite}")
         print(f"jepax collect: suite={c.suite} preset={c.preset} -> {c.out}")
-        collect_lewm(c)
+        collect_lewm(c, suite)
         print(f"corpus written to {c.out} (manifest: {Path(c.out) / 'manifest.json'})")
         return Path(c.out)
 
     def control(self, suite: Suite, cfg: Any) -> Path:
         from jepax.eval.control.single_task import LeWMControlConfig, run_lewm_control
 
-        return _control(_structured(LeWMControlConfig, cfg), run_lewm_control, " (LeWM protocol)")
+        c = _structured(LeWMControlConfig, cfg)
+        return _control(c, lambda c: run_lewm_control(c, suite), " (LeWM protocol)")
 
     def replay(self, suite, result, scenario, corpus, manifest, planner, history, receding):
         from jepax.eval.control.mpc import ScenarioRows

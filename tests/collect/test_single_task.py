@@ -143,6 +143,7 @@ def test_tworoom_decoding_target_is_the_agent(corpora, tmp_path):
 def test_forecast_protocol_is_singletask_on_lewm_latents(corpora, tmp_path):
     from jepax.cli import main
     from jepax.eval.probes.dispatch import auto_protocol
+    from jepax.pipelines import probe_protocol_of
 
     run = tmp_path / "run"
     data = corpora / "reacher"
@@ -166,8 +167,8 @@ def test_forecast_protocol_is_singletask_on_lewm_latents(corpora, tmp_path):
     main(["train", "arm=visual", f"data={data}", "preset=smoke", f"out={run}"])
     z = tmp_path / "z.npz"
     main(["probe", "latents", f"run={run}", f"data={data}", f"out={z}"])
-    assert auto_protocol(z) == "singletask"
-    assert auto_protocol(tmp_path / "missing.npz") == "multitask"
+    assert auto_protocol(z, probe_protocol_of) == "singletask"
+    assert auto_protocol(tmp_path / "missing.npz", probe_protocol_of) == "multitask"
     main(["probe", "forecast", f"latents={z}", "preset=smoke", f"out={tmp_path / 'f'}"])
     f = json.loads((tmp_path / "f" / "forecast.json").read_text())
     assert f["protocol"]["protocol"] == "singletask" and f["protocol"]["head"] == "residual"
@@ -177,7 +178,7 @@ def test_forecast_protocol_is_singletask_on_lewm_latents(corpora, tmp_path):
 
     c = ProbeConfig(kind="forecast", latents=str(z), preset="smoke")
     c.probe.steps, c.probe.horizon, c.progress = 5, 5, False
-    assert probe_forecast(c)["protocol"]["protocol"] == "singletask"
+    assert probe_forecast(c, probe_protocol_of)["protocol"]["protocol"] == "singletask"
     assert c.probe.protocol == "auto"
 
 

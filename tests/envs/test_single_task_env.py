@@ -174,6 +174,7 @@ def test_a_registered_new_env_collects_with_its_defaults(dot_registered, tmp_pat
             workers=1,
             episodes_per_shard=3,
         ),
+        suites.suite_named("dot"),
         log=lambda *_: None,
     )
     m = json.loads((out / "manifest.json").read_text())
@@ -185,6 +186,7 @@ def test_a_registered_new_env_collects_with_its_defaults(dot_registered, tmp_pat
         assert h.attrs["group"] == "dot" and h.attrs["config"] == "dot"
         assert h["ee_pos"].shape[1:] == (3,) and h["sim_state"].shape[1:] == (2,)
     key = zlib.crc32(b"dot")
-    assert episode_seed(0, "dot", 1) == int(
+    assert dot_registered.seed_key == key
+    assert episode_seed(0, dot_registered.seed_key, 1) == int(
         np.random.SeedSequence([0, key, 1]).generate_state(1)[0]
     )

@@ -28,8 +28,7 @@ def test_builtin_suites_come_first_in_the_paper_order():
 def test_every_registered_suite_implements_the_protocol(name):
     s = suite_named(name)
     assert not _missing(s), _missing(s)
-    assert s.name == name and s.report_section in ("multitask", "singletask")
-    assert s.probe_protocol in ("multitask", "singletask")
+    assert s.name == name
     assert s.control_defaults.planner in ("cem", "zcem")
     assert s.pipeline in pipelines()
     if s.collect_defaults is not None:

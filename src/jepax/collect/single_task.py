@@ -42,7 +42,7 @@ from jepax.data.corpus import (
     write_shard,
 )
 from jepax.data.plan import check_shard_plan, claim
-from jepax.envs.suites import UnknownSuiteError, suite_named
+from jepax.envs.suites import Suite
 from jepax.locks import DirLock
 
 
@@ -86,7 +86,7 @@ class LeWMCollectConfig:
 
 @dataclass
 class _Job:
-    env: str
+    suite: Suite
     part: int
     episodes: list[int]
     seeds: list[int]
@@ -101,20 +101,18 @@ class _Job:
     codec: str = "gzip"
 
 
-def single_task_suite(name: str):
-    """The registered suite `name`, which must have a single-task collector."""
-    try:
-        suite = suite_named(name)
-    except UnknownSuiteError as e:
-        raise CorpusError(str(e)) from None
+def check_single_task(suite: Suite, cfg: LeWMCollectConfig) -> None:
+    """CorpusError unless `suite` is the config's and has a single-task collector."""
+    if suite.name != cfg.suite:
+        raise CorpusError(f"the config collects suite {cfg.suite!r}, not {suite.name!r}")
     if suite.collect_defaults is None:
-        raise CorpusError(f"suite {name!r} is not collected by the single-task collector")
-    return suite
+        raise CorpusError(f"suite {suite.name!r} is not collected by the single-task collector")
 
 
-def resolved(cfg: LeWMCollectConfig) -> LeWMCollectConfig:
-    """`cfg` with the per-environment defaults filled in, checked."""
-    d = single_task_suite(cfg.suite).collect_defaults
+def resolved(cfg: LeWMCollectConfig, suite: Suite) -> LeWMCollectConfig:
+    """`cfg` with the per-environment defaults of `suite` (the config's) filled in, checked."""
+    check_single_task(suite, cfg)
+    d = suite.collect_defaults
     policy, noise, steps, stop = d.policy, d.noise, d.episode_steps, d.stop_on_success
     c = LeWMCollectConfig(**{**cfg.__dict__})
     pixel_filter(c.codec)  # an unknown codec, or lz4 without hdf5plugin: before any write
@@ -132,15 +130,14 @@ def resolved(cfg: LeWMCollectConfig) -> LeWMCollectConfig:
     return c
 
 
-def episode_seed(base: int, env: str, index: int) -> int:
-    """The seed of episode `index` of suite `env` (its `seed_key` keys the stream)."""
-    key = single_task_suite(env).seed_key
-    return int(np.random.SeedSequence([base, key, index]).generate_state(1)[0])
+def episode_seed(base: int, seed_key: int, index: int) -> int:
+    """The seed of episode `index` of a suite whose `seed_key` keys the stream."""
+    return int(np.random.SeedSequence([base, seed_key, index]).generate_state(1)[0])
 
 
 def record_episode(env, seed: int, job: _Job) -> dict:
-    """Run one episode in `env` (a LeWMEnv) and return its shard record."""
-    suite = single_task_suite(job.env)
+    """Run one episode in `env` (the job's suite's env) and return its shard record."""
+    suite = job.suite
     env.reset(seed)
     rng = np.random.default_rng(seed)
     act = env.make_policy(job.policy, rng, job.noise)
@@ -181,7 +178,7 @@ def _run_job(job: _Job) -> tuple[str, int, float]:
 
     torch.set_num_threads(1)
     t0 = time.time()
-    env = single_task_suite(job.env).make_env(image_size=job.image_size, seed=job.seeds[0])
+    env = job.suite.make_env(image_size=job.image_size, seed=job.seeds[0])
     try:
         records = [record_episode(env, s, job) for s in job.seeds]
     finally:
@@ -190,16 +187,17 @@ def _run_job(job: _Job) -> tuple[str, int, float]:
     return job.path, sum(len(r["action"]) for r in records), time.time() - t0
 
 
-def collect_lewm(cfg: LeWMCollectConfig, log=print) -> Path:
-    """Collect, shard and merge a corpus of `cfg.suite`; returns the corpus directory.
+def collect_lewm(cfg: LeWMCollectConfig, suite: Suite, log=print) -> Path:
+    """Collect, shard and merge a corpus of `suite` (the config's `cfg.suite`, resolved by the
+    command layer); returns the corpus directory.
 
     Raises:
         CorpusError: bad settings, or `out` holds a corpus of another plan (see
             `jepax.data.plan`); nothing is written then.
         LockedError: another process is writing `out`.
     """
-    c = resolved(cfg)
-    policies = single_task_suite(c.suite).policies
+    c = resolved(cfg, suite)
+    policies = suite.policies
     if c.policy not in policies:
         raise CorpusError(f"{c.suite} policies are {policies}, got policy={c.policy!r}")
     try:
@@ -209,16 +207,15 @@ def collect_lewm(cfg: LeWMCollectConfig, log=print) -> Path:
     out = Path(c.out)
     with DirLock(out, "collect-0of1"):
         plan = claim(out, dict(c.__dict__), c.fresh, log)
-        return _collect(c, out, plan, log)
+        return _collect(c, suite, out, plan, log)
 
 
-def _collect(c: LeWMCollectConfig, out: Path, plan: str, log) -> Path:
+def _collect(c: LeWMCollectConfig, suite: Suite, out: Path, plan: str, log) -> Path:
     shard_dir = out / "shards"
     shard_dir.mkdir(parents=True, exist_ok=True)
     for stale in shard_dir.glob("*.tmp"):
         stale.unlink()
     write_json_atomic(out / "collect_config.json", c.__dict__)
-    suite = single_task_suite(c.suite)
     tier = "expert" if c.policy == "expert" else c.policy
     config = suite.corpus_config
     attrs = shard_attrs(
@@ -242,10 +239,10 @@ def _collect(c: LeWMCollectConfig, out: Path, plan: str, log) -> Path:
         path = shard_dir / f"{config}__{tier}__{part:04d}{SHARD_SUFFIX}"
         jobs.append(
             _Job(
-                c.suite,
+                suite,
                 part,
                 idx,
-                [episode_seed(c.seed, c.suite, i) for i in idx],
+                [episode_seed(c.seed, suite.seed_key, i) for i in idx],
                 str(path),
                 c.episode_steps,
                 c.frameskip,

@@ -284,8 +284,6 @@ class SingleTaskSuite:
     corpus_config: str | None = None
     corpus_group: str | None = None
     pipeline: ClassVar[str] = "single_task"
-    report_section: ClassVar[str] = "singletask"
-    probe_protocol: ClassVar[str] = "singletask"
 
     def __post_init__(self) -> None:
         # frozen: the defaults derived from the name are set once, here

@@ -10,8 +10,8 @@ itself:
 
     suite = suite_of(open_corpus(path))      # the manifest's `suite`, decided here
     env = suite.make_env(image_size=64, seed=0)
-    suite.report_section                     # "multitask" | "singletask"
-    suite.pipeline                           # its commands: jepax.pipelines
+    suite.pipeline                           # its family: jepax.pipelines (commands, probe
+                                             # protocol, report section)
 
 Registration is explicit and lazy: a suite is a name and a ``"module:attribute"`` target, the
 attribute a Suite or an iterable of Suites (a module's ``JEPAX_SUITES``) among which the one of
@@ -110,12 +110,6 @@ class Suite(Protocol):
     """How reports name the suite (``Two-Room``)."""
     report_order: int
     """Rows of the report's tables sort by (report_order, name)."""
-    report_section: str
-    """Which report tables the suite's runs fill: ``multitask`` (Tables 4-5: per-family
-    control, manipulated-object decoding) or ``singletask`` (Tables 1-2: one row per env)."""
-    probe_protocol: str
-    """`probe.protocol=auto` on the suite's latents: ``multitask`` | ``singletask``
-    (`jepax.eval.probes.forecast`)."""
     action_dim: int
     """A: width of one env action in [-1, 1]."""
     policies: tuple[str, ...]

@@ -91,11 +91,13 @@ def test_the_report_asks_the_family_for_its_section(tmp_path):
 
 @pytest.mark.parametrize("name", known_suites())
 def test_each_family_carries_its_section_and_probe_protocol(name):
-    """The pipeline's section and probe protocol are the ones the suite declares."""
+    """A suite's family (its pipeline) is the one object that names its report section and
+    probe protocol: the tabletop's multi-task ones, every single-task env's single-task ones."""
     suite, family = suite_named(name), family_of(name)
     assert family is jepax.pipelines.pipeline_of(suite)
-    assert family.report_section.name == suite.report_section
-    assert family.probe_protocol == suite.probe_protocol == probe_protocol_of(name)
+    kind = "multitask" if suite.pipeline == "tabletop" else "singletask"
+    assert family.report_section.name == kind
+    assert family.probe_protocol == kind == probe_protocol_of(name)
 
 
 def test_auto_protocol_is_the_one_it_is_handed(tmp_path):

@@ -32,8 +32,6 @@ class TabletopSuite:
     label = "tabletop"  # as the reports have always named it
     report_order = -1  # before the single-task environments
     pipeline = "tabletop"
-    report_section = "multitask"
-    probe_protocol = "multitask"
     action_dim = ACTION_DIM
     policies = ("expert",)
     """The waypoint experts, collected at the noise tiers of conf/collect."""

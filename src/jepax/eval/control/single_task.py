@@ -38,7 +38,7 @@ import numpy as np
 
 from jepax.data.corpus import open_corpus, write_json_atomic
 from jepax.envs.scenarios import Scenario
-from jepax.envs.suites import suite_of
+from jepax.envs.suites import Suite, suite_name
 from jepax.errors import UsageError
 from jepax.eval.control.config import ControlRunConfig
 from jepax.eval.control.mpc import MPCRun, ScenarioRows, drive, keep_record, make_planner, outcome
@@ -142,15 +142,16 @@ def run_lewm_scenarios(
     ]
 
 
-def evaluate_lewm_control(c: LeWMControlConfig, log=print) -> dict:
+def evaluate_lewm_control(c: LeWMControlConfig, env_suite: Suite, log=print) -> dict:
+    """LeWM's control protocol on the corpus `c.data` of `env_suite` (resolved by the command
+    layer: `c.suite`, else the corpus's); the control.json record."""
     from omegaconf import OmegaConf
 
     corpus = Path(c.data)
     m = open_corpus(corpus)
-    env_suite = suite_of(m)
-    suite = env_suite.name
-    if c.suite not in (None, suite):
-        raise UsageError(f"{corpus} was collected in {suite!r}, not suite={c.suite!r}")
+    suite = suite_name(m)
+    if env_suite.name != suite:
+        raise UsageError(f"{corpus} was collected in {suite!r}, not suite={env_suite.name!r}")
     if c.planner.dynamics != "model" or c.planner.cost != "latent":
         raise UsageError(
             f"planner.dynamics={c.planner.dynamics} planner.cost={c.planner.cost} are rungs of "
@@ -246,10 +247,11 @@ def evaluate_lewm_control(c: LeWMControlConfig, log=print) -> dict:
     }
 
 
-def run_lewm_control(c: LeWMControlConfig, log=print) -> Path:
+def run_lewm_control(c: LeWMControlConfig, suite: Suite, log=print) -> Path:
+    """`evaluate_lewm_control`, written to ``<c.out>/control.json``; its path."""
     out = Path(c.out)
     out.mkdir(parents=True, exist_ok=True)
-    result = evaluate_lewm_control(c, log)
+    result = evaluate_lewm_control(c, suite, log)
     path = out / "control.json"
     write_json_atomic(path, result)
     log(

@@ -3,7 +3,7 @@
 
 Each kind is a function ``(ProbeConfig, protocol_of) -> dict`` in :data:`PROBES`; the
 dispatcher (:func:`run_probe`) writes the dict as ``<out>/<kind>.json`` (atomically) and prints
-a summary. ``protocol_of`` (:data:`ProtocolOf`, None: each suite's declared one) gives the
+a summary. ``protocol_of`` (:data:`ProtocolOf`, from the pipelines) gives the
 forecast protocol ``probe.protocol=auto`` resolves to; the kinds without a forecast fit ignore
 it.
 The kinds that read a latents file share :func:`load_inputs`, so their ``protocol`` records
@@ -26,7 +26,7 @@ import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-from jepax.envs.suites import corpus_suite_name, suite_named
+from jepax.envs.suites import corpus_suite_name
 from jepax.errors import UsageError
 from jepax.eval.probes.config import ProbeConfig, ResolvedFit, resolve_fit
 from jepax.eval.probes.latents import Latents, load_latents, resolve_split
@@ -60,13 +60,7 @@ ProtocolOf = Callable[[str], str]
 layer is below the pipelines."""
 
 
-def _declared_protocol(name: str) -> str:
-    """The suite's own declared protocol (`Suite.probe_protocol`), where no `ProtocolOf` is
-    given (a caller below the pipelines)."""
-    return suite_named(name).probe_protocol
-
-
-def auto_protocol(latents: str | Path, protocol_of: ProtocolOf | None = None) -> str:
+def auto_protocol(latents: str | Path, protocol_of: ProtocolOf) -> str:
     """The probe protocol of the suite of the corpus the latents were encoded from, as its
     family says (`protocol_of`; singletask for LeWM's and other single-task envs), else
     multitask.
@@ -79,10 +73,10 @@ def auto_protocol(latents: str | Path, protocol_of: ProtocolOf | None = None) ->
         name = corpus_suite_name(json.loads(sidecar.read_text())["data"])
     except (OSError, KeyError, ValueError):
         return "multitask"
-    return (protocol_of or _declared_protocol)(name) if name else "multitask"
+    return protocol_of(name) if name else "multitask"
 
 
-def _forecast_fit(c: ProbeConfig, protocol_of: ProtocolOf | None = None) -> ResolvedFit:
+def _forecast_fit(c: ProbeConfig, protocol_of: ProtocolOf) -> ResolvedFit:
     """The forecast fit settings with ``probe.protocol=auto`` resolved from the latents' suite:
     a resolved record (``protocol`` in the result), the config itself left as given."""
     asked = str(c.probe.protocol)
@@ -90,7 +84,7 @@ def _forecast_fit(c: ProbeConfig, protocol_of: ProtocolOf | None = None) -> Reso
     return resolve_fit(c.probe, "forecast", auto)
 
 
-def probe_forecast(c: ProbeConfig, protocol_of: ProtocolOf | None = None) -> dict:
+def probe_forecast(c: ProbeConfig, protocol_of: ProtocolOf) -> dict:
     """Fresh-predictor forecast probe -> ``forecast.json`` (:mod:`jepax.eval.probes.forecast`)."""
     from jepax.eval.probes.forecast import forecast_probe
 
@@ -102,7 +96,7 @@ def probe_forecast(c: ProbeConfig, protocol_of: ProtocolOf | None = None) -> dic
     return {**r, "protocol": protocol}
 
 
-def probe_decode(c: ProbeConfig, protocol_of: ProtocolOf | None = None) -> dict:
+def probe_decode(c: ProbeConfig, protocol_of: ProtocolOf) -> dict:
     """Decoding probe -> ``decode.json`` (:mod:`jepax.eval.probes.decode`)."""
     from jepax.eval.probes.decode import decode_probe
 
@@ -119,7 +113,7 @@ def probe_decode(c: ProbeConfig, protocol_of: ProtocolOf | None = None) -> dict:
     return {**r, "protocol": protocol}
 
 
-def probe_rank(c: ProbeConfig, protocol_of: ProtocolOf | None = None) -> dict:
+def probe_rank(c: ProbeConfig, protocol_of: ProtocolOf) -> dict:
     """Rank-controlled forecastability -> ``rank.json`` (:mod:`jepax.eval.probes.rank`)."""
     from jepax.eval.probes.rank import rank_probe
 
@@ -146,7 +140,7 @@ def probe_rank(c: ProbeConfig, protocol_of: ProtocolOf | None = None) -> dict:
     return {**r, "protocol": protocol}
 
 
-def probe_latents(c: ProbeConfig, protocol_of: ProtocolOf | None = None) -> dict:
+def probe_latents(c: ProbeConfig, protocol_of: ProtocolOf) -> dict:
     """Encode a corpus with a frozen deployed encoder -> the latents file ``c.out``."""
     from jepax.eval.probes.encode import encode_corpus
 
@@ -157,7 +151,7 @@ def probe_latents(c: ProbeConfig, protocol_of: ProtocolOf | None = None) -> dict
     return encode_corpus(c.run, c.data, c.out, tuple(e.splits), e.batch, e.device, e.max_episodes)
 
 
-def probe_imagine(c: ProbeConfig, protocol_of: ProtocolOf | None = None) -> dict:
+def probe_imagine(c: ProbeConfig, protocol_of: ProtocolOf) -> dict:
     """Imagined trajectories of a run's own predictor -> ``imagine.json`` + ``imagine.png``
     (:mod:`jepax.eval.probes.imagine`)."""
     from jepax.eval.probes.encode import pick_device
@@ -241,8 +235,8 @@ def _summary(kind: str, r: dict) -> str:
 
 def run_probe(
     cfg: DictConfig | ProbeConfig,
+    protocol_of: ProtocolOf,
     default_out: str | None = None,
-    protocol_of: ProtocolOf | None = None,
 ) -> Path:
     """Run the probe ``cfg.kind`` and write ``<out>/<kind>.json``.
 
@@ -250,7 +244,7 @@ def run_probe(
         cfg: the composed config (schema :class:`ProbeConfig`).
         default_out: output directory when ``cfg.out`` is unset.
         protocol_of: the forecast protocol of a suite's family (:data:`ProtocolOf`), what
-            ``probe.protocol=auto`` resolves to; None: each suite's declared one.
+            ``probe.protocol=auto`` resolves to.
 
     Returns:
         The JSON file written.
