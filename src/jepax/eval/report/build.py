@@ -34,7 +34,7 @@ from jepax.errors import UsageError
 from jepax.eval.report import runs as report_runs
 from jepax.eval.report.html import write_html
 from jepax.eval.report.labels import ARM_LABEL
-from jepax.eval.report.load import _by_arm, _env_label, _order, load_refs, load_run
+from jepax.eval.report.load import env_label, env_order, load_refs, load_run, runs_by_arm
 from jepax.eval.report.multitask import FAMILY_ORDER
 from jepax.eval.report.section import Inputs, Section
 
@@ -44,7 +44,7 @@ __all__ = ["FAMILY_ORDER", "build_report"]
 
 def _header(loaded: list[dict], with_envs: bool) -> list[str]:
     """The report's title and its runs line."""
-    arms = _by_arm(loaded)
+    arms = runs_by_arm(loaded)
     commits = sorted({r["git_commit"] for r in loaded if r["git_commit"]})
     presets = sorted({str(r["preset"]) for r in loaded})
     envs = ""
@@ -53,7 +53,7 @@ def _header(loaded: list[dict], with_envs: bool) -> list[str]:
         for r in loaded:
             count[r["suite"]] += 1
         envs = "; environments " + ", ".join(
-            f"{_env_label(e)} x{count[e]}" for e in sorted(count, key=_order)
+            f"{env_label(e)} x{count[e]}" for e in sorted(count, key=env_order)
         )
     return [
         "# jepax report",

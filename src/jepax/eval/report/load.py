@@ -107,7 +107,7 @@ def run_suite(data: str | None, control: dict | None) -> str:
     return suite_named(name).name  # an unknown suite: one line naming the known ones
 
 
-def _order(env: str) -> tuple[int, str]:
+def env_order(env: str) -> tuple[int, str]:
     """Where an environment's rows go in the report's tables."""
     return suite_named(env).report_order, env
 
@@ -124,14 +124,14 @@ def load_refs(refs: list[str]) -> dict[str, dict[str, dict]]:
     return dict(out)
 
 
-def _fmt(values: list[float], digits: int = 3, scale: float = 1.0) -> str:
+def fmt_mean_sd(values: list[float], digits: int = 3, scale: float = 1.0) -> str:
     if not values:
         return "-"
     m, sd = mean_sd([v * scale for v in values])
     return f"{m:.{digits}f}" + (f" ± {sd:.{digits}f}" if len(values) > 1 else "")
 
 
-def _by_arm(runs: list[dict]) -> dict[str, list[dict]]:
+def runs_by_arm(runs: list[dict]) -> dict[str, list[dict]]:
     g: dict[str, list[dict]] = defaultdict(list)
     for r in runs:
         g[r["arm"]].append(r)
@@ -140,7 +140,7 @@ def _by_arm(runs: list[dict]) -> dict[str, list[dict]]:
     )
 
 
-def _vs_baseline(arms: dict[str, list[dict]], baseline: str = "visual"):
+def vs_baseline(arms: dict[str, list[dict]], baseline: str = "visual"):
     """(arm, run, the baseline's control on the run's seed) for every other run with control
     results and a baseline run of the same seed: the pairs every paired table compares."""
     base = {r["seed"]: r["control"] for r in arms.get(baseline, []) if r["control"]}
@@ -152,7 +152,9 @@ def _vs_baseline(arms: dict[str, list[dict]], baseline: str = "visual"):
                 yield arm, r, base[r["seed"]]
 
 
-def _protocol(runs: list[dict], refs: dict[str, dict], listed: list[dict] | None = None) -> dict:
+def protocol_record(
+    runs: list[dict], refs: dict[str, dict], listed: list[dict] | None = None
+) -> dict:
     """Protocols of the first run with each eval file (of `runs`) and of the refs; `listed`
     (default `runs`) are the runs named in the record."""
 
@@ -169,5 +171,5 @@ def _protocol(runs: list[dict], refs: dict[str, dict], listed: list[dict] | None
     }
 
 
-def _env_label(env: str) -> str:
+def env_label(env: str) -> str:
     return suite_named(env).label

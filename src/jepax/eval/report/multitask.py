@@ -19,7 +19,7 @@ import numpy as np
 from jepax.envs.suites import DEFAULT_SUITE
 from jepax.eval.report.labels import ARM_LABEL
 from jepax.eval.report.ladder import ladder_section, load_controls
-from jepax.eval.report.load import _by_arm, _fmt, _protocol, _vs_baseline
+from jepax.eval.report.load import fmt_mean_sd, protocol_record, runs_by_arm, vs_baseline
 from jepax.eval.report.runs import converged_text
 from jepax.eval.report.section import Inputs
 from jepax.eval.stats import compare_control
@@ -52,8 +52,8 @@ def forecast_table(arms: dict[str, list[dict]]) -> tuple[str, dict]:
         raw = f"{np.mean(numbers[arm]['raw']):.3f}" if f else "-"
         copy = f"{np.mean(numbers[arm]['copy']):.3f}" if f else "-"
         rows.append(
-            f"| {ARM_LABEL.get(arm, arm)} | {raw} | {copy} | {_fmt(drift)} | "
-            f"{_fmt(r2)} | {len(rs)} | {converged_text(rs)} |"
+            f"| {ARM_LABEL.get(arm, arm)} | {raw} | {copy} | {fmt_mean_sd(drift)} | "
+            f"{fmt_mean_sd(r2)} | {len(rs)} | {converged_text(rs)} |"
         )
     return head + "\n" + "\n".join(rows), numbers
 
@@ -74,7 +74,7 @@ def control_table(arms: dict[str, list[dict]], refs: dict[str, dict]) -> tuple[s
         for name, cs in cols:
             vals = [c["success"][fam] for c in cs if fam in c["success"]]
             numbers.setdefault(name, {})[fam] = vals
-            cells.append(_fmt(vals, digits=1, scale=100.0))
+            cells.append(fmt_mean_sd(vals, digits=1, scale=100.0))
         label = "All families" if fam == "overall" else fam.capitalize()
         n = _scenario_counts([c for _, cs in cols for c in cs], fam)
         lines.append(f"| {label} (N {n}) | " + " | ".join(cells) + " |")
@@ -104,7 +104,7 @@ def paired_tests(
     difference."""
     lines, numbers = [], {}
     vs = ARM_LABEL.get(baseline, baseline)
-    for arm, r, base in _vs_baseline(arms, baseline):
+    for arm, r, base in vs_baseline(arms, baseline):
         try:
             cmp = compare_control(r["control"], base, n_mc=n_mc)["all"]
         except ValueError as e:  # different scenario sets: say so instead of comparing
@@ -198,12 +198,12 @@ def tabletop_section(
     baseline: str = "visual",
 ):
     """Markdown lines (when `show`), numbers and figures of the multi-task (tabletop) suite."""
-    arms = _by_arm(runs)
+    arms = runs_by_arm(runs)
     t5, n5 = forecast_table(arms)
     t4, n4 = control_table(arms, refs)
     tp, np_ = paired_tests(arms, n_mc, baseline)
     figs = _figures(arms, n4, out)
-    protocol = _protocol(runs, refs)
+    protocol = protocol_record(runs, refs)
     fp, cp = protocol["forecast"] or {}, protocol["control"] or {}
     md = [
         "## Forecastability and decodability (Table 5 layout)",
@@ -252,7 +252,7 @@ class MultitaskSection:
             rungs = [*table_refs.values(), *load_controls(inputs.ladder)]
             md_ladder, numbers["ladder"] = ladder_section(rungs, runs)
             md += md_ladder
-        numbers["protocol"] = _protocol(runs, table_refs, listed=inputs.loaded)
+        numbers["protocol"] = protocol_record(runs, table_refs, listed=inputs.loaded)
         return md, numbers
 
 

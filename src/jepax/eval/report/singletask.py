@@ -13,7 +13,14 @@ from collections import defaultdict
 import numpy as np
 
 from jepax.eval.report.labels import ARM_LABEL
-from jepax.eval.report.load import _by_arm, _env_label, _fmt, _order, _protocol, _vs_baseline
+from jepax.eval.report.load import (
+    env_label,
+    env_order,
+    fmt_mean_sd,
+    protocol_record,
+    runs_by_arm,
+    vs_baseline,
+)
 from jepax.eval.report.runs import converged_text
 from jepax.eval.report.section import Inputs
 from jepax.eval.stats import compare_control, mean_sd
@@ -27,7 +34,7 @@ def _by_env(runs: list[dict]) -> dict[str, dict[str, list[dict]]]:
     g: dict[str, list[dict]] = defaultdict(list)
     for r in runs:
         g[r["suite"]].append(r)
-    return {env: _by_arm(g[env]) for env in sorted(g, key=_order)}
+    return {env: runs_by_arm(g[env]) for env in sorted(g, key=env_order)}
 
 
 def _stats(values: list[float], seeds: list[int]) -> dict:
@@ -39,7 +46,7 @@ def _stats(values: list[float], seeds: list[int]) -> dict:
 
 
 def _best(cells: dict[str, list[float]], lower: bool, digits: int, scale: float = 1.0) -> list:
-    """The arms whose mean, as the table prints it (`_fmt`), is best; ties are all best."""
+    """The arms whose mean, as the table prints it (`fmt_mean_sd`), is best; ties are all best."""
     shown = {
         a: float(f"{mean_sd([v * scale for v in vals])[0]:.{digits}f}")
         for a, vals in cells.items()
@@ -53,7 +60,7 @@ def _best(cells: dict[str, list[float]], lower: bool, digits: int, scale: float 
 
 def _cell(values: list[float], best: bool, digits: int = 3, scale: float = 1.0, mark="") -> str:
     """A table cell: mean ± SD, bold when best, then an optional footnote mark."""
-    text = _fmt(values, digits, scale)
+    text = fmt_mean_sd(values, digits, scale)
     if best and values:
         text = f"**{text}**"
     return f"{text} {mark}" if mark and values else text
@@ -118,13 +125,13 @@ def lewm_probe_table(numbers: dict, arms: list[str]) -> str:
     for env, n in numbers.items():
         mark = AGENT_NOTE if n["r2_group"] == "effector_pos" else ""
         if mark:
-            agent_envs.append(_env_label(env))
+            agent_envs.append(env_label(env))
         drift = [_cell(_values(n, a, "drift"), a in n["best_drift"]) for a in arms]
         r2 = [_cell(_values(n, a, "r2"), a in n["best_r2"], mark=mark) for a in arms]
         conv = ", ".join(
             f"{ARM_LABEL.get(a, a)} {n['arms'][a]['converged']}" for a in arms if a in n["arms"]
         )
-        lines.append(f"| {_env_label(env)} | " + " | ".join(drift + r2) + f" | {conv} |")
+        lines.append(f"| {env_label(env)} | " + " | ".join(drift + r2) + f" | {conv} |")
     table = head + "\n" + "\n".join(lines)
     if agent_envs:
         table += (
@@ -176,10 +183,12 @@ def lewm_control_table(numbers: dict, arms: list[str]) -> str:
     lines = []
     for env, n in numbers.items():
         cells = [_cell(_values(n, a), a in n["best"], 1, 100.0) for a in arms]
-        cells += [_fmt([n["refs"][p]], 1, 100.0) if p in n["refs"] else "-" for p in ref_names]
+        cells += [
+            fmt_mean_sd([n["refs"][p]], 1, 100.0) if p in n["refs"] else "-" for p in ref_names
+        ]
         at_start = n.get("solved_at_start")
-        cells.append("-" if at_start is None else _fmt([at_start], 1, 100.0))
-        lines.append(f"| {_env_label(env)} | " + " | ".join(cells) + " |")
+        cells.append("-" if at_start is None else fmt_mean_sd([at_start], 1, 100.0))
+        lines.append(f"| {env_label(env)} | " + " | ".join(cells) + " |")
     return head + "\n" + "\n".join(lines)
 
 
@@ -198,7 +207,7 @@ def lewm_paired_tests(
     the episode-clustered sign-flip p of the paired success difference."""
     lines, numbers = [], {}
     for env, arms in envs.items():
-        for arm, r, base in _vs_baseline(arms, baseline):
+        for arm, r, base in vs_baseline(arms, baseline):
             cmp = _paired(r["control"], base, r["seed"], n_mc)
             numbers.setdefault(env, {}).setdefault(arm, []).append(cmp)
             lines.append(_paired_line(env, arm, cmp, baseline))
@@ -217,11 +226,11 @@ def _paired_line(env: str, arm: str, cmp: dict, baseline: str = "visual") -> str
     name = f"{ARM_LABEL.get(arm, arm)} − {ARM_LABEL.get(baseline, baseline)}"
     if "not_comparable" in cmp:
         why = cmp["not_comparable"]
-        return f"| {_env_label(env)} | {name} | {cmp['seed']} | not comparable: {why} | | | |"
+        return f"| {env_label(env)} | {name} | {cmp['seed']} | not comparable: {why} | | | |"
     mc, sf = cmp["mcnemar"], cmp["sign_flip"]
     diff = 100 * (cmp["success_a"] - cmp["success_b"])
     return (
-        f"| {_env_label(env)} | {name} | {cmp['seed']} | {diff:+.1f} pp | {mc['p_value']:.3g} | "
+        f"| {env_label(env)} | {name} | {cmp['seed']} | {diff:+.1f} pp | {mc['p_value']:.3g} | "
         f"{mc['a_only']} : {mc['b_only']} | {sf['p_value']:.2g} (resolution "
         f"{sf['p_resolution']:.1g}) |"
     )
@@ -245,7 +254,7 @@ def _lewm_protocol_lines(protocols: dict[str, dict]) -> list[str]:
     """One protocol line per distinct protocol, naming the environments that share it."""
     groups: dict[str, list[str]] = defaultdict(list)
     for env, p in protocols.items():
-        groups[_lewm_protocol_text(p)].append(_env_label(env))
+        groups[_lewm_protocol_text(p)].append(env_label(env))
     return [
         f"Protocol of Tables 1 and 2 ({', '.join(envs)}): {text}." for text, envs in groups.items()
     ]
@@ -256,14 +265,16 @@ def lewm_section(
 ):
     """Markdown lines and report.json numbers (`lewm`) of the single-task environments."""
     envs = _by_env(runs)
-    arms = list(_by_arm(runs))
+    arms = list(runs_by_arm(runs))
     probe = lewm_probe_numbers(envs)
     control = lewm_control_numbers(envs, refs)
     tp, paired = lewm_paired_tests(envs, n_mc, baseline)
     protocols = {
         env: {
             k: v
-            for k, v in _protocol([r for rs in a.values() for r in rs], refs.get(env, {})).items()
+            for k, v in protocol_record(
+                [r for rs in a.values() for r in rs], refs.get(env, {})
+            ).items()
             if k != "runs"
         }
         for env, a in envs.items()
