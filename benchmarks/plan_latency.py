@@ -3,6 +3,7 @@
     python benchmarks/plan_latency.py --model paper --search paper --plans 3
     python benchmarks/plan_latency.py --model tiny --search tiny --threads 1 --device cuda
     python benchmarks/plan_latency.py --smoke    # smoke model and budget, 1 plan
+    python benchmarks/plan_latency.py --out plan_latency.jsonl   # also into a file
 
 The world model is ``VisualWorldModel`` with random weights (latency does not depend on them),
 in eval mode; the prior is an untrained paper-sized ``ActionVAE``. One plan = encoding the
@@ -47,6 +48,7 @@ def main() -> None:
     ap.add_argument("--plans", type=int, default=3)
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--device", default="cpu")
+    ap.add_argument("--out", default=None, help="also write the JSON lines here")
     ap.add_argument("--smoke", action="store_true", help="smoke model and budget, 1 plan")
     args = ap.parse_args()
     if args.smoke:
@@ -63,6 +65,8 @@ def main() -> None:
     a_hist = torch.rand(1, H - 1, mcfg.action_dim, generator=g) * 2 - 1
     obs, goal, a_hist = obs.to(args.device), goal.to(args.device), a_hist.to(args.device)
     base = search_preset(args.search)
+    if args.out:
+        open(args.out, "w").close()  # one line per planner, appended as each finishes
     for name in args.planners.split(","):
         cfg = PlannerConfig(name=name, search=base.search)
         planner = build_planner(cfg, model, prior)
@@ -77,24 +81,26 @@ def main() -> None:
             if i:  # the first plan warms up allocators and kernels
                 times.append(time.perf_counter() - t0)
         s = cfg.search
-        print(
-            json.dumps(
-                {
-                    "planner": name,
-                    "model": args.model,
-                    "search": args.search,
-                    "samples": s.samples,
-                    "iterations": s.iterations,
-                    "elites": s.elites,
-                    "horizon": cfg.horizon,
-                    "device": args.device,
-                    "threads": args.threads,
-                    "plans": args.plans,
-                    "median_s": round(statistics.median(times), 4),
-                    "times_s": [round(t, 4) for t in times],
-                }
-            )
+        line = json.dumps(
+            {
+                "planner": name,
+                "model": args.model,
+                "search": args.search,
+                "samples": s.samples,
+                "iterations": s.iterations,
+                "elites": s.elites,
+                "horizon": cfg.horizon,
+                "device": args.device,
+                "threads": args.threads,
+                "plans": args.plans,
+                "median_s": round(statistics.median(times), 4),
+                "times_s": [round(t, 4) for t in times],
+            }
         )
+        print(line)
+        if args.out:
+            with open(args.out, "a") as f:
+                f.write(line + "\n")
 
 
 if __name__ == "__main__":

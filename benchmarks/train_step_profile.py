@@ -20,7 +20,8 @@ the self time of its operators grouped into
 as fractions of the step. Then the median step time with SDPA restricted to its ``math``
 kernel over the default choice (the same run, alternating): whether another attention kernel
 would make the step faster on this machine. Read the fractions and the ratio, not the
-absolute numbers (the machine is shared). Writes JSON (``--out``).
+absolute numbers (the machine is shared). Writes JSON (``--out``) after every arm, with
+``complete`` false until the last.
 """
 
 from __future__ import annotations
@@ -144,7 +145,15 @@ def main() -> None:
         f"preset={args.preset} batch={B} image={cfg.model.vision.image_size}px device={name} "
         f"threads={args.threads}"
     )
+    meta = {"preset": args.preset, "batch": B, "device": name, "threads": args.threads}
     rows = {}
+
+    def save(complete: bool) -> None:  # after every arm: a time limit keeps the arms measured
+        doc = {**meta, "torch": torch.__version__, "complete": complete, "rows": rows}
+        tmp = Path(args.out + ".tmp")
+        tmp.write_text(json.dumps(doc, indent=2))
+        tmp.replace(args.out)
+
     for arm in args.arms:
         step = Stepper(cfg, arm, device, compile_=False)
         for _ in range(2):
@@ -157,10 +166,8 @@ def main() -> None:
             + "  ".join(f"{g} {100 * v:.0f}%" for g, v in f.items())
             + f"  | math-only attention / default: {rows[arm]['math_over_default']:.2f}"
         )
-    meta = {"preset": args.preset, "batch": B, "device": name, "threads": args.threads}
-    Path(args.out).write_text(
-        json.dumps({**meta, "torch": torch.__version__, "rows": rows}, indent=2)
-    )
+        save(False)
+    save(True)
     tmp.cleanup()
 
 

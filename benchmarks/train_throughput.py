@@ -26,7 +26,7 @@ as ``jepax train`` runs them):
 
 Steps run after ``--warmup`` untimed ones (compilation happens there); each row reports the
 median step time. The machine is shared: read the ratios, not the absolute numbers. Writes JSON
-(``--out``).
+(``--out``) after every row, with ``complete`` false until the last.
 """
 
 from __future__ import annotations
@@ -51,6 +51,20 @@ from jepax.objectives import TrainingSystem, combine, compute_terms, loss_weight
 from jepax.train import compiled_modules, compose_config, optimizer_kernel
 
 
+def bf16_autocast(device: torch.device) -> bool:
+    """Whether a step on ``device`` runs under bf16 autocast (as ``jepax train``'s precision
+    ``auto``): CUDA devices that support bf16."""
+    return device.type == "cuda" and torch.cuda.is_bf16_supported()
+
+
+def autocast(device: torch.device, bf16: bool):
+    """bf16 autocast on ``device`` where ``bf16``, else nothing (so a step also runs on devices
+    that have no autocast, as the meta device of the tests)."""
+    if bf16:
+        return torch.autocast(device_type=device.type, dtype=torch.bfloat16)
+    return contextlib.nullcontext()
+
+
 def sync(device: torch.device) -> None:
     if device.type == "cuda":
         torch.cuda.synchronize()
@@ -59,7 +73,9 @@ def sync(device: torch.device) -> None:
 class Stepper:
     """One arm's training system, optimizer and step, as ``jepax train`` runs them."""
 
-    def __init__(self, cfg, arm: str, device: torch.device, compile_: bool) -> None:
+    def __init__(
+        self, cfg, arm: str, device: torch.device, compile_: bool, bf16: bool | None = None
+    ) -> None:
         loss_cfg = OmegaConf.to_object(cfg.train.loss)
         torch.manual_seed(0)
         self.system = TrainingSystem(cfg.model, loss_cfg, arm).train().to(device)
@@ -76,10 +92,10 @@ class Stepper:
         )
         self.clip = cfg.train.grad_clip
         self.device = device
-        self.bf16 = device.type == "cuda" and torch.cuda.is_bf16_supported()
+        self.bf16 = bf16_autocast(device) if bf16 is None else bf16
 
     def __call__(self, batch: dict) -> None:
-        with torch.autocast(device_type=self.device.type, dtype=torch.bfloat16, enabled=self.bf16):
+        with autocast(self.device, self.bf16):
             loss = combine(compute_terms(self.system, batch), self.weights, check_finite=False)
         self.opt.zero_grad(set_to_none=True)
         loss.backward()
@@ -136,8 +152,9 @@ def loader_batches(ds: WindowDataset, batch: int, workers: int, device: torch.de
             yield to_device(cpu_batch, device)
 
 
-def swm_stepper(cfg, device: torch.device):
-    """swm 0.1.1's LeWM and SIGReg at the preset's sizes, or (None, reason)."""
+def swm_stepper(cfg, device: torch.device, bf16: bool | None = None):
+    """swm 0.1.1's LeWM and SIGReg at the preset's sizes, or (None, reason); bf16 autocast as
+    ``bf16`` says (default: as ``jepax train`` on ``device``)."""
     try:
         from jepax.envs.lewm.swm import SWMUnavailable, load_swm_models
         from jepax.models.lewm_interop import export_lewm
@@ -164,10 +181,10 @@ def swm_stepper(cfg, device: torch.device):
         weight_decay=cfg.train.optim.weight_decay,
         **{optimizer_kernel("auto", device): True},
     )
-    bf16 = device.type == "cuda" and torch.cuda.is_bf16_supported()
+    bf16 = bf16_autocast(device) if bf16 is None else bf16
 
     def step(info: dict) -> None:
-        with torch.autocast(device_type=device.type, dtype=torch.bfloat16, enabled=bf16):
+        with autocast(device, bf16):
             info = model.encode(dict(info))
             emb, act = info["emb"], info["act_emb"]
             pred = model.predict(emb[:, :H], act[:, :H])
@@ -227,15 +244,34 @@ def main() -> None:
     B, S = cfg.train.batch_size, cfg.model.vision.image_size
     compiles = {"off": [False], "on": [True], "both": [False, True]}[args.compile]
 
+    name = torch.cuda.get_device_name(device) if device.type == "cuda" else "cpu"
+    meta = {
+        "preset": args.preset,
+        "batch": B,
+        "image_size": S,
+        "device": name,
+        "threads": args.threads,
+        "workers": args.workers,
+        "torch": torch.__version__,
+    }
     rows: dict[str, dict] = {}
+
+    def save(complete: bool) -> None:
+        """The JSON so far (``complete`` false until the last row): a run stopped by a time
+        limit keeps the rows it measured."""
+        tmp = Path(args.out + ".tmp")
+        tmp.write_text(json.dumps({**meta, "complete": complete, "rows": rows}, indent=2))
+        tmp.replace(args.out)
+
     for arm, comp in itertools.product(args.arms, compiles):
         tag = "/compiled" if comp else ""
         step = Stepper(cfg, arm, device, comp)
         t_mem = timed(step, itertools.repeat(memory), args.steps, args.warmup, device)
+        rows[f"{arm}/memory{tag}"] = {"s_per_step": t_mem, "windows_per_s": B / t_mem}
+        save(False)
         t_load = timed(
             step, loader_batches(ds, B, args.workers, device), args.steps, args.warmup, device
         )
-        rows[f"{arm}/memory{tag}"] = {"s_per_step": t_mem, "windows_per_s": B / t_mem}
         rows[f"{arm}/loader{tag}"] = {
             "s_per_step": t_load,
             "windows_per_s": B / t_load,
@@ -243,6 +279,7 @@ def main() -> None:
         }
         if device.type == "cuda":  # peak of the loader row (same model, same batch size)
             rows[f"{arm}/loader{tag}"]["peak_gib"] = torch.cuda.max_memory_allocated() / 2**30
+        save(False)
     if not args.no_swm and "visual" in args.arms:
         swm_step, why = swm_stepper(cfg, device)
         if swm_step is None:
@@ -261,8 +298,8 @@ def main() -> None:
                 rows["swm_visual"]["ratio_vs_swm_compiled"] = (
                     rows["visual/memory/compiled"]["s_per_step"] / t_swm
                 )
+    save(True)
 
-    name = torch.cuda.get_device_name(device) if device.type == "cuda" else "cpu"
     print(
         f"preset={args.preset} batch={B} image={S}px device={name} threads={args.threads} "
         f"workers={args.workers} corpus={args.corpus}"
@@ -284,16 +321,6 @@ def main() -> None:
             f"  {key:24s} {1e3 * r['s_per_step']:9.1f} ms/step {r['windows_per_s']:9.1f} "
             f"windows/s{extra}"
         )
-    meta = {
-        "preset": args.preset,
-        "batch": B,
-        "image_size": S,
-        "device": name,
-        "threads": args.threads,
-        "workers": args.workers,
-        "torch": torch.__version__,
-    }
-    Path(args.out).write_text(json.dumps({**meta, "rows": rows}, indent=2))
     tmp.cleanup()
 
 

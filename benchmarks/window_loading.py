@@ -21,7 +21,7 @@ Rows, all over the same random sample of training-split windows (T = history + 1
 The rows run round-robin ``--repeats`` times after one untimed pass that warms the page cache,
 and each row reports its median windows/s and the ratio to the h5py baseline measured in the
 same run. The machine is shared: read the ratios, not the absolute numbers. Writes JSON
-(``--out``).
+(``--out``) after every timed row, with ``complete`` false until the last.
 """
 
 from __future__ import annotations
@@ -31,6 +31,7 @@ import json
 import statistics
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import h5py
@@ -86,7 +87,15 @@ def make_smoke_corpus(out: Path) -> Path:
     return out
 
 
-def measure(corpus: Path, windows: int, repeats: int, workers: list[int], seed: int) -> dict:
+def measure(
+    corpus: Path,
+    windows: int,
+    repeats: int,
+    workers: list[int],
+    seed: int,
+    on_row: Callable[[dict], None] | None = None,
+) -> dict:
+    """The rows' windows/s; ``on_row`` gets the result so far after every timed row."""
     ds = WindowDataset(corpus, "train", history=3)
     n = min(windows, len(ds))
     order = np.random.default_rng(seed).permutation(len(ds))[:n].tolist()
@@ -127,35 +136,40 @@ def measure(corpus: Path, windows: int, repeats: int, workers: list[int], seed: 
     rows.update({f"segments_w{w}": run_segments(w) for w in workers})
     counts = {k: (seg_windows if k.startswith("segments") else n) for k in rows}
     run_h5py()  # untimed: warms the page cache so no row pays for a cold read
+    frame_shape = list(next(iter(plain.files.values()))["pixels"].shape[1:])
     times: dict[str, list[float]] = {k: [] for k in rows}
+
+    def result(complete: bool) -> dict:
+        base = n / statistics.median(times["h5py"])
+        res = {}
+        for name, ts in times.items():
+            if not ts:
+                continue
+            wps = counts[name] / statistics.median(ts)
+            res[name] = {"windows_per_s": wps, "ratio_vs_h5py": wps / base, "seconds": ts}
+        return {
+            "corpus": str(corpus),
+            "split": "train",
+            "history": ds.history,
+            "windows": n,
+            "windows_in_split": len(ds),
+            "frame_shape": frame_shape,
+            "batch_size": BATCH,
+            "repeats": repeats,
+            "threads": torch.get_num_threads(),
+            "complete": complete,
+            "rows": res,
+        }
+
     for _ in range(repeats):
         for name, fn in rows.items():
             t0 = time.perf_counter()
             fn()
             times[name].append(time.perf_counter() - t0)
-    frame_shape = list(next(iter(plain.files.values()))["pixels"].shape[1:])
+            if on_row is not None:
+                on_row(result(False))
     plain.close()
-    base = n / statistics.median(times["h5py"])
-    res = {}
-    for name, ts in times.items():
-        wps = counts[name] / statistics.median(ts)
-        res[name] = {
-            "windows_per_s": wps,
-            "ratio_vs_h5py": wps / base,
-            "seconds": ts,
-        }
-    return {
-        "corpus": str(corpus),
-        "split": "train",
-        "history": ds.history,
-        "windows": n,
-        "windows_in_split": len(ds),
-        "frame_shape": frame_shape,
-        "batch_size": BATCH,
-        "repeats": repeats,
-        "threads": torch.get_num_threads(),
-        "rows": res,
-    }
+    return result(True)
 
 
 def main() -> None:
@@ -174,7 +188,7 @@ def main() -> None:
     torch.set_num_threads(a.threads)
     with tempfile.TemporaryDirectory() as tmp:
         corpus = a.corpus or make_smoke_corpus(Path(tmp) / "corpus")
-        res = measure(corpus, a.windows, a.repeats, a.workers, a.seed)
+        res = measure(corpus, a.windows, a.repeats, a.workers, a.seed, lambda r: save(a.out, r))
     print(
         f"corpus={a.corpus or 'smoke (temporary)'} windows={res['windows']} "
         f"of {res['windows_in_split']} frame={res['frame_shape']} repeats={a.repeats} "
@@ -185,7 +199,15 @@ def main() -> None:
             f"  {name:10s} {r['windows_per_s']:9.0f} windows/s  "
             f"x{r['ratio_vs_h5py']:.2f} vs plain h5py"
         )
-    Path(a.out).write_text(json.dumps(res, indent=1))
+    save(a.out, res)
+
+
+def save(path: str, res: dict) -> None:
+    """``res`` as JSON at ``path``, replaced whole (a run stopped by a time limit keeps the rows
+    it measured, ``complete`` false)."""
+    tmp = Path(path + ".tmp")
+    tmp.write_text(json.dumps(res, indent=1))
+    tmp.replace(path)
 
 
 if __name__ == "__main__":
