@@ -12,10 +12,11 @@ action block 5, initial std 1):
     jepax_cem   ``jepax.plan.CEMPlanner`` (``build_planner(name="cem")``).
     jepax_zcem  ``jepax.plan.ZCEMPlanner`` with an untrained paper-sized ``ActionVAE`` prior.
     swm_cem     ``stable_worldmodel.solver.CEMSolver`` (batch_size=1: LeWM's ``get_cost`` only
-                works with 1: it reshapes the goal for a single scenario) driving ``SwmCost``, which puts the same
-                ``VisualWorldModel`` and ``TerminalLatentCost`` behind swm's ``Costable``
-                interface. Skipped, with a line saying so, when stable-worldmodel is absent
-                (the ``bench`` extra; see pyproject.toml for a CPU torch).
+                works with 1: it reshapes the goal for a single scenario) driving ``SwmCost``,
+                which puts the same ``VisualWorldModel`` and ``TerminalLatentCost`` behind
+                swm's ``Costable`` interface. Skipped, with a line saying so, when
+                stable-worldmodel is absent (the ``bench`` extra; see pyproject.toml for a CPU
+                torch).
 
 Every row encodes the history and goal once per plan and then scores ``samples`` candidates per
 iteration with one batched rollout, so the rows differ only in the search loop around the model.
