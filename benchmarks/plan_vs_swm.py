@@ -30,8 +30,10 @@ that imports its environments and ``torchvision`` (whose PyPI wheels need a CUDA
 which the solver uses. The solver code that runs is the installed 0.1.1 code, unchanged.
 
 Plans run round-robin (``--plans`` timed rounds after one untimed warm-up plan per row) so a slow
-spell of the shared machine hits every row alike; each row reports its median and the ratio to
-jepax_cem. Writes JSON (``--out``).
+spell of the shared machine hits every row alike; each row reports its median, the ratio to
+jepax_cem, and its roofline figures (`benchmarks/roofline.py`: a plan's counted FLOPs, the FLOP/s
+it achieves, and their fraction of a large fp32 matmul's rate on the same threads in the same
+run). Writes JSON (``--out``).
 """
 
 from __future__ import annotations
@@ -60,6 +62,9 @@ from jepax.plan.config import PlannerConfig, SearchConfig
 from jepax.plan.cost import TerminalLatentCost
 from jepax.plan.factory import build_planner
 from jepax.train import compose_config
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from roofline import count_flops, describe, measured_peak, roofline  # noqa: E402
 
 SWM_VERSION = "0.1.1"
 
@@ -209,6 +214,8 @@ def main() -> None:
             f"swm's solver scored {swm_cost.evaluations} candidates, expected "
             f"{search.samples} x {search.iterations}"
         )
+    flops = {name: count_flops(fn) for name, fn in rows.items()}  # one more plan each
+    peak = measured_peak(torch.device("cpu"))  # the matmul rate on the same threads, now
     times: dict[str, list[float]] = {k: [] for k in rows}
     for _ in range(a.plans):
         for name, fn in rows.items():
@@ -228,6 +235,7 @@ def main() -> None:
         "threads": a.threads,
         "plans": a.plans,
         "swm_version": swm_version if CEMSolver is not None else None,
+        "peak": peak,
         "rows": {},
     }
     for name, ts in times.items():
@@ -236,13 +244,15 @@ def main() -> None:
             "median_s": med,
             "ratio_vs_jepax_cem": med / base,
             "times_s": ts,
+            **roofline(flops[name], med, peak),
         }
     if CEMSolver is None:
         res["rows"]["swm_cem"] = {"skipped": swm_version}
     print(
         f"model={a.model} search={a.search} ({search.samples} samples x {search.iterations} "
         f"iterations, top {search.elites}) horizon={cfg.horizon} block={cfg.action_block} "
-        f"threads={a.threads} plans={a.plans}"
+        f"threads={a.threads} plans={a.plans} peak {peak['flops_per_s'] / 1e9:.1f} GFLOP/s "
+        f"({peak['dtype']} matmul {peak['size']}^2)"
     )
     for name, r in res["rows"].items():
         if "skipped" in r:
@@ -250,7 +260,7 @@ def main() -> None:
         else:
             print(
                 f"  {name:10s} {1e3 * r['median_s']:9.1f} ms/plan  "
-                f"x{r['ratio_vs_jepax_cem']:.2f} vs jepax_cem"
+                f"x{r['ratio_vs_jepax_cem']:.2f} vs jepax_cem{describe(r)}"
             )
     Path(a.out).write_text(json.dumps(res, indent=1))
 

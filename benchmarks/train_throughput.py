@@ -25,8 +25,11 @@ as ``jepax train`` runs them):
                               Skipped with a line when stable-worldmodel is absent.
 
 Steps run after ``--warmup`` untimed ones (compilation happens there); each row reports the
-median step time. The machine is shared: read the ratios, not the absolute numbers. Writes JSON
-(``--out``) after every row, with ``complete`` false until the last.
+median step time, and the memory and swm rows their roofline figures (`benchmarks/roofline.py`:
+the step's counted FLOPs, the FLOP/s achieved, and their fraction of the machine's measured peak,
+a large fp32 matmul on a CPU or bf16 on a GPU, on the same threads in the same run). The
+machine is shared: read the ratios, not the absolute numbers. Writes JSON (``--out``) after every
+row, with ``complete`` false until the last.
 """
 
 from __future__ import annotations
@@ -49,6 +52,9 @@ from torch.utils.data import DataLoader, RandomSampler
 from jepax.data.windows import WindowDataset
 from jepax.objectives import TrainingSystem, combine, compute_terms, loss_weights
 from jepax.train import compiled_modules, compose_config, optimizer_kernel
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from roofline import count_flops, describe, measured_peak, roofline  # noqa: E402
 
 
 def bf16_autocast(device: torch.device) -> bool:
@@ -254,7 +260,16 @@ def main() -> None:
         "workers": args.workers,
         "torch": torch.__version__,
     }
+    peak = measured_peak(device)  # the machine's matmul rate, same threads, this run
+    meta["peak"] = peak
     rows: dict[str, dict] = {}
+    flops: dict[str, int] = {}
+
+    def arm_flops(arm: str) -> int:
+        """One eager step's counted FLOPs (the compiled step does the same work)."""
+        if arm not in flops:
+            flops[arm] = count_flops(lambda: Stepper(cfg, arm, device, False)(memory))
+        return flops[arm]
 
     def save(complete: bool) -> None:
         """The JSON so far (``complete`` false until the last row): a run stopped by a time
@@ -267,7 +282,11 @@ def main() -> None:
         tag = "/compiled" if comp else ""
         step = Stepper(cfg, arm, device, comp)
         t_mem = timed(step, itertools.repeat(memory), args.steps, args.warmup, device)
-        rows[f"{arm}/memory{tag}"] = {"s_per_step": t_mem, "windows_per_s": B / t_mem}
+        rows[f"{arm}/memory{tag}"] = {
+            "s_per_step": t_mem,
+            "windows_per_s": B / t_mem,
+            **roofline(arm_flops(arm), t_mem, peak),
+        }
         save(False)
         t_load = timed(
             step, loader_batches(ds, B, args.workers, device), args.steps, args.warmup, device
@@ -285,14 +304,14 @@ def main() -> None:
         if swm_step is None:
             rows["swm_visual"] = {"skipped": why}
         else:
-            t_swm = timed(
-                swm_step, itertools.repeat(swm_batch(memory, cfg)), args.steps, args.warmup, device
-            )
+            swm_input = swm_batch(memory, cfg)
+            t_swm = timed(swm_step, itertools.repeat(swm_input), args.steps, args.warmup, device)
             ours = rows["visual/memory"]["s_per_step"]
             rows["swm_visual"] = {
                 "s_per_step": t_swm,
                 "windows_per_s": B / t_swm,
                 "ratio_vs_swm": ours / t_swm,
+                **roofline(count_flops(lambda: swm_step(swm_input)), t_swm, peak),
             }
             if "visual/memory/compiled" in rows:
                 rows["swm_visual"]["ratio_vs_swm_compiled"] = (
@@ -302,7 +321,8 @@ def main() -> None:
 
     print(
         f"preset={args.preset} batch={B} image={S}px device={name} threads={args.threads} "
-        f"workers={args.workers} corpus={args.corpus}"
+        f"workers={args.workers} corpus={args.corpus} peak {peak['flops_per_s'] / 1e9:.1f} "
+        f"GFLOP/s ({peak['dtype']} matmul {peak['size']}^2)"
     )
     for key, r in rows.items():
         if "skipped" in r:
@@ -319,7 +339,7 @@ def main() -> None:
                 extra += f" (compiled {r['ratio_vs_swm_compiled']:.2f})"
         print(
             f"  {key:24s} {1e3 * r['s_per_step']:9.1f} ms/step {r['windows_per_s']:9.1f} "
-            f"windows/s{extra}"
+            f"windows/s{extra}{describe(r)}"
         )
     tmp.cleanup()
 

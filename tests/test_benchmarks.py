@@ -33,6 +33,36 @@ def run_bench(script: str, *args: str, cwd: Path) -> str:
     return proc.stdout
 
 
+def assert_roofline(row: dict, peak: dict) -> None:
+    """A row's roofline figures agree with each other and with the measured peak."""
+    assert row["flops"] > 0 and peak["flops_per_s"] > 0
+    seconds = row.get("median_s", row.get("s_per_step"))
+    assert abs(row["achieved_flops_per_s"] * seconds / row["flops"] - 1) < 1e-9
+    assert (
+        abs(row["fraction_of_peak"] * peak["flops_per_s"] / row["achieved_flops_per_s"] - 1) < 1e-9
+    )
+
+
+def test_roofline_counts_matmuls_and_cpu_attention():
+    sys.path.insert(0, str(BENCH))
+    import torch
+    from roofline import count_flops, measured_peak, roofline
+    from torch.utils.flop_counter import sdpa_backward_flop_count, sdpa_flop_count
+
+    a, b = torch.randn(64, 128), torch.randn(128, 32)
+    assert count_flops(lambda: a @ b) == 2 * 64 * 128 * 32
+    q = torch.randn(2, 4, 16, 8, requires_grad=True)
+    attention = torch.nn.functional.scaled_dot_product_attention
+    s = tuple(q.shape)  # the CPU kernel is counted like PyTorch's CUDA ones, both directions
+    assert count_flops(lambda: attention(q, q, q).sum().backward()) == sdpa_flop_count(
+        s, s, s
+    ) + sdpa_backward_flop_count(s, s, s, s)
+    peak = measured_peak(torch.device("cpu"), size=256, repeats=2)
+    assert peak["dtype"] == "float32" and peak["flops_per_s"] > 0
+    r = roofline(10**9, 0.5, peak)
+    assert r["achieved_flops_per_s"] == 2e9 and r["fraction_of_peak"] == 2e9 / peak["flops_per_s"]
+
+
 def test_collect_throughput(tmp_path):
     run_bench("collect_throughput.py", "--out", "out.json", cwd=tmp_path)
     rows = json.loads((tmp_path / "out.json").read_text())
@@ -78,6 +108,7 @@ def test_plan_vs_swm(tmp_path):
     assert rows.keys() == {"jepax_cem", "jepax_zcem", "swm_cem"}
     for name in ("jepax_cem", "jepax_zcem"):
         assert rows[name]["median_s"] > 0
+        assert_roofline(rows[name], res["peak"])
     if importlib.util.find_spec("stable_worldmodel") is None:
         assert "skipped" in rows["swm_cem"] and "swm_cem    skipped:" in out
         pytest.skip("stable-worldmodel not installed: only the jepax rows ran")
@@ -115,9 +146,13 @@ def test_train_throughput(smoke_corpus, tmp_path):
     for arm in ("visual", "jepax"):
         assert rows[f"{arm}/memory"]["windows_per_s"] > 0
         assert 0 < rows[f"{arm}/loader"]["efficiency"]
+        assert_roofline(rows[f"{arm}/memory"], res["peak"])
+    # JEPA-x adds the physical encoder and its predictions to the visual model's work
+    assert rows["jepax/memory"]["flops"] > rows["visual/memory"]["flops"]
     swm = rows["swm_visual"]
     if importlib.util.find_spec("stable_worldmodel") is not None:
         assert swm["ratio_vs_swm"] > 0
+        assert_roofline(swm, res["peak"])
     else:
         assert "skipped" in swm
 
