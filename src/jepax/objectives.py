@@ -46,7 +46,7 @@ import torch
 from einops import rearrange
 from torch import nn
 
-from jepax.data.batch import WINDOW_KEYS
+from jepax.data.batch import RUN_KEYS, WINDOW_KEYS
 from jepax.models.config import ModelConfig, as_model_config
 from jepax.models.heads import MLPHead
 from jepax.models.physical import PhysicalEncoder
@@ -247,20 +247,35 @@ class TrainingSystem(nn.Module):
 
 
 def check_batch(batch: Mapping[str, torch.Tensor], history: int) -> tuple[int, int]:
-    """Validate the window batch layout of ``jepax.data.batch``; return (B, H).
+    """Validate the window batch layout of ``jepax.data.batch`` (or its run layout); return
+    (B, H).
 
     Raises:
         KeyError / ValueError naming the field and the expected layout.
     """
-    missing = [k for k in WINDOW_KEYS if k not in batch]
+    runs = "frame_index" in batch  # the run layout: frames + frame_index instead of pixels
+    keys = [k for k in WINDOW_KEYS if k != "pixels"] + list(RUN_KEYS) if runs else WINDOW_KEYS
+    missing = [k for k in keys if k not in batch]
     if missing:
-        raise KeyError(f"window batch lacks {missing}; expected keys {list(WINDOW_KEYS)}")
-    px = batch["pixels"]
-    if px.ndim != 5 or px.dtype != torch.uint8 or px.shape[-1] != 3:
-        raise ValueError(
-            f"batch['pixels'] must be uint8 (B, T, S, S, 3), got {px.dtype} {tuple(px.shape)}"
-        )
-    B, T = px.shape[:2]
+        raise KeyError(f"window batch lacks {missing}; expected keys {list(keys)}")
+    if runs:
+        fr, idx = batch["frames"], batch["frame_index"]
+        if fr.ndim != 4 or fr.dtype != torch.uint8 or fr.shape[-1] != 3:
+            raise ValueError(
+                f"batch['frames'] must be uint8 (F, S, S, 3), got {fr.dtype} {tuple(fr.shape)}"
+            )
+        if idx.ndim != 2 or idx.dtype != torch.int64:
+            raise ValueError(
+                f"batch['frame_index'] must be int64 (B, T), got {idx.dtype} {tuple(idx.shape)}"
+            )
+        B, T = idx.shape
+    else:
+        px = batch["pixels"]
+        if px.ndim != 5 or px.dtype != torch.uint8 or px.shape[-1] != 3:
+            raise ValueError(
+                f"batch['pixels'] must be uint8 (B, T, S, S, 3), got {px.dtype} {tuple(px.shape)}"
+            )
+        B, T = px.shape[:2]
     H = T - 1
     if not 1 <= H <= history:
         raise ValueError(f"window has T={T} rows, i.e. H={H}; the model takes 1 <= H <= {history}")
@@ -355,6 +370,11 @@ def encode_window(
 ) -> dict[str, torch.Tensor]:
     """Compute the latents and predictions the arm's terms need.
 
+    A batch in the run layout (``frames`` + ``frame_index``, ``train.window_run`` > 1) has its
+    distinct frames encoded once by the ViT and each window's features gathered from them
+    (``VisualWorldModel.encode_gathered``); everything after that is per window, as for the
+    window layout, so the latents and every term equal those of the gathered window batch.
+
     Returns:
         dict with "z_o" (B, T, D), "p_o" (B, H, D) and, for arms with a physical branch,
         "z_s" (B, T, D) and (when a term needs it) "p_s" (B, H, D).
@@ -362,7 +382,10 @@ def encode_window(
     spec = system.arm
     wm = system.wm
     _, H = check_batch(batch, wm.history)
-    z_o = wm.encode(batch["pixels"])
+    if "frame_index" in batch:  # run layout: the ViT encodes each distinct frame once
+        z_o = wm.encode_gathered(batch["frames"], batch["frame_index"])
+    else:
+        z_o = wm.encode(batch["pixels"])
     act_emb = wm.embed_actions(batch["action"])
     lat = {"z_o": z_o, "p_o": apply_dynamics(wm.predictor, wm.pred_proj, z_o[:, :H], act_emb)}
     if spec.physical:

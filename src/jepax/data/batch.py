@@ -21,6 +21,15 @@ K = NUM_SLOTS object slots, A = chunk * action_dim = 25):
 
 For the `shuffle` arm the dataset substitutes obj_tokens, ee_token, slot_mask, pose_target and
 pose_mask from a fixed partner episode (same relative position); pixels and actions stay true.
+
+The run layout (``train.window_run=k`` > 1, built by ``jepax.data.runs``) carries the same
+windows with each distinct frame once: ``pixels`` is replaced by
+
+    frames       uint8   (F, S, S, 3)     the distinct frames of the batch's runs of consecutive
+                                          windows (F = B + H x runs, instead of B x T)
+    frame_index  int64   (B, T)           frames[frame_index[b, t]] is row t of window b
+
+and every other key is as above (per window). ``jepax.data.runs.as_windows`` gathers it back.
 """
 
 from __future__ import annotations
@@ -37,6 +46,8 @@ WINDOW_KEYS = (
     "config",
     "row",
 )
+RUN_KEYS = ("frames", "frame_index")
+"""The keys that replace ``pixels`` in the run layout."""
 PRIVILEGED_KEYS = ("obj_tokens", "ee_token", "slot_mask", "pose_target", "pose_mask")
 
 ACTION_DIM = 5

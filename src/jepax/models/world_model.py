@@ -99,6 +99,30 @@ class VisualWorldModel(nn.Module):
         z = self.projector(encode_cls(self.encoder, images))
         return rearrange(z, "(b t) d -> b t d", b=B)
 
+    def encode_gathered(self, frames: torch.Tensor, frame_index: torch.Tensor) -> torch.Tensor:
+        """Encode windows whose frames are shared (the run layout of ``jepax.data.batch``).
+
+        The ViT runs once per distinct frame; each window's CLS features are gathered from
+        those, and the projector (its BatchNorm included) runs on the gathered (B x T) rows,
+        so the result equals ``encode(frames[frame_index])`` (the ViT is per frame and has no
+        batch statistics) at F instead of B x T frames of ViT work.
+
+        Args:
+            frames: uint8 (F, S_px, S_px, 3) distinct RGB frames.
+            frame_index: int64 (B, T); ``frames[frame_index[b, t]]`` is row t of window b.
+
+        Returns:
+            (B, T, D) latents.
+        """
+        assert frames.ndim == 4 and frames.shape[-1] == 3 and frame_index.ndim == 2, (
+            f"frames must be uint8 (F, S, S, 3) and frame_index (B, T), got "
+            f"{tuple(frames.shape)} and {tuple(frame_index.shape)}"
+        )
+        B = frame_index.shape[0]
+        cls = encode_cls(self.encoder, self.normalize(frames))  # (F, hidden)
+        z = self.projector(cls[frame_index.reshape(-1)])
+        return rearrange(z, "(b t) d -> b t d", b=B)
+
     def embed_actions(self, action: torch.Tensor) -> torch.Tensor:
         """(B, T, A) action chunks -> (B, T, D) action embeddings."""
         return self.action_encoder(action)

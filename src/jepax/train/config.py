@@ -96,6 +96,24 @@ class TrainConfig:
     segment_lanes: int = 16
     """``loader=segments``: groups whose batches are interleaved; each frame is inflated once
     per epoch when ``num_workers`` divides it (any value gives the same batches)."""
+    window_run: int = 1
+    """Training batches of ``batch_size / window_run`` runs of ``window_run`` = k consecutive
+    windows of one episode (``loader=windows`` only; ``batch_size`` must be a multiple of k),
+    each run's k + H distinct frames carried and ViT-encoded once instead of k x T
+    (``jepax.data.runs``; episodes cut into runs of k from their first window, the last run of
+    an episode shorter when k does not divide its window count; validation stays per window).
+    1: each window drawn on its own, the batches and metrics of a run without this setting;
+    k > 1 refuses ``snapshot_cooldown`` > 0 (its branch draws single windows). For the same
+    windows k > 1 is the same computation as k = 1: the ViT is applied per frame (no dropout,
+    no batch statistics), so a frame's features are the same whether computed once or k times,
+    and the projector (its BatchNorm), the predictor, SIGReg and every term then run on the
+    gathered per-window (B, T) latents as at k = 1: every loss term, prediction and SIGReg
+    alike, and every gradient are equal up to float rounding (tested). What differs is the
+    windows sampled: a batch holds B/k runs of overlapping, correlated windows, B + H x B/k
+    distinct frames (a few more where an episode's shorter last run splits a run at a batch
+    boundary; k = 1: B independent windows, up to B x T), so everything that is a
+    statistic over the batch (SIGReg's per-row distribution test, the projector's BatchNorm
+    statistics) is taken over a more correlated sample, and the trajectory differs."""
     compile: bool = False
     """``torch.compile`` the encoder, the predictor(s) and the physical encoder (in place: the
     state dict, checkpoints and deploy/ keep their names). For GPUs; on a 2-core CPU the
@@ -216,10 +234,31 @@ def resolve_config(cfg: RunConfig | DictConfig | dict) -> DictConfig:
     for key in ("segment_windows", "segment_group_batches", "segment_lanes"):
         if t[key] < 1:
             raise ValueError(f"train.{key} must be >= 1, got {t[key]}")
+    check_window_run(t)
     optimizer_kernel(t.optimizer_kernel, torch.device("cpu"))  # an unknown name, before any write
     check_snapshot_fractions(t.snapshots)
     check_snapshot_cooldown(t.snapshot_cooldown)
     return merged
+
+
+def check_window_run(t: DictConfig) -> None:
+    """Raise ``ValueError`` (one line) for a ``train.window_run`` the run cannot honour."""
+    k = t.window_run
+    if k < 1:
+        raise ValueError(f"train.window_run must be >= 1, got {k}")
+    if k == 1:
+        return
+    if t.batch_size % k:
+        raise ValueError(
+            f"train.batch_size={t.batch_size} must be a multiple of train.window_run={k}"
+        )
+    if t.loader != "windows":
+        raise ValueError(f"train.window_run={k} needs train.loader=windows, got {t.loader}")
+    if t.snapshot_cooldown > 0:
+        raise ValueError(
+            f"train.window_run={k}: the snapshot cooldown branch draws single windows; "
+            "set train.snapshot_cooldown=0"
+        )
 
 
 LOADERS = ("windows", "segments")

@@ -9,6 +9,7 @@ import torch
 from omegaconf import DictConfig
 from torch.utils.data import DataLoader, Dataset, DistributedSampler
 
+from jepax.data.runs import RunBatches, RunBatchSampler, RunPlan
 from jepax.data.segments import EpochPlan, GroupBatchSampler, SegmentBatches, cache_groups
 from jepax.data.windows import WindowDataset
 from jepax.objectives import get_arm
@@ -90,7 +91,34 @@ class WindowDataModule(L.LightningDataModule):
             generator=torch.Generator().manual_seed(self.cfg.seed),
         )
 
+    def _run_loader(self, ds: Dataset) -> DataLoader:
+        t = self.cfg.train
+        if not isinstance(ds, WindowDataset):
+            raise ValueError(
+                f"train.window_run={t.window_run} reads a corpus (a WindowDataset); this "
+                f"training set is a {type(ds).__name__}: use train.window_run=1"
+            )
+        per_device = self._per_device_batch()
+        if per_device % t.window_run:
+            raise ValueError(
+                f"the batch per device, {per_device}, must be a multiple of "
+                f"train.window_run={t.window_run}"
+            )
+        plan = RunPlan(ds.index, per_device, t.window_run, self.cfg.seed)
+        sampler = RunBatchSampler(plan, self.trainer.global_rank, self.trainer.world_size)
+        return DataLoader(
+            RunBatches(ds, plan),
+            batch_size=None,  # the dataset's items are whole batches
+            sampler=sampler,
+            num_workers=t.num_workers,
+            persistent_workers=t.num_workers > 0,
+            pin_memory=torch.cuda.is_available(),
+            generator=torch.Generator().manual_seed(self.cfg.seed),
+        )
+
     def train_dataloader(self) -> DataLoader:
+        if self.cfg.train.window_run > 1:
+            return self._run_loader(self.train_dataset)
         if self.cfg.train.loader == "segments":
             return self._segment_loader(self.train_dataset)
         return self._loader(self.train_dataset, train=True)
