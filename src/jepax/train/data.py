@@ -81,14 +81,8 @@ class WindowDataModule(L.LightningDataModule):
         sampler = GroupBatchSampler(
             plan, self.trainer.global_rank, self.trainer.world_size, t.segment_lanes
         )
-        return DataLoader(
-            SegmentBatches(ds, plan, cache_groups(t.segment_lanes, t.num_workers)),
-            batch_size=None,  # the dataset's items are whole batches
-            sampler=sampler,
-            num_workers=t.num_workers,
-            persistent_workers=t.num_workers > 0,
-            pin_memory=torch.cuda.is_available(),
-            generator=torch.Generator().manual_seed(self.cfg.seed),
+        return self._batch_loader(
+            SegmentBatches(ds, plan, cache_groups(t.segment_lanes, t.num_workers)), sampler
         )
 
     def _run_loader(self, ds: Dataset) -> DataLoader:
@@ -106,9 +100,14 @@ class WindowDataModule(L.LightningDataModule):
             )
         plan = RunPlan(ds.index, per_device, t.window_run, self.cfg.seed)
         sampler = RunBatchSampler(plan, self.trainer.global_rank, self.trainer.world_size)
+        return self._batch_loader(RunBatches(ds, plan), sampler)
+
+    def _batch_loader(self, batches: Dataset, sampler) -> DataLoader:
+        """A loader of a dataset whose items are whole batches, in ``sampler``'s order."""
+        t = self.cfg.train
         return DataLoader(
-            RunBatches(ds, plan),
-            batch_size=None,  # the dataset's items are whole batches
+            batches,
+            batch_size=None,
             sampler=sampler,
             num_workers=t.num_workers,
             persistent_workers=t.num_workers > 0,
