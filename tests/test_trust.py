@@ -249,6 +249,11 @@ def _wait_for(path: Path, timeout: float = 120.0) -> None:
         time.sleep(0.2)
 
 
+HANG = 600
+"""Seconds a stopped subprocess may take to exit before the test calls it hung: a guard, not a
+timing (a loaded CI machine has taken over 120 s to unwind a training run)."""
+
+
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 def test_stop_signal_during_training_exits_128_plus_n_and_resumes(smoke_corpus, tmp_path, sig):
     run = tmp_path / "run"
@@ -265,7 +270,7 @@ def test_stop_signal_during_training_exits_128_plus_n_and_resumes(smoke_corpus, 
     p = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     _wait_for(run / "metrics.jsonl")
     p.send_signal(sig)
-    out, err = p.communicate(timeout=120)
+    out, err = p.communicate(timeout=HANG)
     assert p.returncode == 128 + sig, (out, err)
     assert f"stopped by {signal.Signals(sig).name}" in err and "Traceback" not in err
     assert not (run / ".jepax-write.lock").exists()
@@ -285,7 +290,7 @@ def test_demo_stops_at_a_stop_signal(tmp_path):
     )
     _wait_for(out / "corpus" / "collect.json")
     p.send_signal(signal.SIGTERM)
-    stdout, err = p.communicate(timeout=120)
+    stdout, err = p.communicate(timeout=HANG)
     assert p.returncode == 128 + signal.SIGTERM, (stdout, err)
     assert not (out / "runs").exists(), "the demo moved on to training after SIGTERM"
     assert not (out / ".jepax-experiment.lock").exists()
