@@ -1,4 +1,4 @@
-"""Shared fixtures: a real smoke corpus, collected once per test session."""
+"""Shared fixtures: a real smoke corpus, collected once per pytest run."""
 
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ import torch  # noqa: E402
 
 # The test machine has 2 cores shared with other jobs; one intra-op thread avoids OpenMP
 # spin-wait contention that otherwise slows small ops down by 10-100x. Set once for the whole
-# session (spawned worker processes set it themselves).
+# test run (spawned worker processes set it themselves).
 torch.set_num_threads(1)
 
 

@@ -14,7 +14,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[2]
 
 # Run in a subprocess: swm's solver is imported from its files with bare package objects
-# (benchmarks/plan_vs_swm.py), which must not leak into this test session's sys.modules.
+# (benchmarks/plan_vs_swm.py), which must not leak into the test process's sys.modules.
 SCRIPT = r"""
 import json, sys
 from types import SimpleNamespace
