@@ -158,3 +158,33 @@ def test_train_overrides_compose_and_are_part_of_the_plan(sweep, tworoom):
                 "train_overrides=['train.optim.lr=0.5']",
             ]
         )
+
+
+def test_a_sweep_trains_window_runs_with_its_annealed_snapshots(tworoom, tmp_path):
+    """``train_overrides=['train.window_run=4']`` composes with the sweep's own snapshots
+    ([0.4], cooldown 0.1): every run trains on runs of 4 windows, and its snapshot, annealed
+    on runs of 4, is written and probed."""
+    out = tmp_path / "runs4"
+    main(
+        [
+            "sweep",
+            f"data={tworoom}",
+            "arms=[visual]",
+            "seeds=[0]",
+            "steps=[3]",
+            "preset=smoke",
+            f"out={out}",
+            "with_control=false",
+            "train_overrides=['train.window_run=4']",
+        ]
+    )
+    from omegaconf import OmegaConf
+
+    run = out / "runs" / "visual_seed0_steps3"
+    cfg = OmegaConf.load(run / "config.yaml").train
+    assert (cfg.window_run, list(cfg.snapshots), cfg.snapshot_cooldown) == (4, [0.4], 0.1)
+    assert json.loads((run / "meta.json").read_text())["training"]["finished"]
+    info = json.loads((run / "snapshots" / "step-000001" / "config.json").read_text())["jepax"]
+    assert (info["cooldown_steps"], info["trained_steps"]) == (1, 2)
+    assert (run / "eval" / "snapshots" / "step-000001" / "forecast.json").is_file()
+    assert json.loads((out / "sweep.json").read_text())["train_overrides"] == ["train.window_run=4"]

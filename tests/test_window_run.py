@@ -15,7 +15,14 @@ from jepax.cli import main
 from jepax.data.runs import RunPlan, as_windows, run_batch
 from jepax.data.windows import WindowDataset
 from jepax.objectives import TrainingSystem, compute_terms
-from jepax.train import WindowDataModule, compose_config, resolve_config
+from jepax.testing import SyntheticWindows
+from jepax.train import (
+    WindowDataModule,
+    compose_config,
+    cooldown_batches,
+    cooldown_seed,
+    resolve_config,
+)
 
 
 def _cfg(*overrides):
@@ -205,11 +212,12 @@ def test_batch_not_a_multiple_of_k_is_refused_at_config_time():
         _cfg("train.window_run=3")
     with pytest.raises(ValueError, match="train.loader=windows"):
         _cfg("train.window_run=2", "train.loader=segments")
-    with pytest.raises(ValueError, match="snapshot_cooldown=0"):
-        _cfg("train.window_run=2", "train.snapshot_cooldown=0.1", "train.snapshots=[0.4]")
     with pytest.raises(ValueError, match="train.window_run must be >= 1"):
         _cfg("train.window_run=0")
     assert _cfg("train.window_run=4").train.window_run == 4
+    # The snapshot cooldown (the demo's and the sweep's) draws runs of k too: accepted.
+    cooled = _cfg("train.window_run=4", "train.snapshots=[0.4]", "train.snapshot_cooldown=0.1")
+    assert (cooled.train.window_run, cooled.train.snapshot_cooldown) == (4, 0.1)
 
 
 def test_train_with_window_runs_end_to_end(smoke_corpus, tmp_path):
@@ -231,3 +239,103 @@ def test_train_with_window_runs_end_to_end(smoke_corpus, tmp_path):
     assert any(r["split"] == "val" for r in rows)
     assert (out / "deploy" / "weights.pt").exists() and (out / "ckpt" / "last.ckpt").exists()
     assert OmegaConf.load(out / "config.yaml").train.window_run == 2
+
+
+def _equal_batches(a, b):
+    return a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
+@pytest.mark.parametrize("k", [2, 4])
+def test_the_cooldown_branch_draws_runs_of_k_from_its_own_plan(smoke_corpus, k):
+    """At k > 1 the cooldown branch's batches are the run loader's, from a run plan seeded with
+    the branch's seed: epoch 0's batches, then epoch 1's, each B/k runs of k consecutive windows
+    of one episode (the frame_index rows of a run one frame apart), k + H frames per run."""
+    ds = _dataset(smoke_corpus)
+    B, seed = 64, cooldown_seed(0, 3)  # a few batches an epoch: the test crosses two epochs
+    plan = RunPlan(ds.index, B, k, seed)
+    assert 0 < plan.num_batches < 8
+    batches = cooldown_batches(ds, B, seed, window_run=k)
+    expected = [(e, n) for e in (0, 1) for n in range(plan.num_batches)] + [(2, 0)]
+    for epoch, n in expected:
+        got = next(batches)
+        runs = plan.batch_runs(epoch, n)
+        assert _equal_batches(got, run_batch(ds, runs)), (epoch, n)
+        assert "pixels" not in got and got["frame_index"].shape == (B, ds.T)
+        assert len(got["frames"]) == sum(len(r) + ds.history for r in runs) < B * ds.T
+        rows, first = got["frame_index"], 0
+        for run in runs:
+            assert len(set(ds.index[run, 0])) == 1 and (np.diff(ds.index[run, 1]) == 1).all()
+            block = rows[first : first + len(run)]
+            assert torch.equal(block - block[:1], torch.arange(len(run))[:, None].expand_as(block))
+            assert (block[:, 1:] - block[:, :-1] == 1).all()
+            first += len(run)
+    # Its own seed: another step's branch draws other batches.
+    other = next(cooldown_batches(ds, B, cooldown_seed(0, 4), window_run=k))
+    assert not torch.equal(other["row"], run_batch(ds, plan.batch_runs(0, 0))["row"])
+    with pytest.raises(ValueError, match="WindowDataset"):
+        cooldown_batches(SyntheticWindows(16, 32, 3, seed=0), 8, seed, window_run=k)
+
+
+@pytest.mark.parametrize("windows", ["corpus", "synthetic"])
+def test_the_k1_cooldown_branch_draws_the_shuffled_windows_as_before(smoke_corpus, windows):
+    """k = 1: the branch's batches are those of the loader it always drew from (shuffle=True,
+    drop_last=True, its own generator seeded with the branch's seed, iterated again when used
+    up), tensor for tensor over several passes."""
+    ds = _dataset(smoke_corpus) if windows == "corpus" else SyntheticWindows(20, 32, 3, seed=0)
+    B, seed = 8, cooldown_seed(2, 5)
+    reference = DataLoader(
+        ds,
+        batch_size=B,
+        shuffle=True,
+        drop_last=True,
+        generator=torch.Generator().manual_seed(seed),
+    )
+    expected = [b for _ in range(3) for b in reference]
+    assert len(expected) >= 6
+    batches = cooldown_batches(ds, B, seed)
+    for ref in expected:
+        got = next(batches)
+        assert "frame_index" not in got and _equal_batches(got, ref)
+    with pytest.raises(ValueError, match="fewer than a batch of 32"):
+        cooldown_batches(SyntheticWindows(16, 32, 3, seed=0), 32, seed)
+
+
+def test_train_with_window_runs_and_a_snapshot_cooldown(smoke_corpus, tmp_path, monkeypatch):
+    """train.window_run=2 with train.snapshot_cooldown: the run finishes and writes its
+    annealed snapshot, whose branch trained on runs of 2 (the batches of
+    ``cooldown_batches`` with the branch's seed)."""
+    import jepax.train.snapshots as snapshots
+
+    seen = []
+
+    def recording(system, batch, *args, **kwargs):
+        seen.append({k: v.clone() for k, v in batch.items()})
+        return compute_terms(system, batch, *args, **kwargs)
+
+    monkeypatch.setattr(snapshots, "compute_terms", recording)  # the branch's, not the run's
+    out = tmp_path / "run"
+    args = [f"data={smoke_corpus}", "preset=smoke", f"out={out}", "seed=1"]
+    main(
+        [
+            "train",
+            "arm=jepax",
+            *args,
+            "train.steps=4",
+            "train.window_run=2",
+            "train.snapshots=[0.5]",
+            "train.snapshot_cooldown=0.5",
+        ]
+    )
+    folder = out / "snapshots" / "step-000002"
+    assert sorted(p.name for p in folder.iterdir()) == ["config.json", "weights.pt"]
+    info = json.loads((folder / "config.json").read_text())["jepax"]
+    assert (info["step"], info["cooldown_steps"], info["trained_steps"]) == (2, 2, 4)
+    assert json.loads((out / "meta.json").read_text())["training"]["finished"]
+    assert OmegaConf.load(out / "config.yaml").train.window_run == 2
+    assert len(seen) == 2
+    expected = cooldown_batches(_dataset(smoke_corpus), 8, cooldown_seed(1, 2), window_run=2)
+    for got in seen:
+        ref = next(expected)
+        assert _equal_batches(got, ref)
+        idx = got["frame_index"]
+        assert (idx[1::2] - idx[0::2] == 1).all()  # each pair of rows: one run of 2

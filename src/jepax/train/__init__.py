@@ -47,7 +47,7 @@ The submodules, each importing only the ones listed before it:
                   process settings (rank, precision, quiet Lightning)
     callbacks.py  MetricsLog and the loggers, Validation, the progress bar, EpochArtifacts,
                   AtomicCheckpointIO, StopOnSignal
-    snapshots.py  snapshot steps and directories, the cooldown branch, Snapshots
+    snapshots.py  snapshot steps and directories, the cooldown branch and its batches, Snapshots
     trainer.py    train (the trainer assembly) and train_on_corpus
 
 Everything is imported here, so ``from jepax.train import <name>`` reads any of them; patch a
@@ -91,6 +91,7 @@ from jepax.train.rundir import RUN_DIR_ENV, check_run_dir, write_training_record
 from jepax.train.rundir import _precision as _precision
 from jepax.train.snapshots import (
     Snapshots,
+    cooldown_batches,
     cooldown_branch,
     cooldown_lrs,
     cooldown_seed,
@@ -135,6 +136,7 @@ __all__ = [
     "check_run_dir",
     "write_training_record",
     "Snapshots",
+    "cooldown_batches",
     "cooldown_branch",
     "cooldown_lrs",
     "cooldown_seed",

@@ -102,10 +102,11 @@ class TrainConfig:
     each run's k + H distinct frames carried and ViT-encoded once instead of k x T
     (``jepax.data.runs``; episodes cut into runs of k from their first window, the last run of
     an episode shorter when k does not divide its window count; validation stays per window).
-    1: each window drawn on its own, the batches and metrics of a run without this setting;
-    k > 1 refuses ``snapshot_cooldown`` > 0 (its branch draws single windows). For the same
-    windows k > 1 is the same computation as k = 1: the ViT is applied per frame (no dropout,
-    no batch statistics), so a frame's features are the same whether computed once or k times,
+    1: each window drawn on its own, the batches and metrics of a run without this setting.
+    A ``snapshot_cooldown`` branch draws its batches in the run's layout: at k > 1 runs of k
+    from a run plan of its own seed (``cooldown_batches``). For the same windows k > 1 is the
+    same computation as k = 1: the ViT is applied per frame (no dropout, no batch statistics),
+    so a frame's features are the same whether computed once or k times,
     and the projector (its BatchNorm), the predictor, SIGReg and every term then run on the
     gathered per-window (B, T) latents as at k = 1: every loss term, prediction and SIGReg
     alike, and every gradient are equal up to float rounding (tested). What differs is the
@@ -136,16 +137,16 @@ class TrainConfig:
     ``jepax demo`` and ``jepax sweep`` use [0.4] with ``snapshot_cooldown=0.1``). Never
     changes training."""
     snapshot_cooldown: float = 0.0
-    """Length, as a fraction of the budget, of the annealing branch each snapshot gets before
-    it is written: a copy of the run (weights, optimizer moments) trains that many more steps
-    with the learning rate falling linearly from the run's to zero (``cooldown_branch``). 0:
-    the snapshot is the run's model at its step, un-annealed. Inside a cosine schedule such a
-    model is not the model of a shorter budget (the run's final model has had its annealing,
-    the snapshot not), so comparing them measures the annealing; with a cooldown the snapshot
-    at 0.4 of the budget plus 0.1 annealed is the model of half the budget, and the probe test
-    becomes the budget sweep's doubling test inside one run (``jepax.curves``). Never changes
-    the run's own trajectory (tested). Under DDP the branch runs on rank 0 while the other
-    ranks wait at their next step."""
+    """Length, as a fraction of the budget, of the annealing branch each snapshot gets before it is
+    written: a copy of the run (weights, optimizer moments) trains that many more steps with the
+    learning rate falling linearly from the run's to zero (``cooldown_branch``; its batches in the
+    run's layout, ``window_run``). 0: the snapshot is the run's model at its step, un-annealed.
+    Inside a cosine schedule such a model is not the model of a shorter budget (the run's final
+    model has had its annealing, the snapshot not), so comparing them measures the annealing; with a
+    cooldown the snapshot at 0.4 of the budget plus 0.1 annealed is the model of half the budget,
+    and the probe test becomes the budget sweep's doubling test inside one run (``jepax.curves``).
+    Never changes the run's own trajectory (tested). Under DDP the branch runs on rank 0 while the
+    other ranks wait at their next step."""
 
 
 @dataclass
@@ -254,11 +255,6 @@ def check_window_run(t: DictConfig) -> None:
         )
     if t.loader != "windows":
         raise ValueError(f"train.window_run={k} needs train.loader=windows, got {t.loader}")
-    if t.snapshot_cooldown > 0:
-        raise ValueError(
-            f"train.window_run={k}: the snapshot cooldown branch draws single windows; "
-            "set train.snapshot_cooldown=0"
-        )
 
 
 LOADERS = ("windows", "segments")

@@ -1,11 +1,12 @@
 """Snapshots of the deployed model during a run (``train.snapshots``): the steps they fall on
 (`snapshot_steps`), where they go (`snapshot_dir`), the annealed cooldown branch each may get
-first (`cooldown_branch`, `cooldown_lrs`, `cooldown_seed`), and the callback (`Snapshots`)."""
+first (`cooldown_branch`, `cooldown_lrs`, `cooldown_seed`, its batches `cooldown_batches`), and
+the callback (`Snapshots`)."""
 
 from __future__ import annotations
 
 import copy
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from contextlib import nullcontext
 from pathlib import Path
 
@@ -14,6 +15,8 @@ import torch
 from lightning.pytorch.utilities import move_data_to_device
 from torch.utils.data import DataLoader, Dataset
 
+from jepax.data.runs import RunBatches, RunBatchSampler, RunPlan
+from jepax.data.windows import WindowDataset
 from jepax.models.lewm_interop import export_lewm
 from jepax.objectives import TrainingSystem, combine, compute_terms
 
@@ -41,6 +44,80 @@ def cooldown_seed(seed: int, step: int) -> int:
     return (seed * 1_000_003 + step) * 7919
 
 
+def cooldown_batches(
+    dataset: Dataset,
+    batch_size: int,
+    seed: int,
+    *,
+    window_run: int = 1,
+    num_workers: int = 0,
+    pin_memory: bool = False,
+) -> Iterator[dict[str, torch.Tensor]]:
+    """The endless batches of a cooldown branch, in the layout of the run's own
+    (``train.window_run``), from generators seeded with ``seed`` only (the global RNG streams
+    are not drawn from).
+
+    ``window_run`` = 1: ``batch_size`` windows per batch without replacement, reshuffled when
+    used up (a ``DataLoader`` with ``shuffle=True``, ``drop_last=True`` and its own generator
+    seeded with ``seed``, iterated again at every pass). k > 1: the run loader's batches
+    (``jepax.data.runs``): ``RunPlan(dataset.index, batch_size, k, seed)``, its epochs 0, 1,
+    ... in turn, each batch ``batch_size / k`` runs of k consecutive windows of one episode in
+    the run layout (``frames`` + ``frame_index``).
+
+    Args:
+        dataset: the training windows (for k > 1 a ``WindowDataset``).
+        batch_size: windows per batch (for k > 1 a multiple of k).
+        seed: seeds the window order (``cooldown_seed``).
+        window_run: k, the windows per run (``train.window_run``).
+        num_workers: DataLoader worker processes.
+        pin_memory: pin the batches (for a CUDA device).
+    """
+    if len(dataset) < batch_size:
+        raise ValueError(
+            f"cooldown branch: {len(dataset)} windows, fewer than a batch of {batch_size}"
+        )
+    sampler = None
+    if window_run > 1:
+        if not isinstance(dataset, WindowDataset):
+            raise ValueError(
+                f"cooldown branch: train.window_run={window_run} reads a corpus (a "
+                f"WindowDataset); this training set is a {type(dataset).__name__}"
+            )
+        plan = RunPlan(dataset.index, batch_size, window_run, seed)
+        sampler = RunBatchSampler(plan)
+        loader = DataLoader(
+            RunBatches(dataset, plan),
+            batch_size=None,
+            sampler=sampler,
+            num_workers=num_workers,
+            pin_memory=pin_memory,
+            generator=torch.Generator().manual_seed(seed),  # worker seeds only
+        )
+    else:
+        order = torch.Generator().manual_seed(seed)
+        loader = DataLoader(
+            dataset,
+            batch_size=batch_size,
+            shuffle=True,
+            drop_last=True,
+            generator=order,
+            num_workers=num_workers,
+            pin_memory=pin_memory,
+        )
+    return _passes(loader, sampler)
+
+
+def _passes(loader: DataLoader, sampler: RunBatchSampler | None) -> Iterator[dict]:
+    """The batches of ``loader``, pass after pass (``sampler``, if any, told each pass's epoch:
+    0, 1, ...)."""
+    epoch = 0
+    while True:
+        if sampler is not None:
+            sampler.set_epoch(epoch)
+        yield from loader
+        epoch += 1
+
+
 def cooldown_branch(
     system: TrainingSystem,
     optimizer_state: dict,
@@ -54,6 +131,7 @@ def cooldown_branch(
     grad_clip: float = 1.0,
     autocast=None,
     num_workers: int = 0,
+    window_run: int = 1,
 ) -> TrainingSystem:
     """A copy of ``system`` annealed for ``steps`` more optimizer steps (``cooldown_lrs(lr,
     steps)``), continuing from ``optimizer_state`` (an AdamW ``state_dict`` of ``system``'s
@@ -65,14 +143,16 @@ def cooldown_branch(
         system: the training system (the run's, not a DDP wrapper).
         optimizer_state: ``torch.optim.AdamW.state_dict()`` of the run's optimizer.
         dataset: the training windows; the branch draws ``batch_size`` windows per step
-            without replacement (reshuffled when used up) from its own generator seeded with
-            ``seed``.
+            (``cooldown_batches``: without replacement, reshuffled when used up, from its own
+            generator seeded with ``seed``; for ``window_run`` > 1 in runs of consecutive
+            windows, as the run's loader does).
         weights: loss weights of the arm (``JepaxModule.weights``).
         seed: seeds the branch's window order and its dropout masks.
         grad_clip: gradient-norm clipping (the run's; <= 0: none).
         autocast: a context manager factory for the forward pass (the run's precision), or
             None.
         num_workers: DataLoader worker processes of the branch (the run's ``num_workers``).
+        window_run: the run's ``train.window_run`` (1: single windows).
 
     Returns:
         the annealed copy (train mode).
@@ -87,29 +167,17 @@ def cooldown_branch(
     opt = torch.optim.AdamW(params)
     opt.load_state_dict(copy.deepcopy(optimizer_state))
     device = params[0].device
-    order = torch.Generator().manual_seed(seed)
-    if len(dataset) < batch_size:
-        raise ValueError(
-            f"cooldown branch: {len(dataset)} windows, fewer than a batch of {batch_size}"
-        )
-    loader = DataLoader(
+    batches = cooldown_batches(
         dataset,
-        batch_size=batch_size,
-        shuffle=True,
-        drop_last=True,
-        generator=order,
+        batch_size,
+        seed,
+        window_run=window_run,
         num_workers=num_workers,
         pin_memory=device.type == "cuda",
     )
-    batches = iter(loader)
     try:
         for k, step_lr in enumerate(cooldown_lrs(lr, steps)):
-            try:
-                batch = next(batches)
-            except StopIteration:
-                batches = iter(loader)
-                batch = next(batches)
-            batch = move_data_to_device(batch, device)
+            batch = move_data_to_device(next(batches), device)
             torch.manual_seed(seed * 1_000_003 + k)  # dropout masks
             for group in opt.param_groups:
                 group["lr"] = step_lr
@@ -122,6 +190,7 @@ def cooldown_branch(
                 torch.nn.utils.clip_grad_norm_(params, grad_clip)
             opt.step()
     finally:
+        batches.close()  # the loader's workers, if any, stop here
         torch.set_rng_state(rng[0])
         if rng[1] is not None:
             torch.cuda.set_rng_state_all(rng[1])
@@ -178,6 +247,7 @@ class Snapshots(L.Callback):
                 grad_clip=pl_module.cfg.train.grad_clip or 0.0,
                 autocast=trainer.precision_plugin.forward_context,
                 num_workers=pl_module.cfg.train.num_workers,
+                window_run=pl_module.cfg.train.window_run,
             )
             extra.update(cooldown_steps=steps, cooldown_lr=lr, trained_steps=step + steps)
         export_lewm(system.deployed(), snapshot_dir(self.run_dir, step), extra=extra)
