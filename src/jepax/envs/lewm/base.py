@@ -70,14 +70,51 @@ class LeWMEnv(SingleTaskEnv):
 
 class SwmGymEnv(LeWMEnv):
     """An adapter whose env is one stable-worldmodel gymnasium env stepped directly (Push-T,
-    Two-Room): `self.env` (the gymnasium env, for its policies) and `self.u` (unwrapped)."""
+    Two-Room): `self.env` (the gymnasium env, for its policies) and `self.u` (unwrapped).
+
+    Such an env can also be run by stable-worldmodel's own `World` (`jepax control
+    harness=swm`, `jepax.eval.control.swm_harness`): `swm_make_kwargs` are its `gym.make`
+    arguments, `swm_frame` turns its `render()` into the frame `frame()` returns, and
+    `SWM_CALLABLES` restore a dataset row's `sim_state` as `restore` / `set_goal` do.
+    """
+
+    SWM_CALLABLES: ClassVar[list[dict]] = [
+        {"method": "_set_state", "args": {"state": {"value": "sim_state"}}},
+        {"method": "_set_goal_state", "args": {"goal_state": {"value": "goal_sim_state"}}},
+    ]
+    """`World.evaluate(callables=...)` for a dataset with a ``sim_state`` column: the env
+    methods `restore` and `set_goal` call, given the start row's and the goal row's state."""
+
+    def swm_make_kwargs(self) -> dict:
+        """Keyword arguments of `gym.make(gym_id, ...)` besides the render mode."""
+        return {}
+
+    def swm_frame(self, render: np.ndarray) -> np.ndarray:
+        """(S, S, 3) uint8: the frame `frame()` returns, from the env's `render()`."""
+        return resize_frames(np.ascontiguousarray(render)[None], self.image_size)[0]
+
+    def frame(self) -> np.ndarray:
+        return self.swm_frame(self.u.render())
+
+    @staticmethod
+    @abstractmethod
+    def state_of(u) -> np.ndarray:
+        """The `sim_state` of an unwrapped env `u` of `gym_id` (this adapter's, or one that
+        swm's `World` made)."""
+
+    def sim_state(self) -> np.ndarray:
+        return self.state_of(self.u)
 
     def _make(self, **kwargs) -> None:
         """Build `gym_id` (rgb_array rendering, no env checker) and reset it to `self.seed`."""
         import gymnasium as gym
 
         self.env = gym.make(
-            self.gym_id, render_mode="rgb_array", disable_env_checker=True, **kwargs
+            self.gym_id,
+            render_mode="rgb_array",
+            disable_env_checker=True,
+            **self.swm_make_kwargs(),
+            **kwargs,
         )
         self.u = self.env.unwrapped
         self.env.reset(seed=self.seed)

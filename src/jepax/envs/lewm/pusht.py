@@ -33,20 +33,24 @@ class PushTEnv(SwmGymEnv):
         for mod in ("pygame", "pymunk", "shapely"):
             require_module(mod, "Push-T")
         load_swm()
-        # The env renders at `resolution` itself (pygame draws at 512 px, then resizes).
-        self._make(resolution=self.image_size)
+        self._make()
 
-    def frame(self) -> np.ndarray:
-        return np.ascontiguousarray(self.u.render())
+    def swm_make_kwargs(self) -> dict:
+        # The env renders at `resolution` itself (pygame draws at 512 px, then resizes).
+        return {"resolution": self.image_size}
+
+    def swm_frame(self, render: np.ndarray) -> np.ndarray:
+        return np.ascontiguousarray(render)
+
+    @staticmethod
+    def state_of(u) -> np.ndarray:
+        return np.asarray(u._get_obs(), np.float64)
 
     def _state(self) -> np.ndarray:
-        return np.asarray(self.u._get_obs(), np.float64)
+        return self.state_of(self.u)
 
     def columns(self) -> dict[str, np.ndarray]:
         return {"state": self._state()}  # agent xy, block xy, block angle, agent vxy
-
-    def sim_state(self) -> np.ndarray:
-        return self._state()
 
     def restore(self, sim_state: np.ndarray) -> None:
         self.u._set_state(np.asarray(sim_state, np.float64))

@@ -215,3 +215,83 @@ def load_swm_models() -> tuple[Any, Any]:
             f"{INSTALL_HINT}"
         ) from e
     return wm_utils.load_pretrained, wm_utils.save_pretrained
+
+
+def _import_policy_module() -> types.ModuleType:
+    """stable-worldmodel 0.1.1's real `policy` module (WorldModelPolicy, PlanConfig) in place of
+    the bare one `load_swm` registers. Where `torchvision` cannot import beside this torch,
+    ``from torchvision import tv_tensors`` is answered, for that one import, by a module whose
+    ``Image`` is `torch.as_tensor`: `BasePolicy._prepare_info` only wraps each frame in it before
+    calling the image transform it is given, and nothing else of torchvision is used. The stand-in
+    is removed from `sys.modules` right after the import."""
+    import torch
+
+    sys.modules.pop("stable_worldmodel.policy", None)
+    try:
+        import torchvision  # noqa: F401  (a working install: the ordinary import)
+
+        stand_in = {}
+    except Exception:
+        tv = types.ModuleType("torchvision")
+        tv.tv_tensors = types.ModuleType("torchvision.tv_tensors")
+        tv.tv_tensors.Image = torch.as_tensor
+        stand_in = {"torchvision": tv, "torchvision.tv_tensors": tv.tv_tensors}
+    saved = {k: sys.modules.get(k) for k in stand_in}
+    sys.modules.update(stand_in)
+    try:
+        policy = importlib.import_module("stable_worldmodel.policy")
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                sys.modules.pop(k, None)
+            else:
+                sys.modules[k] = v
+    sys.modules["stable_worldmodel"].policy = policy
+    return policy
+
+
+def load_swm_harness() -> types.SimpleNamespace:
+    """stable-worldmodel 0.1.1's own evaluation harness, unchanged: ``World`` (its
+    `World.evaluate(dataset=...)`), ``WorldModelPolicy``, ``PlanConfig``, ``CEMSolver``, the
+    dataset readers ``HDF5Dataset`` / ``ConcatDataset`` and ``load_pretrained``.
+
+    With a full install this is the ordinary import. Otherwise the packages are registered bare
+    (as `load_swm_models` does; their `__init__` files import lancedb and torchvision) and the
+    modules the harness needs are imported from swm's files (`_import_policy_module`).
+
+    Raises:
+        SWMUnavailable: stable-worldmodel 0.1.1 or one of the modules these files import is
+            missing (named).
+    """
+    load_swm()
+    load_pretrained, _ = load_swm_models()
+    import os
+
+    if os.environ.get("JEPAX_DEBUG", "") in ("", "0"):
+        from loguru import logger
+
+        logger.disable("stable_worldmodel")  # CEMSolver logs every solve's time
+    try:
+        policy = sys.modules.get("stable_worldmodel.policy")
+        if not hasattr(policy, "WorldModelPolicy"):  # the bare stand-in of `load_swm`
+            policy = _import_policy_module()
+        if "stable_worldmodel.data.formats" not in sys.modules:
+            _bare_package("stable_worldmodel.data.formats")
+        hdf5 = importlib.import_module("stable_worldmodel.data.formats.hdf5")
+        dataset = importlib.import_module("stable_worldmodel.data.dataset")
+        world = importlib.import_module("stable_worldmodel.world.world")
+        cem = importlib.import_module("stable_worldmodel.solver.cem")
+    except ModuleNotFoundError as e:
+        raise SWMUnavailable(
+            f"stable-worldmodel's evaluation harness needs the missing module {e.name!r}; "
+            f"{INSTALL_HINT}"
+        ) from e
+    return types.SimpleNamespace(
+        World=world.World,
+        WorldModelPolicy=policy.WorldModelPolicy,
+        PlanConfig=policy.PlanConfig,
+        CEMSolver=cem.CEMSolver,
+        HDF5Dataset=hdf5.HDF5Dataset,
+        ConcatDataset=dataset.ConcatDataset,
+        load_pretrained=load_pretrained,
+    )

@@ -17,7 +17,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from jepax.envs.lewm.base import SwmGymEnv, resize_frames
+from jepax.envs.lewm.base import SwmGymEnv
 from jepax.envs.lewm.swm import load_swm
 
 SUCCESS_RADIUS = 16.0
@@ -33,20 +33,17 @@ class TwoRoomEnv(SwmGymEnv):
     def __init__(self, image_size: int = 64, seed: int = 0) -> None:
         super().__init__(image_size, seed)
         load_swm()
-        self._make()
+        self._make()  # it renders 224 px frames (TwoRoomEnv.IMG_SIZE); `frame` resizes them
 
-    def frame(self) -> np.ndarray:
-        img = np.ascontiguousarray(self.u.render())  # always 224 px (TwoRoomEnv.IMG_SIZE)
-        return resize_frames(img[None], self.image_size)[0]
+    @staticmethod
+    def state_of(u) -> np.ndarray:
+        return u.agent_position.detach().cpu().numpy().astype(np.float64)
 
     def _agent(self) -> np.ndarray:
-        return self.u.agent_position.detach().cpu().numpy().astype(np.float64)
+        return self.state_of(self.u)
 
     def columns(self) -> dict[str, np.ndarray]:
         return {"pos_agent": self._agent()}
-
-    def sim_state(self) -> np.ndarray:
-        return self._agent()
 
     def restore(self, sim_state: np.ndarray) -> None:
         self.u._set_state(np.asarray(sim_state, np.float32).reshape(2))

@@ -73,6 +73,11 @@ class LeWMControlConfig(ControlRunConfig):
     suite: str | None = None
     """The environment (default: the corpus's)."""
     scenarios: LeWMScenarioConfig = field(default_factory=LeWMScenarioConfig)
+    harness: str = "jepax"
+    """Who runs the scenarios: ``jepax`` (this module's MPC loop) | ``swm`` (stable-worldmodel
+    0.1.1's own `World.evaluate` with its `WorldModelPolicy` and `CEMSolver` on the exported
+    model; Push-T and Two-Room, ``planner=cem_lewm history=1``;
+    `jepax.eval.control.swm_harness`). Both draw the same scenarios."""
 
 
 def _start_and_goal_states(corpus: Path, manifest: dict, sc: Scenario):
@@ -108,7 +113,7 @@ def run_lewm_scenarios(
 ) -> list[dict]:
     """Scenarios side by side, scenario i in `envs[i]` (distinct LeWMEnvs), planned together by
     `mpc_batch`; returns their outcome records in order."""
-    success, at_start, runs = [], [], []
+    success, at_start, first, steps, runs = [], [], [], [], []
     for i, (sc, r, env) in enumerate(zip(scs, rows, envs, strict=True)):
         env.restore(r.state)
         env.set_goal(r.goal_state)
@@ -117,11 +122,15 @@ def run_lewm_scenarios(
         # at the start.
         at_start.append(env.success())
         success.append(at_start[-1])
+        first.append(0 if at_start[-1] else None)  # env steps to the first success
+        steps.append(0)
 
         def execute(chunk: np.ndarray, i: int = i, env=env) -> np.ndarray:
             for a in chunk.reshape(-1, env.action_dim):
                 env.step(np.clip(a, -1.0, 1.0))  # a no-op unless the planner searched unclipped
-                success[i] |= env.success()  # LeWM ORs the env's predicate over every step
+                steps[i] += 1
+                if env.success() and first[i] is None:  # LeWM ORs the predicate over steps
+                    success[i], first[i] = True, steps[i]
             return env.frame()
 
         runs.append(
@@ -137,6 +146,8 @@ def run_lewm_scenarios(
             run.plan_times,
             rec,
             solved_at_start=at_start[i],
+            success_step=first[i],
+            final_state=np.asarray(envs[i].sim_state(), np.float64).tolist(),
         )
         for i, (sc, r, run, rec) in enumerate(zip(scs, rows, runs, record, strict=True))
     ]
@@ -145,8 +156,8 @@ def run_lewm_scenarios(
 def evaluate_lewm_control(c: LeWMControlConfig, env_suite: Suite, log=print) -> dict:
     """LeWM's control protocol on the corpus `c.data` of `env_suite` (resolved by the command
     layer: `c.suite`, else the corpus's); the control.json record."""
-    from omegaconf import OmegaConf
-
+    if c.harness not in ("jepax", "swm"):
+        raise UsageError(f"harness must be jepax or swm, got {c.harness!r}")
     corpus = Path(c.data)
     m = open_corpus(corpus)
     suite = suite_name(m)
@@ -166,7 +177,15 @@ def evaluate_lewm_control(c: LeWMControlConfig, env_suite: Suite, log=print) -> 
         )
     c.planner.action_block, c.planner.action_dim = layout["frameskip"], layout["dim"]
     env = env_suite.make_env(image_size=m["image_size"], seed=c.scenarios.seed)
-    envs = [env]  # one per scenario of a batch, made as the batch needs them
+    envs = [env]
+    if c.harness == "swm":
+        from jepax.eval.control.swm_harness import check_swm_harness
+
+        try:
+            check_swm_harness(c, env)
+        except UsageError:
+            env.close()
+            raise  # one per scenario of a batch, made as the batch needs them
 
     try:  # the envs are closed however this ends (an EGL context must not outlive its env)
 
@@ -182,6 +201,12 @@ def evaluate_lewm_control(c: LeWMControlConfig, env_suite: Suite, log=print) -> 
         device = pick_device(c.device)
         if c.run and c.planner.name not in ("random", "expert"):
             check_evaluable(c.run, c.data, c.allow_partial)
+        if c.harness == "swm":
+            from jepax.eval.control.swm_harness import evaluate_in_swm
+
+            t0 = time.time()
+            records, harness = evaluate_in_swm(c, corpus, m, scenarios, env, device, log)
+            return _record(c, m, suite, records, device, 1, harness, 1, t0, log)
         planner, history, receding, settings = make_planner(
             c.planner, c.run, device, c.history, m["image_size"]
         )
@@ -214,27 +239,41 @@ def evaluate_lewm_control(c: LeWMControlConfig, env_suite: Suite, log=print) -> 
     finally:
         for e in envs:
             e.close()
+    return _record(c, m, suite, records, device, history, settings, batch, t0, log)
+
+
+def _record(c, m, suite, records, device, history, settings, batch, t0, log) -> dict:
+    """The control.json record of a LeWM-protocol evaluation's scenario `records`."""
+    from omegaconf import OmegaConf
+
     rate = float(np.mean([r["success"] for r in records]))
-    at_start = float(np.mean([r["solved_at_start"] for r in records]))
-    if at_start > 0:
-        log(
-            f"control ({suite}): {at_start:.0%} of the scenarios start within the goal's "
-            "tolerance (they count as successes, as in LeWM's protocol)"
-        )
-    plan_s = [t for r in records for t in r["plan_s"]]
+    at_start = None
+    if all("solved_at_start" in r for r in records):  # swm's harness does not test the start
+        at_start = float(np.mean([r["solved_at_start"] for r in records]))
+        if at_start > 0:
+            log(
+                f"control ({suite}): {at_start:.0%} of the scenarios start within the goal's "
+                "tolerance (they count as successes, as in LeWM's protocol)"
+            )
+    plan_s = [t for r in records for t in r.get("plan_s", [])]
     protocol = {
         "planner": c.planner.name,
+        "harness": c.harness,
         "suite": suite,
         "scenarios": OmegaConf.to_container(OmegaConf.structured(c.scenarios)),
-        "data": str(corpus.resolve()),
+        "data": str(Path(c.data).resolve()),
         "device": device,
         "history": history,
-        "planner_settings": settings,
+        "planner_settings": OmegaConf.to_container(OmegaConf.structured(c.planner))
+        if c.harness == "swm"
+        else settings,
         "plan_batch": batch,
     }
+    if c.harness == "swm":
+        protocol["swm"] = settings
     if c.run:
         protocol["run"] = str(Path(c.run).resolve())
-    return {
+    out = {
         "corpus_fingerprint": corpus_fingerprint(m),
         "success": {"overall": rate, suite: rate},
         "success_pooled": rate,
@@ -245,6 +284,9 @@ def evaluate_lewm_control(c: LeWMControlConfig, env_suite: Suite, log=print) -> 
         "protocol": protocol,
         "wall_s": time.time() - t0,
     }
+    if at_start is None:
+        del out["solved_at_start"]
+    return out
 
 
 def run_lewm_control(c: LeWMControlConfig, suite: Suite, log=print) -> Path:
