@@ -4,6 +4,8 @@ Usage:
     python benchmarks/train_throughput.py --preset tiny --corpus runs/demo-tworoom/corpus
     python benchmarks/train_throughput.py --preset paper --corpus /data/c224 --workers 16 \\
         --compile both                        # a GPU: compile off and on
+    python benchmarks/train_throughput.py --preset tiny --corpus runs/demo-tworoom/corpus \\
+        --window-run 1 4 8                    # also the rows of runs of 4 and of 8 windows
     python benchmarks/train_throughput.py --smoke  # makes a smoke corpus in a temp dir
 
 Rows, per arm (``--arms``, default visual and jepax), every one a full optimizer step
@@ -23,6 +25,24 @@ as ``jepax train`` runs them):
                               the memory batch (pixels pre-normalised, as swm's loader hands them
                               over); ``ratio_vs_swm`` = jepax visual step time / swm step time.
                               Skipped with a line when stable-worldmodel is absent.
+
+``--window-run k ...`` (default 1) measures the arm rows at each ``train.window_run`` = k; the
+k > 1 rows are named ``<arm>/memory/k<k>[/compiled]`` and ``<arm>/loader/k<k>[/compiled]`` (k = 1
+keeps the names above). Their batches are in the run layout that training draws at k > 1
+(``jepax.data.runs``): ``RunPlan`` over the corpus's training windows, batch_size / k runs of k
+consecutive windows of one episode, so still batch_size windows a step, each distinct frame
+carried and encoded once (``frames`` + ``frame_index``, ``VisualWorldModel.encode_gathered``).
+The memory row steps on the plan's first batch; the loader row draws the plan's batches through
+``RunBatches`` and ``RunBatchSampler`` as ``jepax train`` does (an epoch after another). Every
+arm row records ``window_run`` and, for the memory rows, ``frames_per_window`` (the frames the
+ViT encodes per window: T at k = 1, about (k + T - 1) / k at k > 1; a run split by a batch
+boundary adds T - 1). Only the visual encoder's work changes with k: the jepax arm's physical
+branch encodes every window's object tokens whatever k. Ratios, all of step times (lower is
+faster; every row steps on batch_size windows, so they are also ratios per window):
+``ratio_vs_k1`` = the row's step time / that of the k = 1 row of the same arm, kind and compile
+setting (when k = 1 is measured); on every memory row, ``ratio_vs_swm`` = its step time / swm's
+LeWM step time (swm trains on windows, each frame encoded in every window that holds it; its
+model has no physical branch, which the jepax arm's time includes).
 
 Steps run after ``--warmup`` untimed ones (compilation happens there); each row reports the
 median step time, and the memory and swm rows their roofline figures (`benchmarks/roofline.py`:
@@ -49,6 +69,7 @@ import torch
 from omegaconf import OmegaConf
 from torch.utils.data import DataLoader, RandomSampler
 
+from jepax.data.runs import RunBatches, RunBatchSampler, RunPlan, run_batch
 from jepax.data.windows import WindowDataset
 from jepax.objectives import TrainingSystem, combine, compute_terms, loss_weights
 from jepax.train import compiled_modules, compose_config, optimizer_kernel
@@ -158,6 +179,38 @@ def loader_batches(ds: WindowDataset, batch: int, workers: int, device: torch.de
             yield to_device(cpu_batch, device)
 
 
+def run_plan(ds: WindowDataset, batch: int, k: int) -> RunPlan:
+    """The run plan of ``train.window_run`` = ``k`` over ``ds`` (seed 0): batches of ``batch``
+    windows, ``batch / k`` runs of k. Exits when ``batch`` is not a multiple of k or the
+    windows make no batch."""
+    if batch % k:
+        sys.exit(f"--window-run {k}: the batch, {batch}, must be a multiple of k")
+    plan = RunPlan(ds.index, batch, k, seed=0)
+    if plan.num_batches < 1:
+        sys.exit(f"--window-run {k}: {plan.num_windows} windows, fewer than a batch of {batch}")
+    return plan
+
+
+def run_loader_batches(ds: WindowDataset, plan: RunPlan, workers: int, device: torch.device):
+    """Endless device batches in the run layout through the loader ``jepax train`` builds at
+    ``train.window_run`` > 1 (``RunBatches`` in ``RunBatchSampler``'s order), epoch after
+    epoch."""
+    sampler = RunBatchSampler(plan)
+    loader = DataLoader(
+        RunBatches(ds, plan),
+        batch_size=None,
+        sampler=sampler,
+        num_workers=workers,
+        persistent_workers=workers > 0,
+        pin_memory=device.type == "cuda",
+        generator=torch.Generator().manual_seed(0),
+    )
+    for epoch in itertools.count():
+        sampler.set_epoch(epoch)
+        for cpu_batch in loader:
+            yield to_device(cpu_batch, device)
+
+
 def swm_stepper(cfg, device: torch.device, bf16: bool | None = None):
     """swm 0.1.1's LeWM and SIGReg at the preset's sizes, or (None, reason); bf16 autocast as
     ``bf16`` says (default: as ``jepax train`` on ``device``)."""
@@ -233,6 +286,14 @@ def main() -> None:
     p.add_argument("--warmup", type=int, default=3)
     p.add_argument("--threads", type=int, default=torch.get_num_threads())
     p.add_argument("--compile", choices=["off", "on", "both"], default="off")
+    p.add_argument(
+        "--window-run",
+        type=int,
+        nargs="+",
+        default=[1],
+        metavar="K",
+        help="train.window_run values to measure (runs of K consecutive windows; default 1)",
+    )
     p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     p.add_argument("--no-swm", action="store_true", help="skip the swm_visual row")
     p.add_argument("--out", default="train_throughput.json")
@@ -249,6 +310,14 @@ def main() -> None:
     cfg, ds, memory = memory_batch(args.preset, args.batch, args.corpus, device)
     B, S = cfg.train.batch_size, cfg.model.vision.image_size
     compiles = {"off": [False], "on": [True], "both": [False, True]}[args.compile]
+    ks = sorted(set(args.window_run))  # k = 1 first: the rows the others are compared with
+    if ks[0] < 1:
+        sys.exit(f"--window-run: every k must be >= 1, got {ks[0]}")
+    plans = {k: run_plan(ds, B, k) for k in ks if k > 1}
+    batches = {1: memory} | {
+        k: to_device(run_batch(ds, plan.batch_runs(0, 0)), device) for k, plan in plans.items()
+    }
+    T = memory["pixels"].shape[1]
 
     name = torch.cuda.get_device_name(device) if device.type == "cuda" else "cpu"
     meta = {
@@ -258,18 +327,24 @@ def main() -> None:
         "device": name,
         "threads": args.threads,
         "workers": args.workers,
+        "window_run": ks,
+        "window_frames": T,
         "torch": torch.__version__,
     }
     peak = measured_peak(device)  # the machine's matmul rate, same threads, this run
     meta["peak"] = peak
     rows: dict[str, dict] = {}
-    flops: dict[str, int] = {}
+    flops: dict[tuple[str, int], int] = {}
 
-    def arm_flops(arm: str) -> int:
-        """One eager step's counted FLOPs (the compiled step does the same work)."""
-        if arm not in flops:
-            flops[arm] = count_flops(lambda: Stepper(cfg, arm, device, False)(memory))
-        return flops[arm]
+    def arm_flops(arm: str, k: int) -> int:
+        """One eager step's counted FLOPs at window_run ``k`` (the compiled step does the same
+        work)."""
+        if (arm, k) not in flops:
+            flops[arm, k] = count_flops(lambda: Stepper(cfg, arm, device, False)(batches[k]))
+        return flops[arm, k]
+
+    def row_name(arm: str, where: str, k: int, tag: str) -> str:
+        return f"{arm}/{where}{f'/k{k}' if k > 1 else ''}{tag}"
 
     def save(complete: bool) -> None:
         """The JSON so far (``complete`` false until the last row): a run stopped by a time
@@ -278,45 +353,56 @@ def main() -> None:
         tmp.write_text(json.dumps({**meta, "complete": complete, "rows": rows}, indent=2))
         tmp.replace(args.out)
 
-    for arm, comp in itertools.product(args.arms, compiles):
+    for arm, comp, k in itertools.product(args.arms, compiles, ks):
         tag = "/compiled" if comp else ""
         step = Stepper(cfg, arm, device, comp)
-        t_mem = timed(step, itertools.repeat(memory), args.steps, args.warmup, device)
-        rows[f"{arm}/memory{tag}"] = {
+        batch = batches[k]
+        t_mem = timed(step, itertools.repeat(batch), args.steps, args.warmup, device)
+        frames = len(batch["frames"]) if k > 1 else B * T
+        mem = rows[row_name(arm, "memory", k, tag)] = {
+            "window_run": k,
             "s_per_step": t_mem,
             "windows_per_s": B / t_mem,
-            **roofline(arm_flops(arm), t_mem, peak),
+            "frames_per_window": frames / B,
+            **roofline(arm_flops(arm, k), t_mem, peak),
         }
         save(False)
-        t_load = timed(
-            step, loader_batches(ds, B, args.workers, device), args.steps, args.warmup, device
+        stream = (
+            run_loader_batches(ds, plans[k], args.workers, device)
+            if k > 1
+            else loader_batches(ds, B, args.workers, device)
         )
-        rows[f"{arm}/loader{tag}"] = {
+        t_load = timed(step, stream, args.steps, args.warmup, device)
+        load = rows[row_name(arm, "loader", k, tag)] = {
+            "window_run": k,
             "s_per_step": t_load,
             "windows_per_s": B / t_load,
             "efficiency": t_mem / t_load,
         }
         if device.type == "cuda":  # peak of the loader row (same model, same batch size)
-            rows[f"{arm}/loader{tag}"]["peak_gib"] = torch.cuda.max_memory_allocated() / 2**30
+            load["peak_gib"] = torch.cuda.max_memory_allocated() / 2**30
+        for row, where in ((mem, "memory"), (load, "loader")):
+            base = rows.get(row_name(arm, where, 1, tag))
+            if base is not None:
+                row["ratio_vs_k1"] = row["s_per_step"] / base["s_per_step"]
         save(False)
-    if not args.no_swm and "visual" in args.arms:
+    if not args.no_swm:
         swm_step, why = swm_stepper(cfg, device)
         if swm_step is None:
             rows["swm_visual"] = {"skipped": why}
         else:
             swm_input = swm_batch(memory, cfg)
             t_swm = timed(swm_step, itertools.repeat(swm_input), args.steps, args.warmup, device)
-            ours = rows["visual/memory"]["s_per_step"]
-            rows["swm_visual"] = {
-                "s_per_step": t_swm,
-                "windows_per_s": B / t_swm,
-                "ratio_vs_swm": ours / t_swm,
-                **roofline(count_flops(lambda: swm_step(swm_input)), t_swm, peak),
-            }
+            swm = {"s_per_step": t_swm, "windows_per_s": B / t_swm}
+            if "visual/memory" in rows:
+                swm["ratio_vs_swm"] = rows["visual/memory"]["s_per_step"] / t_swm
             if "visual/memory/compiled" in rows:
-                rows["swm_visual"]["ratio_vs_swm_compiled"] = (
-                    rows["visual/memory/compiled"]["s_per_step"] / t_swm
-                )
+                swm["ratio_vs_swm_compiled"] = rows["visual/memory/compiled"]["s_per_step"] / t_swm
+            swm.update(roofline(count_flops(lambda: swm_step(swm_input)), t_swm, peak))
+            for key, row in rows.items():  # every arm's memory rows, per window (same B)
+                if "/memory" in key:
+                    row["ratio_vs_swm"] = row["s_per_step"] / t_swm
+            rows["swm_visual"] = swm
     save(True)
 
     print(
@@ -324,21 +410,33 @@ def main() -> None:
         f"workers={args.workers} corpus={args.corpus} peak {peak['flops_per_s'] / 1e9:.1f} "
         f"GFLOP/s ({peak['dtype']} matmul {peak['size']}^2)"
     )
+    if any(k > 1 for k in ks):
+        print(
+            f"  window_run k > 1: runs of k windows, {B} windows a step as at k = 1; time vs "
+            "k=1 and vs swm are step-time ratios (lower is faster); the jepax arm's physical "
+            "branch does the same work at every k"
+        )
     for key, r in rows.items():
         if "skipped" in r:
-            print(f"  {key:24s} skipped: {r['skipped']}")
+            print(f"  {key:26s} skipped: {r['skipped']}")
             continue
         extra = ""
+        if "frames_per_window" in r:
+            extra += f"  {r['frames_per_window']:.2f} frames/window"
         if "efficiency" in r:
-            extra = f"  efficiency {r['efficiency']:.2f}"
+            extra += f"  efficiency {r['efficiency']:.2f}"
             if "peak_gib" in r:
                 extra += f"  peak {r['peak_gib']:.1f} GiB"
-        if "ratio_vs_swm" in r:
-            extra = f"  jepax/swm time {r['ratio_vs_swm']:.2f}"
+        if r.get("window_run", 1) > 1 and "ratio_vs_k1" in r:
+            extra += f"  time vs k=1 {r['ratio_vs_k1']:.2f}"
+        if key == "swm_visual" and "ratio_vs_swm" in r:
+            extra += f"  jepax/swm time {r['ratio_vs_swm']:.2f}"
             if "ratio_vs_swm_compiled" in r:
                 extra += f" (compiled {r['ratio_vs_swm_compiled']:.2f})"
+        elif "ratio_vs_swm" in r:
+            extra += f"  vs swm {r['ratio_vs_swm']:.2f}"
         print(
-            f"  {key:24s} {1e3 * r['s_per_step']:9.1f} ms/step {r['windows_per_s']:9.1f} "
+            f"  {key:26s} {1e3 * r['s_per_step']:9.1f} ms/step {r['windows_per_s']:9.1f} "
             f"windows/s{extra}{describe(r)}"
         )
     tmp.cleanup()

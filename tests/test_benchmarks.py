@@ -136,23 +136,46 @@ def test_control_batch(tmp_path):
 
 
 def test_train_throughput(smoke_corpus, tmp_path):
-    run_bench(
+    out = run_bench(
         "train_throughput.py",
         *("--corpus", str(smoke_corpus), "--threads", "1", "--out", "out.json"),
+        *("--window-run", "4", "1"),
         cwd=tmp_path,
     )
     res = json.loads((tmp_path / "out.json").read_text())
-    rows = res["rows"]
-    for arm in ("visual", "jepax"):
-        assert rows[f"{arm}/memory"]["windows_per_s"] > 0
-        assert 0 < rows[f"{arm}/loader"]["efficiency"]
-        assert_roofline(rows[f"{arm}/memory"], res["peak"])
+    assert res["complete"] and res["window_run"] == [1, 4]
+    rows, T = res["rows"], res["window_frames"]
+    arms = ("visual", "jepax")
+    assert rows.keys() == {
+        f"{arm}/{where}{suffix}"
+        for arm in arms
+        for where in ("memory", "loader")
+        for suffix in ("", "/k4")
+    } | {"swm_visual"}
+    for arm in arms:
+        for suffix, k in (("", 1), ("/k4", 4)):
+            mem, load = rows[f"{arm}/memory{suffix}"], rows[f"{arm}/loader{suffix}"]
+            assert mem["window_run"] == load["window_run"] == k
+            assert mem["windows_per_s"] > 0 and 0 < load["efficiency"]
+            assert mem["ratio_vs_k1"] > 0 and load["ratio_vs_k1"] > 0
+            assert_roofline(mem, res["peak"])
+        one, four = rows[f"{arm}/memory"], rows[f"{arm}/memory/k4"]
+        assert one["ratio_vs_k1"] == 1.0
+        assert abs(four["ratio_vs_k1"] - four["s_per_step"] / one["s_per_step"]) < 1e-12
+        # batch_size windows a step either way, the k-run one with each frame encoded once
+        assert abs(four["windows_per_s"] * four["s_per_step"] - res["batch"]) < 1e-6
+        assert one["frames_per_window"] == T > four["frames_per_window"] >= (4 + T - 1) / 4
+        assert four["flops"] < one["flops"]
     # JEPA-x adds the physical encoder and its predictions to the visual model's work
     assert rows["jepax/memory"]["flops"] > rows["visual/memory"]["flops"]
+    assert "visual/memory/k4" in out and "time vs k=1" in out
     swm = rows["swm_visual"]
     if importlib.util.find_spec("stable_worldmodel") is not None:
         assert swm["ratio_vs_swm"] > 0
         assert_roofline(swm, res["peak"])
+        for key, row in rows.items():
+            if "/memory" in key:
+                assert abs(row["ratio_vs_swm"] - row["s_per_step"] / swm["s_per_step"]) < 1e-12
     else:
         assert "skipped" in swm
 
