@@ -176,7 +176,9 @@ class SingleTaskPipeline:
         env = suite.make_env(manifest["image_size"], seed=seed)
         rows = ScenarioRows(corpus, manifest, scenario, history)
         try:
-            rec = run_lewm_scenario(scenario, rows, env, planner, history, receding, record=True)
+            rec = run_lewm_scenario(
+                scenario, rows, env, planner, history, receding, record=True, reset_seed=seed
+            )
         finally:
             env.close()
         return rec, rows.goal_frame

@@ -41,8 +41,9 @@ class SearchConfig:
     clip: bool = True
     """Action-space CEM: clip candidates to [-1, 1] before they are evaluated and refit (the
     plan then is feasible as searched). False is stable-worldmodel 0.1.1's ``CEMSolver``:
-    candidates are evaluated unclipped and the executed actions are clipped by the control
-    loop (``planner=cem_lewm`` sets this and ``select=mean``)."""
+    candidates are evaluated unclipped, and LeWM's single-task harness executes the returned
+    actions unclipped as swm's ``World`` does (``planner=cem_lewm`` sets this and
+    ``select=mean``; `jepax.eval.control.mpc.executes_clipped`)."""
 
 
 @dataclass

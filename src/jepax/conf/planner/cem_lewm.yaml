@@ -1,5 +1,5 @@
 # stable-worldmodel 0.1.1's CEMSolver, step for step: candidates searched unclipped, the final
-# refit mean returned (the control loop clips what it executes). Budget: conf/search/<preset>.
+# refit mean returned and executed as it is, as in swm's World. Budget: conf/search/<preset>.
 defaults:
   - schema
   - _self_

@@ -75,15 +75,22 @@ class SwmGymEnv(LeWMEnv):
     Such an env can also be run by stable-worldmodel's own `World` (`jepax control
     harness=swm`, `jepax.eval.control.swm_harness`): `swm_make_kwargs` are its `gym.make`
     arguments, `swm_frame` turns its `render()` into the frame `frame()` returns, and
-    `SWM_CALLABLES` restore a dataset row's `sim_state` as `restore` / `set_goal` do.
+    `swm_callables` reset and restore it from a dataset row's `sim_state` as `reset`,
+    `restore` and `set_goal` do.
     """
 
-    SWM_CALLABLES: ClassVar[list[dict]] = [
-        {"method": "_set_state", "args": {"state": {"value": "sim_state"}}},
-        {"method": "_set_goal_state", "args": {"goal_state": {"value": "goal_sim_state"}}},
-    ]
-    """`World.evaluate(callables=...)` for a dataset with a ``sim_state`` column: the env
-    methods `restore` and `set_goal` call, given the start row's and the goal row's state."""
+    @staticmethod
+    def swm_callables(reset_seed: int) -> list[dict]:
+        """`World.evaluate(callables=...)` for a dataset with a ``sim_state`` column: the env
+        methods `reset(reset_seed)`, `restore` and `set_goal` call, given the start row's and
+        the goal row's state. The seeded reset matters: Push-T's `_set_state` takes one physics
+        step, whose result depends on the bodies' previous positions (an unseeded reset, as
+        `World.evaluate` does first, would make the restored state itself random)."""
+        return [
+            {"method": "reset", "args": {"seed": {"value": int(reset_seed), "in_dataset": False}}},
+            {"method": "_set_state", "args": {"state": {"value": "sim_state"}}},
+            {"method": "_set_goal_state", "args": {"goal_state": {"value": "goal_sim_state"}}},
+        ]
 
     def swm_make_kwargs(self) -> dict:
         """Keyword arguments of `gym.make(gym_id, ...)` besides the render mode."""

@@ -108,6 +108,14 @@ class MPCRun:
             self.stopped = True
 
 
+def executes_clipped(planner) -> bool:
+    """Whether a harness clips `planner`'s actions to [-1, 1] before executing them: all but a
+    planner whose search is unclipped (``search.clip=false``, stable-worldmodel's `CEMSolver`
+    convention, whose `World` executes the solver's mean as it is)."""
+    search = getattr(getattr(planner, "cfg", None), "search", None)
+    return getattr(search, "clip", True)
+
+
 def drive(planner, runs: list[MPCRun], recorded: list, history: int, receding: int) -> None:
     """The controllers of `runs`: planner "expert" replays each run's `recorded` chunks, any
     other planner runs `mpc_batch`. Extends every run's frames in place."""

@@ -41,7 +41,15 @@ from jepax.envs.scenarios import Scenario
 from jepax.envs.suites import Suite, suite_name
 from jepax.errors import UsageError
 from jepax.eval.control.config import ControlRunConfig
-from jepax.eval.control.mpc import MPCRun, ScenarioRows, drive, keep_record, make_planner, outcome
+from jepax.eval.control.mpc import (
+    MPCRun,
+    ScenarioRows,
+    drive,
+    executes_clipped,
+    keep_record,
+    make_planner,
+    outcome,
+)
 from jepax.eval.probes.encode import pick_device
 from jepax.identity import check_evaluable, corpus_fingerprint
 
@@ -96,10 +104,13 @@ def run_lewm_scenario(
     history: int,
     receding: int,
     record: bool = False,
+    reset_seed: int = 0,
 ) -> dict:
     """One scenario in `env` (a LeWMEnv) with `planner` (a Planner, or "expert" to replay the
     recorded actions); returns its outcome record (with the executed frames when `record`)."""
-    return run_lewm_scenarios([sc], [rows], [env], planner, history, receding, [record])[0]
+    return run_lewm_scenarios(
+        [sc], [rows], [env], planner, history, receding, [record], reset_seed
+    )[0]
 
 
 def run_lewm_scenarios(
@@ -110,11 +121,25 @@ def run_lewm_scenarios(
     history: int,
     receding: int,
     record: list[bool],
+    reset_seed: int = 0,
 ) -> list[dict]:
     """Scenarios side by side, scenario i in `envs[i]` (distinct LeWMEnvs), planned together by
-    `mpc_batch`; returns their outcome records in order."""
+    `mpc_batch`; returns their outcome records in order.
+
+    Every scenario starts from an env reset with `reset_seed` and then restored to its start
+    state, as stable-worldmodel's `World.evaluate` resets before its restore callables: what
+    the restore does not set (Push-T's physics space and its contact state) is then the same
+    whichever scenarios the env ran before.
+
+    A planner that searches unclipped actions (``search.clip=false``: ``planner=cem_lewm``) has
+    its actions executed as they come, as stable-worldmodel's `World` executes its solver's
+    (Two-Room clamps them to [-1, 1] itself, Push-T moves its target by 100 px per unit
+    whatever the size); any other planner's are clipped to [-1, 1] (a no-op where it searched
+    within them)."""
+    clip = executes_clipped(planner)
     success, at_start, first, steps, runs = [], [], [], [], []
     for i, (sc, r, env) in enumerate(zip(scs, rows, envs, strict=True)):
+        env.reset(reset_seed)
         env.restore(r.state)
         env.set_goal(r.goal_state)
         # A start already within the goal's tolerance counts, as in LeWM; recorded, since on
@@ -127,7 +152,7 @@ def run_lewm_scenarios(
 
         def execute(chunk: np.ndarray, i: int = i, env=env) -> np.ndarray:
             for a in chunk.reshape(-1, env.action_dim):
-                env.step(np.clip(a, -1.0, 1.0))  # a no-op unless the planner searched unclipped
+                env.step(np.clip(a, -1.0, 1.0) if clip else a)
                 steps[i] += 1
                 if env.success() and first[i] is None:  # LeWM ORs the predicate over steps
                     success[i], first[i] = True, steps[i]
@@ -232,6 +257,7 @@ def evaluate_lewm_control(c: LeWMControlConfig, env_suite: Suite, log=print) -> 
                 history,
                 receding,
                 [first + k < c.videos for k in range(len(group))],
+                reset_seed=c.scenarios.seed,
             )
             for sc, r, rec in zip(group, rows, recs, strict=True):
                 video = video_dir / f"scenario{sc.id:03d}.gif"

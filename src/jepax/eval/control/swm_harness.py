@@ -19,8 +19,9 @@ The scenarios are jepax's (`SingleTaskSuite.sample_scenarios`, the same draw as
   scenario's id (jepax seeds each scenario's planner with its id too, `mpc_batch`).
 
 What is the same as ``harness=jepax planner=cem_lewm history=1 batch=1``, and why it can be:
-the start state and goal are restored by the env methods jepax's adapter calls
-(`SwmGymEnv.SWM_CALLABLES`); the first observation and the goal image are the corpus's frames
+the env is reset with the same seed and restored to the start state and goal by the env
+methods jepax's adapter calls (`SwmGymEnv.swm_callables`, swm's callables run after its own
+unseeded reset); the first observation and the goal image are the corpus's frames
 (swm copies the dataset's start and goal rows into the observation); later observations are the
 env's render turned into a frame exactly as at collection (`SwmGymEnv.swm_frame`, a gymnasium
 wrapper below swm's `MegaWrapper`, whose own resize is then the identity); the solver draws the
@@ -31,9 +32,8 @@ Where it cannot be the same: swm's costs come from its own `LeWM.rollout` (the s
 different order of floating-point operations: embeddings and predictions agree to ~1e-6, so an
 elite set can differ where two candidates' costs tie to that precision); swm gives the policy
 one observed frame (no frame stacking in `World`), hence ``history=1``; swm counts a start that
-already meets the goal only if it still does after the first step; swm resets the env unseeded
-before restoring the state (the restored state is all Push-T and Two-Room use). Measured
-agreement: `benchmarks/swm_harness.py` and docs/results.md.
+already meets the goal only if it still does after the first step. Measured agreement:
+`benchmarks/swm_harness.py` and docs/results.md.
 """
 
 from __future__ import annotations
@@ -237,7 +237,7 @@ def evaluate_in_swm(c, corpus: Path, m: dict, scenarios: list, adapter, device: 
                     start_steps=[sc.start_row],
                     goal_offset=sc.goal_row - sc.start_row,  # rows: frameskip env steps each
                     eval_budget=c.scenarios.budget,
-                    callables=adapter.SWM_CALLABLES,
+                    callables=adapter.swm_callables(c.scenarios.seed),
                 )
             records.append(
                 {
