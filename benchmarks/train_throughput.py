@@ -69,7 +69,7 @@ import torch
 from omegaconf import OmegaConf
 from torch.utils.data import DataLoader, RandomSampler
 
-from jepax.data.runs import RunBatches, RunBatchSampler, RunPlan, run_batch
+from jepax.data.runs import RunPlan, run_batch, run_loader
 from jepax.data.windows import WindowDataset
 from jepax.objectives import TrainingSystem, combine, compute_terms, loss_weights
 from jepax.train import compiled_modules, compose_config, optimizer_kernel
@@ -195,18 +195,9 @@ def run_loader_batches(ds: WindowDataset, plan: RunPlan, workers: int, device: t
     """Endless device batches in the run layout through the loader ``jepax train`` builds at
     ``train.window_run`` > 1 (``RunBatches`` in ``RunBatchSampler``'s order), epoch after
     epoch."""
-    sampler = RunBatchSampler(plan)
-    loader = DataLoader(
-        RunBatches(ds, plan),
-        batch_size=None,
-        sampler=sampler,
-        num_workers=workers,
-        persistent_workers=workers > 0,
-        pin_memory=device.type == "cuda",
-        generator=torch.Generator().manual_seed(0),
-    )
+    loader = run_loader(ds, plan, seed=0, num_workers=workers, pin_memory=device.type == "cuda")
     for epoch in itertools.count():
-        sampler.set_epoch(epoch)
+        loader.sampler.set_epoch(epoch)
         for cpu_batch in loader:
             yield to_device(cpu_batch, device)
 

@@ -32,7 +32,7 @@ from collections.abc import Iterator
 
 import numpy as np
 import torch
-from torch.utils.data import Dataset, Sampler, default_collate
+from torch.utils.data import DataLoader, Dataset, Sampler, default_collate
 
 from jepax.data.windows import WindowDataset
 
@@ -175,3 +175,27 @@ def as_windows(batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
     out = {k: v for k, v in batch.items() if k not in ("frames", "frame_index")}
     out["pixels"] = batch["frames"][batch["frame_index"]]
     return out
+
+
+def run_loader(
+    ds: WindowDataset,
+    plan: RunPlan,
+    *,
+    seed: int,
+    num_workers: int = 0,
+    pin_memory: bool = False,
+    rank: int = 0,
+    world_size: int = 1,
+) -> DataLoader:
+    """A loader of `plan`'s whole run-layout batches over `ds` for one rank, in
+    `RunBatchSampler`'s order (``loader.sampler.set_epoch(e)`` picks the epoch); ``seed`` seeds
+    only the workers, the batches are `plan`'s."""
+    return DataLoader(
+        RunBatches(ds, plan),
+        batch_size=None,
+        sampler=RunBatchSampler(plan, rank, world_size),
+        num_workers=num_workers,
+        persistent_workers=num_workers > 0,
+        pin_memory=pin_memory,
+        generator=torch.Generator().manual_seed(seed),
+    )

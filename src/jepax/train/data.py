@@ -9,7 +9,7 @@ import torch
 from omegaconf import DictConfig
 from torch.utils.data import DataLoader, Dataset, DistributedSampler
 
-from jepax.data.runs import RunBatches, RunBatchSampler, RunPlan
+from jepax.data.runs import RunPlan, run_loader
 from jepax.data.segments import EpochPlan, GroupBatchSampler, SegmentBatches, cache_groups
 from jepax.data.windows import WindowDataset
 from jepax.objectives import get_arm
@@ -98,9 +98,15 @@ class WindowDataModule(L.LightningDataModule):
                 f"the batch per device, {per_device}, must be a multiple of "
                 f"train.window_run={t.window_run}"
             )
-        plan = RunPlan(ds.index, per_device, t.window_run, self.cfg.seed)
-        sampler = RunBatchSampler(plan, self.trainer.global_rank, self.trainer.world_size)
-        return self._batch_loader(RunBatches(ds, plan), sampler)
+        return run_loader(
+            ds,
+            RunPlan(ds.index, per_device, t.window_run, self.cfg.seed),
+            seed=self.cfg.seed,
+            num_workers=t.num_workers,
+            pin_memory=torch.cuda.is_available(),
+            rank=self.trainer.global_rank,
+            world_size=self.trainer.world_size,
+        )
 
     def _batch_loader(self, batches: Dataset, sampler) -> DataLoader:
         """A loader of a dataset whose items are whole batches, in ``sampler``'s order."""

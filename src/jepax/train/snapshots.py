@@ -15,7 +15,7 @@ import torch
 from lightning.pytorch.utilities import move_data_to_device
 from torch.utils.data import DataLoader, Dataset
 
-from jepax.data.runs import RunBatches, RunBatchSampler, RunPlan
+from jepax.data.runs import RunBatchSampler, RunPlan, run_loader
 from jepax.data.windows import WindowDataset
 from jepax.models.lewm_interop import export_lewm
 from jepax.objectives import TrainingSystem, combine, compute_terms
@@ -84,15 +84,10 @@ def cooldown_batches(
                 f"WindowDataset); this training set is a {type(dataset).__name__}"
             )
         plan = RunPlan(dataset.index, batch_size, window_run, seed)
-        sampler = RunBatchSampler(plan)
-        loader = DataLoader(
-            RunBatches(dataset, plan),
-            batch_size=None,
-            sampler=sampler,
-            num_workers=num_workers,
-            pin_memory=pin_memory,
-            generator=torch.Generator().manual_seed(seed),  # worker seeds only
+        loader = run_loader(
+            dataset, plan, seed=seed, num_workers=num_workers, pin_memory=pin_memory
         )
+        sampler = loader.sampler
     else:
         order = torch.Generator().manual_seed(seed)
         loader = DataLoader(
