@@ -182,17 +182,10 @@ def main() -> None:
     if CEMSolver is not None:
         from gymnasium.spaces import Box
 
+        from jepax.eval.control.swm_harness import swm_cem_solver
+
         swm_cost = SwmCost(TerminalLatentCost(model, bf16=cfg.bf16))
-        solver = CEMSolver(
-            swm_cost,
-            batch_size=1,
-            num_samples=search.samples,
-            var_scale=search.init_std,
-            n_steps=search.iterations,
-            topk=search.elites,
-            device="cpu",
-            seed=cfg.seed,
-        )
+        solver = swm_cem_solver(CEMSolver, swm_cost, search, "cpu", seed=cfg.seed)
         solver.configure(
             action_space=Box(-1.0, 1.0, shape=(1, ACTION_DIM)),
             n_envs=1,

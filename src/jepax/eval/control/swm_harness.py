@@ -130,6 +130,21 @@ def _image_transform():
     return transform
 
 
+def swm_cem_solver(CEMSolver, cost, search, device, seed: int, batch_size: int = 1):
+    """swm's `CEMSolver` class with the budget of a jepax `SearchConfig` (samples, iterations,
+    elites, initial std) over `cost` (anything with swm's ``get_cost``)."""
+    return CEMSolver(
+        cost,
+        batch_size=batch_size,
+        num_samples=search.samples,
+        var_scale=search.init_std,
+        n_steps=search.iterations,
+        topk=search.elites,
+        device=device,
+        seed=seed,
+    )
+
+
 def check_swm_harness(c, adapter) -> None:
     """Refuse (one line) a control config swm's harness cannot run as asked."""
     from jepax.envs.lewm.base import SwmGymEnv
@@ -213,16 +228,7 @@ def evaluate_in_swm(c, corpus: Path, m: dict, scenarios: list, adapter, device: 
     records, t0 = [], time.time()
     try:
         for k, sc in enumerate(scenarios):
-            solver = swm.CEMSolver(
-                model,
-                batch_size=1,
-                num_samples=s.samples,
-                var_scale=s.init_std,
-                n_steps=s.iterations,
-                topk=s.elites,
-                device=device,
-                seed=sc.id,
-            )
+            solver = swm_cem_solver(swm.CEMSolver, model, s, device, seed=sc.id)
             world.set_policy(
                 swm.WorldModelPolicy(
                     solver, plan, transform={"pixels": transform, "goal": transform}
