@@ -1,0 +1,73 @@
+#!/usr/bin/env bash
+# The paper's Tables 1-2 on LeWM's four single-task environments, as one resumable script: for
+# each environment a corpus, a budget sweep of Visual and JEPA-x (seed 0, no control) that picks
+# the smallest budget at which both pass the convergence rule, then Visual, JEPA-x, Regress and
+# Shuffle x 3 training seeds at that budget with LeWM's control protocol, the Random and Expert
+# reference rows of the sweep, and, where many starts already meet their goal (Cube), the
+# unsolved-only draw beside it. Two-Room gets a second corpus (data seed 1). Every stage resumes:
+# rerun the script after an interruption.
+#
+#   bash scripts/tables12.sh                                  # tiny preset, out under runs/tables12
+#   PRESET=smoke OUT=/tmp/t12 ENVS="tworoom" bash scripts/tables12.sh   # a minute: checks the script
+#   ENVS="pusht reacher" BUDGETS=[1368,2736,5472] bash scripts/tables12.sh
+#   STEPS_CUBE=5472 bash scripts/tables12.sh                  # skip the budget choice for Cube
+set -euo pipefail
+cd "$(dirname "$0")/.."
+J=${JEPAX:-.venv/bin/jepax}
+PY=${PYTHON:-.venv/bin/python}
+PRESET=${PRESET:-tiny}
+OUT=${OUT:-runs/tables12}
+ENVS=${ENVS:-"tworoom pusht cube reacher"}
+SEEDS=${SEEDS:-[0,1,2]}
+ARMS=${ARMS:-[visual,jepax,regress,shuffle]}
+JOBS=${JOBS:-1}
+if [ "$PRESET" = smoke ]; then
+  BUDGETS=${BUDGETS:-[2,4]}; BATCH=${BATCH:-4}
+else
+  BUDGETS=${BUDGETS:-[1368,2736,5472]}; BATCH=${BATCH:-32}
+fi
+TRAIN="train_overrides=['train.batch_size=$BATCH']"
+
+# The smallest budget of a budget sweep at which every run passes the convergence rule (the
+# largest one when none does, with a warning), from the sweep's report.json.
+choose_budget() {
+  "$PY" - "$1" <<'EOF'
+import json, sys
+runs = json.load(open(sys.argv[1]))["training"]
+budgets = sorted({r["steps"] for r in runs})
+ok = [b for b in budgets if all(r["converged"] for r in runs if r["steps"] == b)]
+if not ok:
+    print(f"no budget of {budgets} converges every run; using {budgets[-1]}", file=sys.stderr)
+print(ok[0] if ok else budgets[-1])
+EOF
+}
+
+for env in $ENVS; do
+  corpora="$env"
+  [ "$env" = tworoom ] && corpora="tworoom tworoom-d1"
+  for name in $corpora; do
+    seed=0
+    [ "$name" = tworoom-d1 ] && seed=1
+    data="$OUT/$name/corpus"
+    [ -f "$data/manifest.json" ] || $J collect suite="$env" preset="$PRESET" seed="$seed" out="$data"
+    var="STEPS_$(echo "$env" | tr '[:lower:]' '[:upper:]')"
+    steps=${!var:-}
+    if [ -z "$steps" ]; then
+      $J sweep data="$data" preset="$PRESET" out="$OUT/$name/budget" arms=[visual,jepax] \
+        seeds=[0] steps="$BUDGETS" "$TRAIN" with_control=false jobs="$JOBS"
+      steps=$(choose_budget "$OUT/$name/budget/report/report.json")
+    fi
+    echo "budget $name: $steps optimizer steps of batch $BATCH"
+    $J sweep data="$data" preset="$PRESET" out="$OUT/$name/arms" arms="$ARMS" seeds="$SEEDS" \
+      steps="[$steps]" "$TRAIN" jobs="$JOBS"
+    if [ "$env" = cube ]; then  # most 25-step goals are met at the start on Cube's slow data
+      for run in "$OUT/$name/arms/runs"/*/; do
+        run=${run%/}
+        out="$run/eval-unsolved"
+        [ -f "$out/control.json" ] || $J control run="$run" data="$data" preset="$PRESET" \
+          scenarios.unsolved_only=true out="$out"
+      done
+    fi
+  done
+done
+echo "reports: $(ls "$OUT"/*/arms/report/report.md | tr '\n' ' ')"
