@@ -94,15 +94,20 @@ def test_batched_cem_control_runs_every_scenario(smoke_corpus, smoke_run, tmp_pa
     assert all(s["plans"] >= 1 for s in b) and four["median_plan_s"] > 0
 
 
-def test_batched_harness_equals_sequential_on_a_lewm_env(tmp_path):
+@pytest.mark.parametrize("suite", ["tworoom", "pusht"])
+def test_batched_harness_equals_sequential_on_a_lewm_env(tmp_path, suite):
+    """Batch 1 runs every scenario in one env, one after another; batch 2 in fresh envs side by
+    side. They agree because each scenario starts from a seeded reset before its restore
+    (Push-T's restore takes a physics step that depends on where the bodies were)."""
     from jepax.envs.lewm.swm import swm_available
 
     ok, why = swm_available()
     if not ok:
         pytest.skip(why)
-    corpus = tmp_path / "tw"
-    main(["collect", "suite=tworoom", "preset=smoke", f"out={corpus}", "episodes=6"])
+    corpus = tmp_path / suite
+    main(["collect", f"suite={suite}", "preset=smoke", f"out={corpus}", "episodes=6"])
     args = (f"data={corpus}", "planner=random", "scenarios.n=5")
     one = _control(tmp_path, "l1", *args)
     two = _control(tmp_path, "l2", *args, "batch=2")
     assert _strip(two) == _strip(one) and two["success"] == one["success"]
+    assert len({str(s["final_state"]) for s in _strip(one)}) > 1  # the scenarios did move
