@@ -202,7 +202,7 @@ def evaluate_lewm_control(c: LeWMControlConfig, env_suite: Suite, log=print) -> 
         )
     c.planner.action_block, c.planner.action_dim = layout["frameskip"], layout["dim"]
     env = env_suite.make_env(image_size=m["image_size"], seed=c.scenarios.seed)
-    envs = [env]
+    envs = [env]  # one per scenario of a batch, made as the batch needs them
     if c.harness == "swm":
         from jepax.eval.control.swm_harness import check_swm_harness
 
@@ -210,7 +210,7 @@ def evaluate_lewm_control(c: LeWMControlConfig, env_suite: Suite, log=print) -> 
             check_swm_harness(c, env)
         except UsageError:
             env.close()
-            raise  # one per scenario of a batch, made as the batch needs them
+            raise
 
     try:  # the envs are closed however this ends (an EGL context must not outlive its env)
 
