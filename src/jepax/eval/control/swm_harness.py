@@ -1,7 +1,7 @@
 """LeWM's control protocol run by stable-worldmodel 0.1.1's own evaluation harness.
 
-    jepax control run=runs/tworoom/jepax data=data/tworoom planner=cem_lewm harness=swm \\
-        out=runs/tworoom/jepax/eval-swm
+    jepax control run=runs/tworoom/jepax data=data/tworoom planner=cem_lewm history=1 \\
+        harness=swm out=runs/tworoom/jepax/eval-swm
 
 The scenarios are jepax's (`SingleTaskSuite.sample_scenarios`, the same draw as
 ``harness=jepax``); everything after the draw is swm's code, unchanged:
@@ -11,7 +11,7 @@ The scenarios are jepax's (`SingleTaskSuite.sample_scenarios`, the same draw as
   `HDF5Dataset`, which reads it with ``keys_to_load=["pixels", "sim_state"]`` (a row's
   ``action`` is a chunk of ``frameskip`` env actions, not the env-step action swm's `World`
   keeps in its observation buffer, and the policy does not use it: `LeWM.rollout` replaces it
-  with the candidates');
+  with the candidate actions);
 - the model is the run exported (`jepax export`, layout swm) and loaded by swm's
   `load_pretrained`; its `LeWM.get_cost` is the planning cost;
 - each scenario is `World.evaluate(dataset=, episodes_idx=, start_steps=, goal_offset=,
@@ -26,7 +26,8 @@ unseeded reset); the first observation and the goal image are the corpus's frame
 env's render turned into a frame exactly as at collection (`SwmGymEnv.swm_frame`, a gymnasium
 wrapper below swm's `MegaWrapper`, whose own resize is then the identity); the solver draws the
 same candidates from the same seed (`planner=cem_lewm` is `CEMSolver` step for step,
-tests/plan/test_cem_lewm.py); success is the env's `terminated` ORed over every step.
+tests/plan/test_cem_lewm.py) and its actions are executed unclipped on both sides; success is
+the env's `terminated` ORed over every step.
 
 Where it cannot be the same: swm's costs come from its own `LeWM.rollout` (the same weights, a
 different order of floating-point operations: embeddings and predictions agree to ~1e-6, so an
