@@ -114,7 +114,9 @@ class TrainConfig:
     distinct frames (a few more where an episode's shorter last run splits a run at a batch
     boundary; k = 1: B independent windows, up to B x T), so everything that is a
     statistic over the batch (SIGReg's per-row distribution test, the projector's BatchNorm
-    statistics) is taken over a more correlated sample, and the trajectory differs."""
+    statistics) is taken over a more correlated sample, and the trajectory differs. Measured
+    at the same step budget (docs/results.md): Visual lost quality at k = 4 and 8 (Two-Room
+    control 36 % and 30 % against 70 %), JEPA-x little; compare arms at k = 1."""
     compile: bool = False
     """``torch.compile`` the encoder, the predictor(s) and the physical encoder (in place: the
     state dict, checkpoints and deploy/ keep their names). For GPUs; on a 2-core CPU the
