@@ -57,7 +57,7 @@ def test_swm_reads_a_jepax_corpus_unchanged(tworoom_run):
 
 
 def test_both_harnesses_draw_the_same_scenarios_and_mostly_the_same_trajectories(
-    tworoom_run, tmp_path
+    tworoom_run, tmp_path, capsys
 ):
     """Same scenarios; each scenario's whole trajectory (its final state) agrees where the two
     cost implementations rank the candidates alike. The smoke model's costs are nearly flat
@@ -70,6 +70,7 @@ def test_both_harnesses_draw_the_same_scenarios_and_mostly_the_same_trajectories
     for harness in ("jepax", "swm"):
         main(["control", *args, f"harness={harness}", f"out={tmp_path / harness}"])
         out[harness] = json.loads((tmp_path / harness / "control.json").read_text())
+    assert "solve time" not in capsys.readouterr().out  # swm's per-plan prints are swallowed
     a, b = out["jepax"]["scenarios"], out["swm"]["scenarios"]
     keys = ("id", "episode", "start_row", "goal_row", "budget_rows")
     assert [[s[k] for k in keys] for s in a] == [[s[k] for k in keys] for s in b]

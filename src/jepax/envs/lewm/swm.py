@@ -270,7 +270,7 @@ def load_swm_harness() -> types.SimpleNamespace:
     if os.environ.get("JEPAX_DEBUG", "") in ("", "0"):
         from loguru import logger
 
-        logger.disable("stable_worldmodel")  # CEMSolver logs every solve's time
+        logger.disable("stable_worldmodel")  # its info and warning lines (JEPAX_DEBUG: on)
     try:
         policy = sys.modules.get("stable_worldmodel.policy")
         if not hasattr(policy, "WorldModelPolicy"):  # the bare stand-in of `load_swm`

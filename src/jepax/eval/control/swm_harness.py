@@ -131,6 +131,18 @@ def _image_transform():
     return transform
 
 
+def _quiet():
+    """Swallow what swm prints on stdout (`CEMSolver.solve` prints its time at every plan);
+    ``JEPAX_DEBUG=1`` lets it through."""
+    import contextlib
+    import io
+    import os
+
+    if os.environ.get("JEPAX_DEBUG", "") not in ("", "0"):
+        return contextlib.nullcontext()
+    return contextlib.redirect_stdout(io.StringIO())
+
+
 def swm_cem_solver(CEMSolver, cost, search, device, seed: int, batch_size: int = 1):
     """swm's `CEMSolver` class with the budget of a jepax `SearchConfig` (samples, iterations,
     elites, initial std) over `cost` (anything with swm's ``get_cost``)."""
@@ -195,7 +207,7 @@ def evaluate_in_swm(c, corpus: Path, m: dict, scenarios: list, adapter, device: 
     from jepax.envs.lewm.swm import load_swm_harness
     from jepax.models.lewm_interop import ExportConfig, export_checkpoint
 
-    swm = load_swm_harness()  # its solver logs every solve through loguru: off (JEPAX_DEBUG)
+    swm = load_swm_harness()
     layout = m["action"]
     frameskip, size = layout["frameskip"], m["image_size"]
     if c.scenarios.goal_offset % frameskip or c.scenarios.budget % frameskip:
@@ -237,7 +249,7 @@ def evaluate_in_swm(c, corpus: Path, m: dict, scenarios: list, adapter, device: 
             )
             trace.update(steps=0, success_step=None, final_state=None)
             t = time.time()
-            with torch.inference_mode():
+            with torch.inference_mode(), _quiet():
                 result = world.evaluate(
                     dataset=dataset,
                     episodes_idx=[episode_index[sc.episode]],
