@@ -69,7 +69,7 @@ import torch
 from omegaconf import OmegaConf
 from torch.utils.data import DataLoader, RandomSampler
 
-from jepax.data.runs import RunPlan, run_batch, run_loader
+from jepax.data.runs import RunPlan, passes, run_batch, run_loader
 from jepax.data.windows import WindowDataset
 from jepax.objectives import TrainingSystem, combine, compute_terms, loss_weights
 from jepax.train import compiled_modules, compose_config, optimizer_kernel
@@ -196,10 +196,8 @@ def run_loader_batches(ds: WindowDataset, plan: RunPlan, workers: int, device: t
     ``train.window_run`` > 1 (``RunBatches`` in ``RunBatchSampler``'s order), epoch after
     epoch."""
     loader = run_loader(ds, plan, seed=0, num_workers=workers, pin_memory=device.type == "cuda")
-    for epoch in itertools.count():
-        loader.sampler.set_epoch(epoch)
-        for cpu_batch in loader:
-            yield to_device(cpu_batch, device)
+    for cpu_batch in passes(loader):
+        yield to_device(cpu_batch, device)
 
 
 def swm_stepper(cfg, device: torch.device, bf16: bool | None = None):

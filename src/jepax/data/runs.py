@@ -28,6 +28,7 @@ they are per window). ``as_windows`` turns a run batch back into the window layo
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Iterator
 
 import numpy as np
@@ -199,3 +200,13 @@ def run_loader(
         pin_memory=pin_memory,
         generator=torch.Generator().manual_seed(seed),
     )
+
+
+def passes(loader: DataLoader) -> Iterator[dict]:
+    """The batches of ``loader``, pass after pass, without end; a sampler with ``set_epoch``
+    (`RunBatchSampler`) is told each pass's epoch: 0, 1, ..."""
+    set_epoch = getattr(loader.sampler, "set_epoch", None)
+    for epoch in itertools.count():
+        if set_epoch is not None:
+            set_epoch(epoch)
+        yield from loader

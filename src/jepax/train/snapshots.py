@@ -15,7 +15,7 @@ import torch
 from lightning.pytorch.utilities import move_data_to_device
 from torch.utils.data import DataLoader, Dataset
 
-from jepax.data.runs import RunBatchSampler, RunPlan, run_loader
+from jepax.data.runs import RunPlan, passes, run_loader
 from jepax.data.windows import WindowDataset
 from jepax.models.lewm_interop import export_lewm
 from jepax.objectives import TrainingSystem, combine, compute_terms
@@ -76,7 +76,6 @@ def cooldown_batches(
         raise ValueError(
             f"cooldown branch: {len(dataset)} windows, fewer than a batch of {batch_size}"
         )
-    sampler = None
     if window_run > 1:
         if not isinstance(dataset, WindowDataset):
             raise ValueError(
@@ -87,7 +86,6 @@ def cooldown_batches(
         loader = run_loader(
             dataset, plan, seed=seed, num_workers=num_workers, pin_memory=pin_memory
         )
-        sampler = loader.sampler
     else:
         order = torch.Generator().manual_seed(seed)
         loader = DataLoader(
@@ -99,18 +97,7 @@ def cooldown_batches(
             num_workers=num_workers,
             pin_memory=pin_memory,
         )
-    return _passes(loader, sampler)
-
-
-def _passes(loader: DataLoader, sampler: RunBatchSampler | None) -> Iterator[dict]:
-    """The batches of ``loader``, pass after pass (``sampler``, if any, told each pass's epoch:
-    0, 1, ...)."""
-    epoch = 0
-    while True:
-        if sampler is not None:
-            sampler.set_epoch(epoch)
-        yield from loader
-        epoch += 1
+    return passes(loader)
 
 
 def cooldown_branch(
