@@ -19,7 +19,7 @@ Shapes: S image side, A native action dim (2 or 5), R rows of an episode.
 
 from __future__ import annotations
 
-from abc import abstractmethod
+from abc import ABC, abstractmethod
 from pathlib import Path
 from typing import ClassVar
 
@@ -30,7 +30,56 @@ from jepax.envs.single_task import SingleTaskEnv
 from jepax.errors import UsageError
 
 
-class LeWMEnv(SingleTaskEnv):
+class SwmHarnessed(ABC):
+    """What stable-worldmodel's own `World` needs to run an adapter's env as the adapter runs
+    it (`jepax control harness=swm`, `jepax.eval.control.swm_harness`); every LeWM adapter has
+    it. The `World` makes its own env with `gym.make(gym_id, **swm_make_kwargs())`, reads the
+    dataset columns `swm_keys`, resets the env unseeded, then applies `swm_callables` to the
+    unwrapped env: after them its state is the one the adapter's `reset`, `restore` and
+    `set_goal` give (tested per env, `tests/eval/control/test_swm_harness.py`).
+    """
+
+    swm_keys: ClassVar[tuple[str, ...]] = ("pixels", "sim_state")
+    """The per-row corpus columns swm's `HDF5Dataset` loads (the callables name them)."""
+    action_dtype: ClassVar[type] = np.float32
+    """The dtype `step` hands actions to the env in, and so the `World`'s env gets them in
+    (swm's solver hands float32; the values are the same, but an env computes in its input's
+    precision: Cube's controller in float32 moves the arm ~1e-7 m from its float64 move)."""
+
+    def swm_make_kwargs(self) -> dict:
+        """Keyword arguments of `gym.make(gym_id, ...)` besides the render mode."""
+        return {}
+
+    def swm_prepare(self, u) -> None:
+        """Make the unwrapped env `u` that swm's `World` built render as this adapter's does
+        (called once, before the `World` first resets it). Nothing by default."""
+        return None
+
+    def swm_close(self, u) -> None:
+        """Free what the unwrapped env `u` holds that its own `close` leaves to the garbage
+        collector (called before it is closed). Nothing by default."""
+        return None
+
+    @abstractmethod
+    def swm_render(self, u) -> np.ndarray:
+        """(S, S, 3) uint8: the frame `frame()` would return for the state of the unwrapped
+        env `u` (this adapter's, or one that swm's `World` made)."""
+
+    @staticmethod
+    @abstractmethod
+    def state_of(u) -> np.ndarray:
+        """The `sim_state` of an unwrapped env `u` of `gym_id` (this adapter's, or one that
+        swm's `World` made)."""
+
+    @abstractmethod
+    def swm_callables(self, reset_seed: int, goal_state: np.ndarray) -> list[dict]:
+        """`World.evaluate(callables=...)`: the env methods, and their arguments (dataset
+        columns of the start row, ``goal_<column>`` of the goal row, or constants), that put
+        an env `World` has reset where `reset(reset_seed)`, `restore(start)` and
+        `set_goal(goal_state)` put this adapter's."""
+
+
+class LeWMEnv(SingleTaskEnv, SwmHarnessed):
     """One LeWM single-task environment: `SingleTaskEnv` whose `columns()` are LeWM's dataset
     columns and whose privileged state is LeWM's mapping of them (`MAPPINGS[name]`).
 
@@ -71,43 +120,29 @@ class LeWMEnv(SingleTaskEnv):
 class SwmGymEnv(LeWMEnv):
     """An adapter whose env is one stable-worldmodel gymnasium env stepped directly (Push-T,
     Two-Room): `self.env` (the gymnasium env, for its policies) and `self.u` (unwrapped).
+    Its restore and goal are the env's own `_set_state` / `_set_goal_state` of a `sim_state`
+    row, which swm's callables call as they are."""
 
-    Such an env can also be run by stable-worldmodel's own `World` (`jepax control
-    harness=swm`, `jepax.eval.control.swm_harness`): `swm_make_kwargs` are its `gym.make`
-    arguments, `swm_frame` turns its `render()` into the frame `frame()` returns, and
-    `swm_callables` reset and restore it from a dataset row's `sim_state` as `reset`,
-    `restore` and `set_goal` do.
-    """
-
-    @staticmethod
-    def swm_callables(reset_seed: int) -> list[dict]:
-        """`World.evaluate(callables=...)` for a dataset with a ``sim_state`` column: the env
-        methods `reset(reset_seed)`, `restore` and `set_goal` call, given the start row's and
-        the goal row's state. The seeded reset matters: Push-T's `_set_state` takes one physics
-        step, whose result depends on the bodies' previous positions (an unseeded reset, as
-        `World.evaluate` does first, would make the restored state itself random)."""
+    def swm_callables(self, reset_seed: int, goal_state: np.ndarray) -> list[dict]:
+        """The seeded reset matters: Push-T's `_set_state` takes one physics step, whose result
+        depends on the bodies' previous positions (an unseeded reset, as `World.evaluate` does
+        first, would make the restored state itself random). `goal_state` is the dataset's
+        ``goal_sim_state``."""
         return [
             {"method": "reset", "args": {"seed": {"value": int(reset_seed), "in_dataset": False}}},
             {"method": "_set_state", "args": {"state": {"value": "sim_state"}}},
             {"method": "_set_goal_state", "args": {"goal_state": {"value": "goal_sim_state"}}},
         ]
 
-    def swm_make_kwargs(self) -> dict:
-        """Keyword arguments of `gym.make(gym_id, ...)` besides the render mode."""
-        return {}
-
     def swm_frame(self, render: np.ndarray) -> np.ndarray:
         """(S, S, 3) uint8: the frame `frame()` returns, from the env's `render()`."""
         return resize_frames(np.ascontiguousarray(render)[None], self.image_size)[0]
 
-    def frame(self) -> np.ndarray:
-        return self.swm_frame(self.u.render())
+    def swm_render(self, u) -> np.ndarray:
+        return self.swm_frame(u.render())
 
-    @staticmethod
-    @abstractmethod
-    def state_of(u) -> np.ndarray:
-        """The `sim_state` of an unwrapped env `u` of `gym_id` (this adapter's, or one that
-        swm's `World` made)."""
+    def frame(self) -> np.ndarray:
+        return self.swm_render(self.u)
 
     def sim_state(self) -> np.ndarray:
         return self.state_of(self.u)
@@ -130,7 +165,7 @@ class SwmGymEnv(LeWMEnv):
         self.env.reset(seed=int(seed))
 
     def step(self, action: np.ndarray) -> bool:
-        _, _, terminated, _, _ = self.u.step(np.asarray(action, np.float32))
+        _, _, terminated, _, _ = self.u.step(np.asarray(action, self.action_dtype))
         return bool(terminated)
 
 

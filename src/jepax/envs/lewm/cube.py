@@ -85,22 +85,73 @@ class CubeEnv(LeWMEnv):
         import gymnasium as gym
 
         self.env = gym.make(
-            self.gym_id,
-            env_type="single",
-            ob_type="states",
-            mode="data_collection",
-            terminate_at_goal=True,
-            render_mode="rgb_array",
-            height=self.image_size,
-            width=self.image_size,
-            disable_env_checker=True,
+            self.gym_id, render_mode="rgb_array", disable_env_checker=True, **self.swm_make_kwargs()
         )
         self._u = self.env.unwrapped
-        # CubeEnv recompiles its MJCF on every reset (its arm-colour check at cube_env.py:985
-        # is inverted), each time through modify_mjcf_model
-        render_without_shadows(self._u)
+        self.swm_prepare(self._u)
         self._episode = 0  # counts resets: an expert restarts its oracle on a new episode
         self.reset(self.seed)
+
+    # ------------------------------------------------------------------ swm's World
+    swm_keys = ("pixels", "qpos", "qvel")
+    action_dtype = np.float64
+
+    def swm_make_kwargs(self) -> dict:
+        return {
+            "env_type": "single",
+            "ob_type": "states",
+            "mode": "data_collection",
+            "terminate_at_goal": True,
+            "height": self.image_size,
+            "width": self.image_size,
+        }
+
+    def swm_prepare(self, u) -> None:
+        # CubeEnv recompiles its MJCF on every reset (its arm-colour check at cube_env.py:985
+        # is inverted), each time through modify_mjcf_model
+        render_without_shadows(u)
+
+    def swm_render(self, u) -> np.ndarray:
+        return np.asarray(u.render(), np.uint8)
+
+    def swm_close(self, u) -> None:
+        # close the EGL renderer now: left to the garbage collector at interpreter exit, its
+        # context is freed after EGL and raises
+        renderer = getattr(u, "_renderer", None)
+        if renderer is not None:
+            renderer.close()
+            u._renderer = None
+
+    @staticmethod
+    def state_of(u) -> np.ndarray:
+        return np.concatenate([u.data.qpos, u.data.qvel]).astype(np.float64)
+
+    def swm_callables(self, reset_seed: int, goal_state: np.ndarray) -> list[dict]:
+        """`restore` and `set_goal` as the env's own methods: `set_state` of the start row's
+        ``qpos`` / ``qvel`` with the `pre_step` / `post_step` CubeEnv's reset `state` option
+        runs, then `set_target_pos` of block 0 to the goal's cube pose and `post_step` (the
+        success flag for that target). The dataset has no column of the cube's pose alone, so
+        the target is handed over as a constant, read from `goal_state` (41,) as `set_goal`
+        reads it. No seeded reset is needed: every reset compiles a fresh MjData (so the
+        solver's warm start is zero either way), `set_state` sets the whole qpos | qvel, and
+        the variations a reset draws (start and goal poses, arm yaw) are all overwritten;
+        `reset_seed` is unused. (`restore`'s contact forces are the expert's only: no step
+        reads them.)"""
+        pos, quat = self._cube_pose(goal_state)
+
+        def const(v) -> dict:
+            return {"value": v, "in_dataset": False}
+
+        return [
+            {"method": "set_state", "args": {"qpos": {"value": "qpos"}, "qvel": {"value": "qvel"}}},
+            {"method": "pre_step"},
+            {"method": "post_step"},
+            {
+                "method": "set_target_pos",
+                "args": {"cube_id": const(0), "target_pos": const(pos), "target_quat": const(quat)},
+            },
+            {"method": "post_step"},
+        ]
 
     # ------------------------------------------------------------------ collection
     def reset(self, seed: int) -> None:
@@ -129,13 +180,13 @@ class CubeEnv(LeWMEnv):
 
     def step(self, action: np.ndarray) -> bool:
         """One control step (0.05 s, 25 physics steps) of action (5,) in [-1, 1]."""
-        action = np.asarray(action, np.float64).reshape(self.action_dim)
+        action = np.asarray(action, self.action_dtype).reshape(self.action_dim)
         _, _, terminated, _, _ = self.env.step(action)
         return bool(terminated)
 
     def frame(self) -> np.ndarray:
         """(S, S, 3) uint8 RGB from the 'front_pixels' camera (CubeEnv.render's default)."""
-        return np.asarray(self.env.render(), np.uint8)
+        return self.swm_render(self._u)
 
     def next_goal(self, seed: int) -> None:
         """A new random target for the cube (the data-collection mode's `set_new_target`); the
@@ -152,8 +203,7 @@ class CubeEnv(LeWMEnv):
 
     def sim_state(self) -> np.ndarray:
         """(nq + nv,) = (41,) float64: qpos | qvel."""
-        data = self._u.data
-        return np.concatenate([data.qpos, data.qvel]).astype(np.float64)
+        return self.state_of(self._u)
 
     def _split(self, sim_state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return split_qpos_qvel(sim_state, self._u.model.nq, self._u.model.nv, "cube")
@@ -174,14 +224,18 @@ class CubeEnv(LeWMEnv):
         """Move block 0's target to the cube pose of `sim_state` (41,)."""
         import mujoco
 
+        if self._u._target_block != 0:
+            raise RuntimeError(f"single-cube env targets block {self._u._target_block}, not 0")
+        self._u.set_target_pos(0, *self._cube_pose(sim_state))
+        mujoco.mj_kinematics(self._u.model, self._u.data)  # the target marker's pose, for frames
+        self._u.post_step()  # the env's success flag for the new target
+
+    def _cube_pose(self, sim_state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Block 0's position (3,) and wxyz quaternion (4,) in `sim_state` (41,)."""
         qpos, _ = self._split(sim_state)
         model = self._u.model
         adr = int(model.jnt_qposadr[model.joint(CUBE_JOINT).id])
-        if self._u._target_block != 0:
-            raise RuntimeError(f"single-cube env targets block {self._u._target_block}, not 0")
-        self._u.set_target_pos(0, qpos[adr : adr + 3], qpos[adr + 3 : adr + 7])
-        mujoco.mj_kinematics(model, self._u.data)  # the target marker's pose, for frames
-        self._u.post_step()  # the env's success flag for the new target
+        return qpos[adr : adr + 3].copy(), qpos[adr + 3 : adr + 7].copy()
 
     def success(self) -> bool:
         """CubeEnv's data-collection success: block 0 within 0.04 m of its target."""
@@ -224,10 +278,5 @@ class CubeEnv(LeWMEnv):
         return act
 
     def close(self) -> None:
-        # close the EGL renderer now: left to the garbage collector at interpreter exit, its
-        # context is freed after EGL and raises
-        renderer = getattr(self._u, "_renderer", None)
-        if renderer is not None:
-            renderer.close()
-            self._u._renderer = None
+        self.swm_close(self._u)
         super().close()

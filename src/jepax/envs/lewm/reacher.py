@@ -68,14 +68,43 @@ class ReacherEnv(LeWMEnv):
         import gymnasium as gym
 
         self.env = gym.make(
-            self.gym_id, task="qpos_match", render_mode="rgb_array", disable_env_checker=True
+            self.gym_id, render_mode="rgb_array", disable_env_checker=True, **self.swm_make_kwargs()
         )
         self._u = self.env.unwrapped
+        self.swm_prepare(self._u)
+        self.reset(self.seed)
+
+    # ------------------------------------------------------------------ swm's World
+    swm_keys = ("pixels", "qpos", "qvel")
+    action_dtype = np.float64
+
+    def swm_make_kwargs(self) -> dict:
+        return {"task": "qpos_match"}
+
+    def swm_prepare(self, u) -> None:
         # the wrapper compiled its MJCF in __init__ and recompiles in reset only when marked
         # dirty (dmcontrol.py:74-76)
-        render_without_shadows(self._u)
-        self._u.mark_dirty()
-        self.reset(self.seed)
+        render_without_shadows(u)
+        u.mark_dirty()
+
+    def swm_render(self, u) -> np.ndarray:
+        return np.asarray(u.render(width=self.image_size, height=self.image_size), np.uint8)
+
+    @staticmethod
+    def state_of(u) -> np.ndarray:
+        data = u.env.physics.data
+        return np.concatenate([data.qpos, data.qvel]).astype(np.float64)
+
+    def swm_callables(self, reset_seed: int, goal_state: np.ndarray) -> list[dict]:
+        """The wrapper's own `set_state` and `set_target_qpos` (the ones LeWM's evaluation
+        configs restore with) of the start row's ``qpos`` / ``qvel`` and the goal row's
+        ``goal_qpos``. No seeded reset is needed: `restore` is itself an unseeded dm_control
+        reset followed by `set_state`, which sets the whole physics state (the random target
+        it draws is invisible and not part of the qpos_match task); `reset_seed` is unused."""
+        return [
+            {"method": "set_state", "args": {"qpos": {"value": "qpos"}, "qvel": {"value": "qvel"}}},
+            {"method": "set_target_qpos", "args": {"target_qpos": {"value": "goal_qpos"}}},
+        ]
 
     @property
     def _physics(self):
@@ -94,7 +123,7 @@ class ReacherEnv(LeWMEnv):
             # (success or its 20 s time limit, `rl/control.py` Environment.step): continue the
             # current state in a fresh dm_control episode instead
             self.restore(self.sim_state())
-        action = np.asarray(action, np.float64).reshape(self.action_dim)
+        action = np.asarray(action, self.action_dtype).reshape(self.action_dim)
         _, _, terminated, _, _ = self.env.step(action)
         return bool(terminated)
 
@@ -103,7 +132,7 @@ class ReacherEnv(LeWMEnv):
 
     def frame(self) -> np.ndarray:
         """(S, S, 3) uint8 RGB from camera 0 (the wrapper's; `render()` defaults to 224 px)."""
-        return np.asarray(self._u.render(width=self.image_size, height=self.image_size), np.uint8)
+        return self.swm_render(self._u)
 
     # ------------------------------------------------------------------ state
     def columns(self) -> dict[str, np.ndarray]:
@@ -113,8 +142,7 @@ class ReacherEnv(LeWMEnv):
 
     def sim_state(self) -> np.ndarray:
         """(4,) float64: qpos | qvel."""
-        data = self._physics.data
-        return np.concatenate([data.qpos, data.qvel]).astype(np.float64)
+        return self.state_of(self._u)
 
     def restore(self, sim_state: np.ndarray) -> None:
         """Set qpos | qvel (4,) through the wrapper's reset `state` option (a fresh dm_control

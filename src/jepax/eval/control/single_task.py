@@ -88,7 +88,7 @@ class LeWMControlConfig(ControlRunConfig):
     `jepax.eval.control.swm_harness`). Both draw the same scenarios."""
 
 
-def _start_and_goal_states(corpus: Path, manifest: dict, sc: Scenario):
+def start_and_goal_states(corpus: Path, manifest: dict, sc: Scenario):
     """The `sim_state` rows of a scenario's start and goal."""
     e = manifest["episodes"][sc.episode]
     with h5py.File(corpus / manifest["shards"][e["shard"]]["file"], "r") as h:
@@ -215,7 +215,7 @@ def evaluate_lewm_control(c: LeWMControlConfig, env_suite: Suite, log=print) -> 
     try:  # the envs are closed however this ends (an EGL context must not outlive its env)
 
         def unsolved(sc: Scenario) -> bool:
-            start, goal = _start_and_goal_states(corpus, m, sc)  # no frames: a cheap check
+            start, goal = start_and_goal_states(corpus, m, sc)  # no frames: a cheap check
             env.restore(start)
             env.set_goal(goal)
             return not env_suite.success(env)

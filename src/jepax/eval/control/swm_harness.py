@@ -8,7 +8,9 @@ The scenarios are jepax's (`SingleTaskSuite.sample_scenarios`, the same draw as
 
 - the dataset is swm's own reader over the corpus's shards (`swm_dataset`): a jepax shard is an
   HDF5 file with ``ep_len`` / ``ep_offset`` and per-row columns, the layout of swm's
-  `HDF5Dataset`, which reads it with ``keys_to_load=["pixels", "sim_state"]`` (a row's
+  `HDF5Dataset`, which reads it with ``keys_to_load`` = the env's `swm_keys` (``pixels`` and
+  ``sim_state`` for Push-T and Two-Room, ``pixels``, ``qpos`` and ``qvel`` for Cube and
+  Reacher, whose env methods take qpos and qvel apart) (a row's
   ``action`` is a chunk of ``frameskip`` env actions, not the env-step action swm's `World`
   keeps in its observation buffer, and the policy does not use it: `LeWM.rollout` replaces it
   with the candidate actions);
@@ -19,15 +21,19 @@ The scenarios are jepax's (`SingleTaskSuite.sample_scenarios`, the same draw as
   scenario's id (jepax seeds each scenario's planner with its id too, `mpc_batch`).
 
 What is the same as ``harness=jepax planner=cem_lewm history=1 batch=1``, and why it can be:
-the env is reset with the same seed and restored to the start state and goal by the env
-methods jepax's adapter calls (`SwmGymEnv.swm_callables`, swm's callables run after its own
-unseeded reset); the first observation and the goal image are the corpus's frames
-(swm copies the dataset's start and goal rows into the observation); later observations are the
-env's render turned into a frame exactly as at collection (`SwmGymEnv.swm_frame`, a gymnasium
-wrapper below swm's `MegaWrapper`, whose own resize is then the identity); the solver draws the
-same candidates from the same seed (`planner=cem_lewm` is `CEMSolver` step for step,
+the env is restored to the start state and goal by the env methods jepax's adapter calls
+(`SwmHarnessed.swm_callables`, run after swm's own unseeded reset; where the restore depends
+on what came before, Push-T's, they first reset with jepax's seed); the first observation and
+the goal image are the corpus's frames (swm copies the dataset's start and goal rows into the
+observation); later observations are the env's render turned into a frame exactly as at
+collection (`SwmHarnessed.swm_render`, in a gymnasium wrapper below swm's `MegaWrapper`, whose
+own resize is then the identity; the same wrapper applies `swm_prepare`, e.g. the shadowless
+MJCF of Cube and Reacher, and hands the env actions in the adapter's dtype); the solver draws
+the same candidates from the same seed (`planner=cem_lewm` is `CEMSolver` step for step,
 tests/plan/test_cem_lewm.py) and its actions are executed unclipped on both sides; success is
-the env's `terminated` ORed over every step.
+the env's `terminated` ORed over every step. The env swm restores is in the adapter's state
+bit for bit and stays there under the same actions (tests/eval/control/test_swm_harness.py,
+all four envs).
 
 Where it cannot be the same: swm's costs come from its own `LeWM.rollout` (the same weights, a
 different order of floating-point operations: embeddings and predictions agree to ~1e-6, so an
@@ -47,15 +53,16 @@ import numpy as np
 from jepax.errors import UsageError
 
 SWM_COLUMNS = ("pixels", "sim_state")
-"""The per-row columns of a jepax shard that swm's harness reads."""
+"""The per-row columns of a jepax shard that swm's harness reads by default
+(`SwmHarnessed.swm_keys`)."""
 
 
-def swm_dataset(corpus: Path, manifest: dict, swm):
+def swm_dataset(corpus: Path, manifest: dict, swm, keys: tuple[str, ...] = SWM_COLUMNS):
     """swm's own dataset over the corpus's shards, and the map jepax episode id -> swm episode.
 
     Returns:
         dataset: `ConcatDataset` of one `HDF5Dataset` per shard (in manifest order), the
-            columns `SWM_COLUMNS`.
+            per-row columns `keys`.
         episode_index: dict, jepax episode id -> index of that episode in `dataset`.
     """
     import gc
@@ -65,7 +72,7 @@ def swm_dataset(corpus: Path, manifest: dict, swm):
     for s in manifest["shards"]:
         path = Path(corpus) / s["file"]
         try:
-            parts.append(swm.HDF5Dataset(path=str(path), keys_to_load=list(SWM_COLUMNS)))
+            parts.append(swm.HDF5Dataset(path=str(path), keys_to_load=list(keys)))
         except OSError as e:
             _close(parts)
             raise UsageError(
@@ -93,18 +100,28 @@ def _close(parts: list) -> None:
 
 
 def _frame_wrapper(adapter, trace: dict):
-    """A gymnasium wrapper whose `render()` is the adapter's frame of the env's render (placed
-    below swm's `MegaWrapper`, whose PIL resize of an (S, S) frame to (S, S) is a copy). It also
-    writes into `trace` what the outcome record reports: env steps taken, the step of the first
+    """A gymnasium wrapper whose `render()` is the adapter's frame of the env's state (placed
+    below swm's `MegaWrapper`, whose PIL resize of an (S, S) frame to (S, S) is a copy); it
+    prepares the env as the adapter prepares its own (`swm_prepare`) and hands it actions in the
+    adapter's dtype (`action_dtype`: the same values). It also writes into
+    `trace` what the outcome record reports: env steps taken, the step of the first
     ``terminated`` and the state after the last step."""
     import gymnasium as gym
 
     class CorpusFrames(gym.Wrapper):
+        def __init__(self, env):
+            super().__init__(env)
+            adapter.swm_prepare(env.unwrapped)
+
         def render(self):
-            return adapter.swm_frame(self.env.render())
+            return adapter.swm_render(self.env.unwrapped)
+
+        def close(self):
+            adapter.swm_close(self.env.unwrapped)
+            super().close()
 
         def step(self, action):
-            out = self.env.step(action)
+            out = self.env.step(np.asarray(action, adapter.action_dtype))
             trace["steps"] += 1
             if out[2] and trace["success_step"] is None:
                 trace["success_step"] = trace["steps"]
@@ -160,13 +177,12 @@ def swm_cem_solver(CEMSolver, cost, search, device, seed: int, batch_size: int =
 
 def check_swm_harness(c, adapter) -> None:
     """Refuse (one line) a control config swm's harness cannot run as asked."""
-    from jepax.envs.lewm.base import SwmGymEnv
+    from jepax.envs.lewm.base import SwmHarnessed
 
-    if not isinstance(adapter, SwmGymEnv):
+    if not isinstance(adapter, SwmHarnessed):
         raise UsageError(
-            f"harness=swm runs environments that are one stable-worldmodel gymnasium env "
-            f"restored by _set_state / _set_goal_state (Push-T, Two-Room); {adapter.name} is "
-            "not: use harness=jepax"
+            f"harness=swm runs stable-worldmodel's environments (Push-T, Two-Room, "
+            f"OGBench-Cube, Reacher); {adapter.name} is not one: use harness=jepax"
         )
     if c.planner.name != "cem" or c.planner.search.select != "mean" or c.planner.search.clip:
         raise UsageError(
@@ -191,7 +207,8 @@ def evaluate_in_swm(c, corpus: Path, m: dict, scenarios: list, adapter, device: 
         c: the `LeWMControlConfig` (planner=cem_lewm, history=1; `check_swm_harness`).
         corpus, m: the corpus and its manifest.
         scenarios: jepax's draw (`Scenario` list).
-        adapter: a live `SwmGymEnv` of the corpus's suite (its gym id, frames and callables).
+        adapter: a live `SwmHarnessed` adapter of the corpus's suite (its gym id, frames and
+            callables).
         device: where the model and the solver run.
 
     Returns:
@@ -218,7 +235,12 @@ def evaluate_in_swm(c, corpus: Path, m: dict, scenarios: list, adapter, device: 
     with tempfile.TemporaryDirectory() as tmp:  # the export lives only as long as its load
         folder = export_checkpoint(ExportConfig(run=c.run, out=str(Path(tmp) / "swm")))
         model = swm.load_pretrained(str(folder)).to(device).eval()
-    dataset, episode_index = swm_dataset(corpus, m, swm)
+    from jepax.eval.control.single_task import start_and_goal_states
+
+    # read before swm's readers open the shards (they hold them in SWMR mode, which refuses an
+    # ordinary open in this process)
+    goal_states = [start_and_goal_states(corpus, m, sc)[1] for sc in scenarios]
+    dataset, episode_index = swm_dataset(corpus, m, swm, adapter.swm_keys)
     trace: dict = {}
     world = swm.World(
         adapter.gym_id,
@@ -256,7 +278,7 @@ def evaluate_in_swm(c, corpus: Path, m: dict, scenarios: list, adapter, device: 
                     start_steps=[sc.start_row],
                     goal_offset=sc.goal_row - sc.start_row,  # rows: frameskip env steps each
                     eval_budget=c.scenarios.budget,
-                    callables=adapter.swm_callables(c.scenarios.seed),
+                    callables=adapter.swm_callables(c.scenarios.seed, goal_states[k]),
                 )
             records.append(
                 {
