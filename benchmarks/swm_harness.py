@@ -62,7 +62,7 @@ def compare(a: list[dict], b: list[dict]) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--run", required=True, help="a trained jepax run directory")
-    ap.add_argument("--data", required=True, help="its corpus (a Push-T, Two-Room, OGBench-Cube or Reacher one)")
+    ap.add_argument("--data", required=True, help="its corpus (Push-T, Two-Room, Cube or Reacher)")
     ap.add_argument("--n", type=int, default=50, help="scenarios")
     ap.add_argument("--out", default="swm_harness")
     ap.add_argument("--threads", type=int, default=1)
