@@ -52,21 +52,21 @@ import numpy as np
 
 from jepax.errors import UsageError
 
-SWM_COLUMNS = ("pixels", "sim_state")
-"""The per-row columns of a jepax shard that swm's harness reads by default
-(`SwmHarnessed.swm_keys`)."""
 
-
-def swm_dataset(corpus: Path, manifest: dict, swm, keys: tuple[str, ...] = SWM_COLUMNS):
+def swm_dataset(corpus: Path, manifest: dict, swm, keys: tuple[str, ...] | None = None):
     """swm's own dataset over the corpus's shards, and the map jepax episode id -> swm episode.
 
     Returns:
         dataset: `ConcatDataset` of one `HDF5Dataset` per shard (in manifest order), the
-            per-row columns `keys`.
+            per-row columns `keys` (an adapter's `swm_keys`; default ``pixels``,
+            ``sim_state``).
         episode_index: dict, jepax episode id -> index of that episode in `dataset`.
     """
     import gc
 
+    from jepax.envs.lewm.base import SwmHarnessed
+
+    keys = SwmHarnessed.swm_keys if keys is None else keys
     gc.collect()  # a finished training set of this process still holding its shards open
     parts = []
     for s in manifest["shards"]:
