@@ -58,16 +58,12 @@ for env in $ENVS; do
       steps=$(choose_budget "$OUT/$name/budget/report/report.json")
     fi
     echo "budget $name: $steps optimizer steps of batch $BATCH"
+    # Cube: most 25-step goals are met at the start on its slow data; the unsolved-only draw
+    # (runs' eval/control-unsolved, refs-unsolved, report-unsolved) goes beside the first.
+    unsolved=false
+    [ "$env" = cube ] && unsolved=true
     $J sweep data="$data" preset="$PRESET" out="$OUT/$name/arms" arms="$ARMS" seeds="$SEEDS" \
-      steps="[$steps]" "$TRAIN" jobs="$JOBS"
-    if [ "$env" = cube ]; then  # most 25-step goals are met at the start on Cube's slow data
-      for run in "$OUT/$name/arms/runs"/*/; do
-        run=${run%/}
-        out="$run/eval-unsolved"
-        [ -f "$out/control.json" ] || $J control run="$run" data="$data" preset="$PRESET" \
-          scenarios.unsolved_only=true out="$out"
-      done
-    fi
+      steps="[$steps]" "$TRAIN" jobs="$JOBS" unsolved_too="$unsolved"
   done
 done
-echo "reports: $(ls "$OUT"/*/arms/report/report.md | tr '\n' ' ')"
+echo "reports: $(ls "$OUT"/*/arms/report*/report.md | tr '\n' ' ')"

@@ -188,3 +188,42 @@ def test_a_sweep_trains_window_runs_with_its_annealed_snapshots(tworoom, tmp_pat
     assert (info["cooldown_steps"], info["trained_steps"]) == (1, 2)
     assert (run / "eval" / "snapshots" / "step-000001" / "forecast.json").is_file()
     assert json.loads((out / "sweep.json").read_text())["train_overrides"] == ["train.window_run=4"]
+
+
+def test_unsolved_too_adds_the_unsolved_only_draw_beside_the_first(sweep, tworoom, tmp_path):
+    """``unsolved_too=true`` on a finished sweep: every run keeps its control.json and gains
+    ``eval/control-unsolved/`` (only starts not at their goal), the references are redrawn the
+    same way, and ``report-unsolved`` reports exactly those results under that protocol."""
+    import shutil
+
+    out = tmp_path / "s"
+    shutil.copytree(sweep, out)  # copy2: the mtimes that mark finished stages are kept
+    runs = [out / "runs" / f"{arm}_seed0_steps4" for arm in ("visual", "jepax")]
+    before = [(r / "eval" / "control.json").stat().st_mtime_ns for r in runs]
+    argv = ["sweep", f"data={tworoom}", "arms=[visual,jepax]", "seeds=[0]", "steps=[4]"]
+    main([*argv, "preset=smoke", f"out={out}", "unsolved_too=true"])
+    assert [(r / "eval" / "control.json").stat().st_mtime_ns for r in runs] == before
+    numbers = json.loads((out / "report-unsolved" / "report.json").read_text())
+    table2 = numbers["lewm"]["control"]["tworoom"]
+    assert table2["solved_at_start"] == 0.0
+    for run, arm in zip(runs, ("visual", "jepax"), strict=True):
+        c = json.loads((run / "eval" / "control-unsolved" / "control.json").read_text())
+        assert c["protocol"]["scenarios"]["unsolved_only"] is True and c["solved_at_start"] == 0
+        assert table2["arms"][arm]["values"] == [c["success"]["overall"]]
+    for ref in ("random", "expert"):
+        c = json.loads((out / "refs-unsolved" / ref / "control.json").read_text())
+        assert c["protocol"]["scenarios"]["unsolved_only"] is True
+        assert table2["refs"][ref] == c["success"]["overall"]
+    assert "unsolved-only draw" in (out / "report-unsolved" / "report.md").read_text()
+    assert "unsolved-only" not in (out / "report" / "report.md").read_text()
+
+
+def test_unsolved_too_is_refused_without_control_or_on_the_tabletop(
+    tworoom, smoke_corpus, tmp_path
+):
+    argv = ["sweep", "preset=smoke", f"out={tmp_path / 's'}", "unsolved_too=true"]
+    with pytest.raises(SystemExit, match="unsolved_too=true needs with_control=true"):
+        main([*argv, f"data={tworoom}", "with_control=false"])
+    with pytest.raises(SystemExit, match="unsolved_too=true needs a single-task corpus"):
+        main([*argv, f"data={smoke_corpus}"])
+    assert not (tmp_path / "s" / "runs").exists()

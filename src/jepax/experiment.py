@@ -116,35 +116,51 @@ class Experiment(Stages):
                 after=ev / "latents.npz",
             )
 
-    def control(self, arm: str, run: Path, corpus: Path, preset: str, planner: list[str]):
-        """`jepax control` of a trained run (two videos), skipped when its control.json is
-        newer than the deployed weights."""
+    def control(
+        self,
+        arm: str,
+        run: Path,
+        corpus: Path,
+        preset: str,
+        planner: list[str],
+        name: str = "control",
+        extra: Sequence[str] = (),
+    ):
+        """`jepax control` of a trained run (two videos) into ``eval/control.json``, or with
+        another ``name`` into ``eval/<name>/control.json`` (a second draw: ``extra`` control
+        overrides, e.g. ``scenarios.unsolved_only=true``); skipped when newer than the deployed
+        weights."""
+        out = run / "eval" if name == "control" else run / "eval" / name
         self.run(
-            f"control {run.name}",
-            run / "eval" / "control.json",
+            f"{name} {run.name}",
+            out / "control.json",
             commands.control,
             [
                 f"run={run}",
                 f"data={corpus}",
                 *planner,
                 f"preset={preset}",
-                f"out={run / 'eval'}",
+                f"out={out}",
                 "videos=2",
+                *extra,
             ],
             after=run / "deploy" / "weights.pt",
         )
 
-    def references(self, corpus: Path, preset: str) -> list[str]:
-        """Random and expert control rows on the same scenarios."""
+    def references(
+        self, corpus: Path, preset: str, name: str = "refs", extra: Sequence[str] = ()
+    ) -> list[str]:
+        """Random and expert control rows on the same scenarios (``<out>/<name>/{random,
+        expert}``; ``extra``: the control overrides of the draw they accompany)."""
         refs = []
         for ref in ("random", "expert"):
-            d = self.out / "refs" / ref
+            d = self.out / name / ref
             refs.append(str(d))
             self.run(
-                f"control {ref}",
+                f"control {ref}" if name == "refs" else f"control {ref} ({name})",
                 d / "control.json",
                 commands.control,
-                [f"data={corpus}", f"planner={ref}", f"preset={preset}", f"out={d}"],
+                [f"data={corpus}", f"planner={ref}", f"preset={preset}", f"out={d}", *extra],
             )
         return refs
 
@@ -155,11 +171,15 @@ class Experiment(Stages):
         corpus: Path,
         name: str = "report",
         note: str | None = None,
+        control_result: str = "control",
     ) -> Path:
         """`jepax report` over ``runs`` and ``refs`` into ``<out>/<name>`` (with ``note``, a
-        markdown text, under its title); prints it."""
+        markdown text, under its title; ``control_result``: which control result of each run,
+        `ReportConfig.control_result`); prints it."""
         report = self.out / name
         overrides = [f"runs=[{','.join(runs)}]", f"refs=[{','.join(refs)}]", f"out={report}"]
+        if control_result != "control":
+            overrides.append(f"control_result={control_result}")
         if note:
             path = self.out / f"{name}_note.md"
             path.write_text(note)

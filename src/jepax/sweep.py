@@ -25,6 +25,7 @@ Layout::
     <out>/action_prior/                     z-CEM's action VAE (a suite whose planner needs it)
     <out>/refs/{random,expert}/             reference control rows
     <out>/report/                           `jepax report` over every run
+    <out>/{refs,report}-unsolved/           the unsolved-only draw beside it (``unsolved_too``)
 """
 
 from __future__ import annotations
@@ -43,6 +44,11 @@ from jepax.errors import UsageError
 from jepax.experiment import Experiment
 from jepax.pipelines import default_out
 from jepax.stages import check_snapshots, say
+
+UNSOLVED = "scenarios.unsolved_only=true"
+"""The control override of the unsolved-only draw (``SweepConfig.unsolved_too``)."""
+UNSOLVED_RESULT = "control-unsolved"
+"""Its control result in every run's ``eval/`` (the report's ``control_result``)."""
 
 
 @dataclass
@@ -66,6 +72,11 @@ class SweepConfig:
     """Sweep directory (default runs/sweep-<time>)."""
     with_control: bool = True
     """Also evaluate every run in closed loop (and the random / expert references)."""
+    unsolved_too: bool = False
+    """Beside that draw, LeWM's protocol restricted to starts that do not already meet their
+    goal (``scenarios.unsolved_only=true``; for corpora such as Cube's, where most goals 25 env
+    steps ahead are met at the start): every run's ``eval/control-unsolved/``, the references
+    in ``refs-unsolved/`` and a second report, ``report-unsolved/``. Single-task suites only."""
     snapshots: list[float] = field(default_factory=lambda: [0.4])
     """``train.snapshots`` of every run: the deployed model kept at these fractions of the
     budget is probed like the final one (the probe test of convergence, ``jepax.curves``);
@@ -98,6 +109,8 @@ def _check_plan(c: SweepConfig, out: Path) -> None:
     if c.steps is not None and (not c.steps or any(n < 1 for n in c.steps)):
         raise UsageError(f"jepax sweep: steps must be a list of ints >= 1, got {c.steps}")
     check_snapshots("jepax sweep", c.snapshots, c.snapshot_cooldown)
+    if c.unsolved_too and not c.with_control:
+        raise UsageError("jepax sweep: unsolved_too=true needs with_control=true")
     plan = {
         "data": str(Path(c.data).resolve()),
         "preset": c.preset,
@@ -133,6 +146,11 @@ def run_sweep(c: SweepConfig) -> Path:
         raise UsageError("jepax sweep needs data=<corpus dir> (made by `jepax collect`)")
     manifest = read_manifest(Path(c.data))
     corpus = Path(c.data).resolve()
+    if c.unsolved_too and suite_of(manifest).pipeline != "single_task":
+        raise UsageError(
+            f"jepax sweep: unsolved_too=true needs a single-task corpus (LeWM's protocol); "
+            f"{c.data} is a {suite_of(manifest).name} corpus"
+        )
     with Experiment.start(c.out, c.fresh, label="sweep", plan={"command": "sweep"}) as s:
         _check_plan(c, s.out)
         return _sweep(c, s, manifest, corpus)
@@ -161,6 +179,9 @@ def _sweep(c: SweepConfig, s: Experiment, manifest: dict, corpus: Path) -> Path:
         jobs.append((name, _sweep_run, args))
     runs = [str(run) for run in s.parallel(jobs, c.jobs)]
     refs = s.references(corpus, c.preset) if c.with_control else []
+    if c.unsolved_too:
+        unsolved = s.references(corpus, c.preset, "refs-unsolved", [UNSOLVED])
+        s.report(runs, unsolved, corpus, "report-unsolved", control_result=UNSOLVED_RESULT)
     return s.report(runs, refs, corpus)
 
 
@@ -190,4 +211,6 @@ def _sweep_run(
     )
     if c.with_control:
         s.control(arm, run, corpus, c.preset, planner)
+    if c.unsolved_too:
+        s.control(arm, run, corpus, c.preset, planner, UNSOLVED_RESULT, [UNSOLVED])
     return run

@@ -247,6 +247,11 @@ def _lewm_protocol_text(protocol: dict) -> str:
         f"{search.get('samples', '?')} samples × {search.get('iterations', '?')} iterations, "
         f"N = {sc.get('n', '?')} scenarios, goal offset {sc.get('goal_offset', '?')} env steps, "
         f"budget {sc.get('budget', '?')} env steps"
+        + (
+            ", only starts not already at their goal (unsolved-only draw)"
+            if sc.get("unsolved_only")
+            else ""
+        )
     )
 
 
