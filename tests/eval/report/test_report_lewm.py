@@ -395,3 +395,16 @@ def test_run_suite_falls_back_to_the_control_protocol(tmp_path):
     assert run_suite(gone, {"protocol": {"planner": "cem", "suite": "reacher"}}) == "reacher"
     assert run_suite(gone, {"protocol": {"planner": "cem"}}) == "tabletop"
     assert run_suite(None, None) == "tabletop"
+
+
+def test_training_table_names_the_environment_of_every_run(lewm):
+    """Runs of several environments share arm and seed labels: each row names its
+    environment, grouped in the tables' environment order."""
+    md, numbers = lewm
+    table = _section(md, "Training: budget and convergence")
+    rows = [x for x in table.splitlines() if x.startswith("| ")]
+    assert rows[0].startswith("| Environment | Arm | seed |")
+    assert len(rows[1].split("|")) == len(rows[0].split("|"))  # the separator has the column
+    envs = [r.split("|")[1].strip() for r in rows[1:] if not r.startswith("|---")]
+    assert envs == ["Two-Room"] * 4 + ["OGBench-Cube"] * 4
+    assert [t["suite"] for t in numbers["training"]] == ["tworoom"] * 4 + ["cube"] * 4

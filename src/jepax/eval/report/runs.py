@@ -17,6 +17,7 @@ import numpy as np
 from jepax.curves import CURVE_TERM
 from jepax.envs.suites import suite_named
 from jepax.eval.report.labels import ARM_LABEL, ARM_ORDER
+from jepax.eval.report.load import env_order
 from jepax.eval.stats import compare_control_pooled, mean_sd
 from jepax.identity import comparison_identity, identity_differences
 
@@ -150,17 +151,23 @@ def _signed(x: float | None, pct: bool) -> str:
 def training_table(runs: list[dict]) -> tuple[str, list[dict]]:
     """One row per run: budget, steps done, the loss test (final smoothed val loss, the tail's
     gain and share), the probe test (drift and R² from the snapshot to the final model) and the
-    run's verdict (both rules in the table's note; ``jepax.curves``)."""
+    run's verdict (both rules in the table's note; ``jepax.curves``). Runs of several
+    environments get an Environment column and are grouped by it."""
     rows, numbers, rule, probe_rule = [], [], None, None
     yes = {True: "yes", False: "**no**", None: "-"}
-    for r in sorted(runs, key=lambda r: (_rank(r["arm"]), r["steps"] or 0, r["seed"])):
+    several = len({r["suite"] for r in runs}) > 1
+    for r in sorted(
+        runs, key=lambda r: (env_order(r["suite"]), _rank(r["arm"]), r["steps"] or 0, r["seed"])
+    ):
         t = r.get("training") or {}
         p = t.get("probes") or {}
         rule = rule or t.get("rule")
         probe_rule = probe_rule or (p.get("rule") if p.get("settled") is not None else None)
         imp, share = t.get("improvement"), t.get("share")
         end = t.get("loss_end")
-        numbers.append({"dir": r["dir"], "arm": r["arm"], "seed": r["seed"], **t})
+        numbers.append(
+            {"dir": r["dir"], "suite": r["suite"], "arm": r["arm"], "seed": r["seed"], **t}
+        )
         snap = p.get("snapshot_step")
         probe_cells = (
             f"{snap} | {p['drift_snapshot']:.3f} -> {p['drift_final']:.3f} "
@@ -170,7 +177,8 @@ def training_table(runs: list[dict]) -> tuple[str, list[dict]]:
             else "- | - | - | -"
         )
         rows.append(
-            f"| {_label(r['arm'])} | {r['seed']} | {t.get('steps', '?')}/"
+            ("| " + _env(r["suite"]) + " " if several else "")
+            + f"| {_label(r['arm'])} | {r['seed']} | {t.get('steps', '?')}/"
             f"{t.get('budget_steps', '?')} | {'-' if end is None else f'{end:.4f}'} | "
             f"{_signed(imp, True)} | {'-' if share is None else f'{100 * share:.1f} %'} | "
             f"{yes[t.get('converged_loss', t.get('converged'))]} | {probe_cells} | "
@@ -182,6 +190,8 @@ def training_table(runs: list[dict]) -> tuple[str, list[dict]]:
         "-> final | R² change | probe test | converged |\n"
         "|---|---|---|---|---|---|---|---|---|---|---|---|"
     )
+    if several:
+        head = "| Environment " + head.replace("\n", "\n|---", 1)
     note = f"Loss test: {rule}." if rule else "No run has a convergence record."
     if probe_rule:
         note += (
@@ -194,14 +204,31 @@ def training_table(runs: list[dict]) -> tuple[str, list[dict]]:
 
 def loss_curves_figure(runs: list[dict], path: Path) -> bool:
     """Validation prediction loss against step of every run, one colour per arm, one line per
-    seed (and budget). Returns whether anything was drawn."""
+    seed (and budget), one panel per environment. Returns whether anything was drawn."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(5.5, 3.4))
+    envs = sorted({r["suite"] for r in runs}, key=env_order)
+    fig, axes = plt.subplots(1, len(envs), figsize=(5.5 + 3.5 * (len(envs) - 1), 3.4))
+    axes = [axes] if len(envs) == 1 else list(axes)
     colours = {a: f"C{i}" for i, a in enumerate(_order({r["arm"] for r in runs}))}
+    drawn = False
+    for env, ax in zip(envs, axes, strict=True):
+        drawn |= _loss_curves_panel(ax, [r for r in runs if r["suite"] == env], colours)
+        if len(envs) > 1:
+            ax.set_title(_env(env), fontsize=9)
+    if drawn:
+        fig.suptitle("Validation prediction loss of every run", fontsize=9)
+        fig.tight_layout()
+        fig.savefig(path, dpi=130)
+    plt.close(fig)
+    return drawn
+
+
+def _loss_curves_panel(ax, runs: list[dict], colours: dict[str, str]) -> bool:
+    """One environment's curves on ``ax``; whether any run had a curve."""
     drawn, labelled = False, set()
     for r in runs:
         steps, values = r["val_curve"]
@@ -224,11 +251,7 @@ def loss_curves_figure(runs: list[dict], path: Path) -> bool:
         ax.set_yscale("log")
         ax.set_xlabel("optimizer step")
         ax.set_ylabel(f"validation {CURVE_TERM.split('/')[-1]}")
-        ax.set_title("Validation prediction loss of every run", fontsize=9)
         ax.legend(frameon=False, fontsize=7)
-        fig.tight_layout()
-        fig.savefig(path, dpi=130)
-    plt.close(fig)
     return drawn
 
 
