@@ -4,8 +4,9 @@
 # the smallest budget at which both pass the convergence rule, then Visual, JEPA-x, Regress and
 # Shuffle x 3 training seeds at that budget with LeWM's control protocol, the Random and Expert
 # reference rows of the sweep, and, where many starts already meet their goal (Cube), the
-# unsolved-only draw beside it. Two-Room gets a second corpus (data seed 1). Every stage resumes:
-# rerun the script after an interruption.
+# unsolved-only draw beside it. Two-Room gets a second corpus (data seed 1). `<out>/report` has
+# Tables 1-2 over the environments of ENVS (data seed 0), `<out>/<env>/arms/report*` one
+# environment each. Every stage resumes: rerun the script after an interruption.
 #
 #   bash scripts/tables12.sh                                  # tiny preset, out under runs/tables12
 #   PRESET=smoke OUT=/tmp/t12 ENVS="tworoom" bash scripts/tables12.sh   # a minute: checks the script
@@ -42,6 +43,7 @@ print(ok[0] if ok else budgets[-1])
 EOF
 }
 
+runs=() refs=()  # the runs and references of the report over every environment
 for env in $ENVS; do
   corpora="$env"
   [ "$env" = tworoom ] && corpora="tworoom tworoom-d1"
@@ -64,6 +66,15 @@ for env in $ENVS; do
     [ "$env" = cube ] && unsolved=true
     $J sweep data="$data" preset="$PRESET" out="$OUT/$name/arms" arms="$ARMS" seeds="$SEEDS" \
       steps="[$steps]" "$TRAIN" jobs="$JOBS" unsolved_too="$unsolved"
+    [ "$name" = "$env" ] || continue
+    for arm in $(echo "$ARMS" | tr -d '[]' | tr , ' '); do
+      for s in $(echo "$SEEDS" | tr -d '[]' | tr , ' '); do
+        runs+=("$OUT/$name/arms/runs/${arm}_seed${s}_steps$steps")
+      done
+    done
+    refs+=("$OUT/$name/arms/refs/random" "$OUT/$name/arms/refs/expert")
   done
 done
-echo "reports: $(ls "$OUT"/*/arms/report*/report.md | tr '\n' ' ')"
+# Tables 1-2 over the environments of ENVS (data seed 0: a report compares one corpus each).
+$J report "runs=[$(IFS=,; echo "${runs[*]}")]" "refs=[$(IFS=,; echo "${refs[*]}")]" out="$OUT/report"
+echo "reports: $OUT/report/report.md $(ls "$OUT"/*/arms/report*/report.md | tr '\n' ' ')"

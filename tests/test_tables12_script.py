@@ -38,6 +38,14 @@ def test_tables12_script_chooses_a_budget_sweeps_both_corpora_and_resumes(tmp_pa
             ("visual", chosen),
             ("jepax", chosen),
         }
+    # the report over every environment: data seed 0's runs at its chosen budget
+    chosen = int(r.stdout.split("budget tworoom: ")[1].split()[0])
+    every = json.loads((tmp_path / "report" / "report.json").read_text())
+    assert sorted(t["dir"] for t in every["training"]) == [
+        str(tmp_path / "tworoom" / "arms" / "runs" / f"{arm}_seed0_steps{chosen}")
+        for arm in ("jepax", "visual")
+    ]
+    assert set(every["lewm"]["control"]["tworoom"]["refs"]) == {"random", "expert"}
     # a second run finds every stage finished and changes nothing
     before = {p: p.stat().st_mtime for p in tmp_path.rglob("control.json")}
     subprocess.run(["bash", str(script)], env=env, check=True, capture_output=True)
