@@ -20,6 +20,21 @@ import torch  # noqa: E402
 torch.set_num_threads(1)
 
 
+def pytest_configure(config):
+    """The test output shows what a user's console shows. pytest resets the warning filters the
+    commands set, so the gymnasium warnings raised inside stable-worldmodel's env code, which
+    jepax silences at the source, are silenced here as well (same messages)."""
+    from jepax.envs.lewm.swm import SWM_ENV_NOISE
+
+    for message in SWM_ENV_NOISE:
+        config.addinivalue_line("filterwarnings", f"ignore:{message}:UserWarning")
+    # torch's inductor imports torch.utils.mkldnn on the first torch.compile; Python hides a
+    # DeprecationWarning raised inside a library from users, pytest shows it.
+    config.addinivalue_line(
+        "filterwarnings", "ignore:`torch.jit.script_method` is deprecated:DeprecationWarning"
+    )
+
+
 @pytest.fixture(scope="session")
 def smoke_corpus(tmp_path_factory):
     """A corpus made by `jepax collect preset=smoke` (4 configurations, 32 px, ~20 s)."""
