@@ -104,7 +104,7 @@ def _runs_section(
         runs_env = [r for r in loaded if r["suite"] == env]
         name = f"figures/seeds_{env}.png"
         if report_runs.seed_bars_figure(
-            runs_env, out / name, f"{env}: mean over seeds, a dot per seed"
+            runs_env, out / name, f"{env_label(env)}: mean over seeds, a dot per seed"
         ):
             figs[f"seeds_{env}"] = name
     if budgets:
