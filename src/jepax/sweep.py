@@ -146,10 +146,11 @@ def run_sweep(c: SweepConfig) -> Path:
         raise UsageError("jepax sweep needs data=<corpus dir> (made by `jepax collect`)")
     manifest = read_manifest(Path(c.data))
     corpus = Path(c.data).resolve()
-    if c.unsolved_too and suite_of(manifest).pipeline != "single_task":
+    suite = suite_of(manifest)
+    if c.unsolved_too and suite.pipeline != "single_task":
         raise UsageError(
             f"jepax sweep: unsolved_too=true needs a single-task corpus (LeWM's protocol); "
-            f"{c.data} is a {suite_of(manifest).name} corpus"
+            f"{c.data} is a {suite.name} corpus"
         )
     with Experiment.start(c.out, c.fresh, label="sweep", plan={"command": "sweep"}) as s:
         _check_plan(c, s.out)
