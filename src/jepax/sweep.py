@@ -39,7 +39,7 @@ from omegaconf import DictConfig
 from jepax import commands
 from jepax.conf import DEFAULT_PRESET
 from jepax.data.corpus import read_manifest, write_json_atomic
-from jepax.envs.suites import suite_of
+from jepax.envs.suites import Suite, suite_of
 from jepax.errors import UsageError
 from jepax.experiment import Experiment
 from jepax.pipelines import default_out
@@ -154,11 +154,11 @@ def run_sweep(c: SweepConfig) -> Path:
         )
     with Experiment.start(c.out, c.fresh, label="sweep", plan={"command": "sweep"}) as s:
         _check_plan(c, s.out)
-        return _sweep(c, s, manifest, corpus)
+        return _sweep(c, s, suite, corpus)
 
 
-def _sweep(c: SweepConfig, s: Experiment, manifest: dict, corpus: Path) -> Path:
-    defaults = suite_of(manifest).control_defaults
+def _sweep(c: SweepConfig, s: Experiment, suite: Suite, corpus: Path) -> Path:
+    defaults = suite.control_defaults
     planner = [f"planner={defaults.planner}"]
     p = f"preset={c.preset}"
     if c.with_control and defaults.action_prior:
