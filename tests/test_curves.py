@@ -233,6 +233,67 @@ def test_either_test_makes_a_run_converged_unless_probes_are_off():
     assert run_verdict({"converged": False}, {"settled": True}, off) is False
 
 
+def _control(path, outcomes, episodes=None):
+    """A control.json of the given per-scenario outcomes (scenario i from episode i // 2)."""
+    import json
+
+    episodes = episodes or [i // 2 for i in range(len(outcomes))]
+    scenarios = [
+        {"id": i, "episode": e, "config": "c", "family": "f", "start_row": 0, "success": bool(y)}
+        for i, (y, e) in enumerate(zip(outcomes, episodes, strict=True))
+    ]
+    path.mkdir(parents=True, exist_ok=True)
+    (path / "control.json").write_text(json.dumps({"scenarios": scenarios}))
+
+
+def test_control_that_jumps_is_not_settled_and_noise_of_n_scenarios_is(tmp_path):
+    """18 of 50 -> 38 of 50 on the same scenarios (+40 points, McNemar p ~ 2e-6) fails the
+    control test and overrides a passing loss test; a 6-point change passes it, and so does a
+    large change that N cannot tell from noise."""
+    from jepax.curves import control_settling, run_verdict
+
+    run = tmp_path / "run"
+    _snapshot_record(run, 365, 91)  # the model of half the budget
+    _control(run / "eval" / "snapshots" / "step-000365", [1] * 18 + [0] * 32)
+    _control(run / "eval", [1] * 38 + [0] * 12)
+    jumped = control_settling(run, 912)
+    assert jumped["settled"] is False and jumped["snapshot_step"] == 365
+    assert jumped["success_change"] == pytest.approx(0.40) and jumped["n"] == 50
+    assert (jumped["final_only"], jumped["snapshot_only"]) == (20, 0)
+    assert jumped["mcnemar_p"] < 1e-5
+    assert "model of 50% of the budget" in jumped["rule"]
+    assert run_verdict({"converged": True}, {"settled": True}, control=jumped) is False
+    off = ConvergenceConfig(control=False)
+    assert run_verdict({"converged": True}, {"settled": None}, off, jumped) is True
+
+    _control(run / "eval", [1] * 21 + [0] * 29)  # +6 points: 3 : 0 discordant
+    small = control_settling(run, 912)
+    assert small["settled"] is True and small["success_change"] == pytest.approx(0.06)
+    assert run_verdict({"converged": True}, {"settled": None}, control=small) is True
+
+    _control(run / "eval" / "snapshots" / "step-000365", [1, 0, 0, 0, 0])  # N = 5
+    _control(run / "eval", [1, 1, 1, 0, 0])  # +40 points, 2 : 0, p = 0.5
+    assert control_settling(run, 912)["settled"] is True
+    strict = ConvergenceConfig(control_alpha=0.6)
+    assert control_settling(run, 912, strict)["settled"] is False
+
+
+def test_no_snapshot_control_or_other_scenarios_give_no_control_verdict(tmp_path):
+    from jepax.curves import control_settling, run_verdict
+
+    run = tmp_path / "run"
+    _control(run / "eval", [1, 0, 1, 0])
+    none = control_settling(run, 912)
+    assert none["settled"] is None
+    assert run_verdict({"converged": False}, {"settled": True}, control=none) is True
+    _control(run / "eval" / "snapshots" / "step-000365", [1, 0, 1])  # another scenario set
+    assert control_settling(run, 912)["settled"] is None
+    # a second draw is compared with its own kind: eval/<result>/control.json
+    _control(run / "eval" / "snapshots" / "step-000365" / "control-unsolved", [0, 0, 0, 0])
+    _control(run / "eval" / "control-unsolved", [1, 1, 1, 1])
+    assert control_settling(run, 912, result="control-unsolved")["success_change"] == 1.0
+
+
 def test_snapshot_steps_fall_inside_the_budget():
     from jepax.train import snapshot_steps
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 
@@ -56,6 +57,34 @@ def test_every_arm_seed_and_budget_is_trained_probed_and_evaluated(sweep):
     plan = json.loads((sweep / "sweep.json").read_text())
     assert plan["arms"] == ["visual", "jepax"] and plan["seeds"] == [0, 1]
     assert plan["steps"] == [2, 4]
+
+
+def test_each_snapshot_is_controlled_on_its_runs_scenarios_for_the_control_test(sweep, capsys):
+    """``snapshot_control`` (default): the annealed half-budget model of every run is evaluated
+    in closed loop on exactly its final model's scenarios, and the report's convergence record
+    carries the control test computed from the two."""
+    numbers = json.loads((sweep / "report" / "report.json").read_text())
+    tested = {Path(t["dir"]).name: t["control"] for t in numbers["training"]}
+    for arm in ("visual", "jepax"):
+        run = sweep / "runs" / f"{arm}_seed0_steps4"
+        snaps = sorted((run / "snapshots").glob("step-*"))
+        assert snaps, run
+        final = json.loads((run / "eval" / "control.json").read_text())
+        snap = json.loads((run / "eval" / "snapshots" / snaps[0].name / "control.json").read_text())
+        assert snap["protocol"]["run"] == str(snaps[0].resolve())
+        key = ("id", "episode", "start_row", "goal_row")
+        assert [[x[k] for k in key] for x in snap["scenarios"]] == [
+            [x[k] for k in key] for x in final["scenarios"]
+        ]
+        test = tested[run.name]
+        assert test["settled"] is not None and test["n"] == len(final["scenarios"])
+        assert test["success_final"] == pytest.approx(final["success"]["overall"])
+        assert test["success_snapshot"] == pytest.approx(snap["success"]["overall"])
+        main(["show", f"run={run}"])
+        assert f"control test {'passed' if test['settled'] else 'failed'}" in (
+            capsys.readouterr().out
+        )
+    assert "Control test:" in (sweep / "report" / "report.md").read_text()
 
 
 def test_report_compares_the_largest_budget_and_shows_the_sweep(sweep):
@@ -214,6 +243,9 @@ def test_unsolved_too_adds_the_unsolved_only_draw_beside_the_first(sweep, tworoo
         c = json.loads((out / "refs-unsolved" / ref / "control.json").read_text())
         assert c["protocol"]["scenarios"]["unsolved_only"] is True
         assert table2["refs"][ref] == c["success"]["overall"]
+    for run in runs:  # the snapshot's control test on the same draw
+        for snap in (run / "eval" / "snapshots").glob("step-*"):
+            assert (snap / "control-unsolved" / "control.json").is_file()
     assert "unsolved-only draw" in (out / "report-unsolved" / "report.md").read_text()
     assert "unsolved-only" not in (out / "report" / "report.md").read_text()
 

@@ -49,16 +49,28 @@ s = 0.4 T and c = 0.1 T, the model of half the budget, so the probe test is the 
 doubling test inside one run, at 10 % more training. A run with annealed snapshots is compared
 at the one nearest T / 2; a run with raw ones (older runs) at the one nearest (1 - window) T.
 
-The report calls a run converged when either test passes (``ConvergenceConfig.probes``) and
-shows both. The strongest evidence stays a budget sweep (``jepax sweep steps=[N, 2N, ...]``):
-``jepax report`` shows how much each arm's loss, drift and R² change when the budget doubles,
-and recomputes every run's verdict from its metrics.jsonl with its own rule (``report
-convergence.*``), so runs trained at different times are judged alike.
+The control test (``control_settling``). Loss and probes are training quantities; what an
+arm comparison's control column compares is closed-loop success, and it can keep moving after
+both have flattened (Reacher, tiny: every run passed the loss test at 2736 steps, yet Visual
+went from 42 % to 78 % success on the same scenarios at 5472). With the snapshot evaluated in
+closed loop like the final model (the sweep's ``snapshot_control``), the run's control is
+*not settled* when success changes by >= ``control_tol`` (10 points) with an exact McNemar
+p < ``control_alpha`` (0.05) between them. It only detects a change, and at N = 50 only a
+large one, so it can fail a run but never proves one trained.
+
+The report calls a run converged when the loss or the probe test passes
+(``ConvergenceConfig.probes``) and the control test, where it was run, does not fail
+(``ConvergenceConfig.control``), and shows all three. The strongest evidence stays a budget
+sweep (``jepax sweep steps=[N, 2N, ...]``): ``jepax report`` shows how much each arm's loss,
+drift and R² change when the budget doubles, and recomputes every run's verdict from its
+metrics.jsonl with its own rule (``report convergence.*``), so runs trained at different times
+are judged alike.
 """
 
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -96,6 +108,15 @@ class ConvergenceConfig:
     probes: bool = True
     """Whether a run whose probes settled (the probe test) counts as converged when its loss
     test fails. Both verdicts are always recorded."""
+    control_tol: float = 0.10
+    """Control test: smallest change of closed-loop success (absolute, final minus snapshot)
+    that fails the test, when it is also significant."""
+    control_alpha: float = 0.05
+    """Control test: the exact McNemar p below which a change of ``control_tol`` or more counts
+    as a change, not noise of N scenarios."""
+    control: bool = True
+    """Whether a run whose control test fails is not converged, whatever its loss and probe
+    tests say. Runs without snapshot control (no test) are judged by the other two."""
 
 
 def read_metrics(run_dir: str | Path) -> list[dict]:
@@ -233,15 +254,42 @@ def snapshot_training(run_dir: str | Path, step: int) -> tuple[int, int]:
     return step + cooldown, cooldown
 
 
+def compared_snapshot(
+    run_dir: str | Path, steps: Sequence[int], last_step: int | None, rule: ConvergenceConfig
+) -> tuple[int, tuple[int, int], str | None]:
+    """Which of a run's snapshots the probe and control tests compare with the final model.
+
+    An annealed one (``train.snapshot_cooldown``: the model of a shorter budget) when the run
+    has any: the one whose trained steps are nearest half the budget (the budget sweep's
+    doubling); otherwise the one nearest the loss test's tail start, ``(1 - window) *
+    last_step`` (the latest one when ``last_step`` is unknown).
+
+    Returns:
+        (snapshot step, (trained steps, cooldown steps), a phrase naming the comparison for an
+        annealed snapshot, else None).
+    """
+    trained = {s: snapshot_training(run_dir, s) for s in steps}
+    annealed = [s for s in steps if trained[s][1] > 0]
+    if annealed and last_step:
+        step = min(annealed, key=lambda s: (abs(trained[s][0] - last_step / 2), -s))
+        done, cooldown = trained[step]
+        which = (
+            f"from the model of {done / last_step:.0%} of the budget (the run at "
+            f"{step / last_step:.0%}, annealed to zero over {cooldown} more steps) to the final "
+            "model"
+        )
+        return step, trained[step], which
+    target = (1 - rule.window) * last_step if last_step else max(steps)
+    step = min(steps, key=lambda s: (abs(s - target), -s))
+    return step, trained[step], None
+
+
 def probe_settling(
     run_dir: str | Path, last_step: int | None, rule: ConvergenceConfig | None = None
 ) -> dict:
     """The probe test of the module docstring for one run.
 
-    Which snapshot is compared: an annealed one (``train.snapshot_cooldown``: the model of a
-    shorter budget) when the run has any, the one whose trained steps are nearest half the
-    budget (the budget sweep's doubling); otherwise the snapshot nearest the loss test's tail
-    start, ``(1 - window) * last_step``.
+    The snapshot compared is ``compared_snapshot``'s (the model of half the budget).
 
     Args:
         run_dir: the run (its ``eval/{forecast,decode}.json``, ``eval/snapshots/`` and
@@ -268,19 +316,9 @@ def probe_settling(
     final = _probe_numbers(Path(run_dir) / "eval")
     if not snaps or final is None:
         return out
-    trained = {s: snapshot_training(run_dir, s) for s in snaps}
-    annealed = [s for s in snaps if trained[s][1] > 0]
-    if annealed and last_step:
-        step = min(annealed, key=lambda s: (abs(trained[s][0] - last_step / 2), -s))
-        steps, cooldown = trained[step]
-        out["rule"] = (
-            f"from the model of {steps / last_step:.0%} of the budget (the run at "
-            f"{step / last_step:.0%}, annealed to zero over {cooldown} more steps) to the final "
-            f"model, {tolerances}"
-        )
-    else:
-        target = (1 - rule.window) * last_step if last_step else max(snaps)
-        step = min(snaps, key=lambda s: (abs(s - target), -s))
+    step, trained, which = compared_snapshot(run_dir, snaps, last_step, rule)
+    if which:
+        out["rule"] = f"{which}, {tolerances}"
     snap = _probe_numbers(snaps[step])
     if snap is None or snap[2] != final[2]:
         return out
@@ -293,8 +331,8 @@ def probe_settling(
     out.update(
         settled=bool(settled),
         snapshot_step=int(step),
-        snapshot_trained_steps=int(trained[step][0]),
-        snapshot_cooldown_steps=int(trained[step][1]),
+        snapshot_trained_steps=int(trained[0]),
+        snapshot_cooldown_steps=int(trained[1]),
         drift_snapshot=d0,
         drift_final=d1,
         drift_change=float(drift_change),
@@ -306,14 +344,106 @@ def probe_settling(
     return out
 
 
-def run_verdict(loss: dict, probes: dict, rule: ConvergenceConfig | None = None) -> bool | None:
-    """A run's converged verdict from its loss test (``convergence``) and its probe test
-    (``probe_settling``): either passing, when ``rule.probes``; the loss test alone otherwise.
-    None when no test could judge."""
+def control_path(ev: Path, result: str = "control") -> Path:
+    """Where a control result named ``result`` lies in an eval folder: ``control.json`` for the
+    default draw, ``<result>/control.json`` for another (``control-unsolved``)."""
+    return ev / "control.json" if result == "control" else ev / result / "control.json"
+
+
+def snapshot_controls(run_dir: str | Path, result: str = "control") -> dict[int, Path]:
+    """{step: control.json} of the snapshots whose closed-loop control (``result``) exists."""
+    root = Path(run_dir) / "eval" / "snapshots"
+    out = {}
+    for d in sorted(root.glob("step-*")) if root.is_dir() else []:
+        path = control_path(d, result)
+        if path.is_file():
+            try:
+                out[int(d.name.split("-", 1)[1])] = path
+            except ValueError:
+                continue
+    return out
+
+
+def control_settling(
+    run_dir: str | Path,
+    last_step: int | None,
+    rule: ConvergenceConfig | None = None,
+    result: str = "control",
+) -> dict:
+    """The control test: does closed-loop success still change from the model of half the
+    budget to the final one, on the same scenarios?
+
+        changed  <=>  |success(T) - success(s)| >= control_tol  and  McNemar p < control_alpha
+        settled  <=>  not changed
+
+    with s the snapshot ``compared_snapshot`` picks (the probe test's), both evaluated with the
+    same planner on the same scenarios (``<run>/eval/snapshots/step-<N>/control.json`` beside
+    ``<run>/eval/control.json``; the sweep's ``snapshot_control``). The loss and probe tests
+    watch training quantities; on Reacher control kept improving after both had flattened
+    (docs/results.md), which only this test or a budget sweep can show. It is a test of no
+    *detectable* change: with 50 scenarios a change under ~20 points is rarely significant,
+    so a pass is weak evidence and a budget sweep stays the strong one.
+
+    Returns:
+        {"settled": bool | None (None: no snapshot control, or the scenario sets differ),
+        "snapshot_step", "success_snapshot", "success_final", "success_change" (signed),
+        "n", "final_only", "snapshot_only" (discordant scenarios), "mcnemar_p",
+        "rule": a sentence}.
+    """
+    from jepax.eval.stats import compare_control
+
+    rule = rule or ConvergenceConfig()
+    test = (
+        f"closed-loop success changes by >= {rule.control_tol:.0%} points with exact McNemar "
+        f"p < {rule.control_alpha} on the same scenarios"
+    )
+    out: dict = {"settled": None, "snapshot_step": None, "rule": f"not settled when {test}"}
+    snaps = snapshot_controls(run_dir, result)
+    final_path = control_path(Path(run_dir) / "eval", result)
+    if not snaps or not final_path.is_file():
+        return out
+    step, _, which = compared_snapshot(run_dir, list(snaps), last_step, rule)
+    if which:
+        out["rule"] = f"{which}, not settled when {test}"
+    try:
+        final = json.loads(final_path.read_text())
+        snap = json.loads(snaps[step].read_text())
+        overall = compare_control(final, snap, n_mc=2_000)["all"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return out  # unreadable, or another scenario set: no verdict
+    change = overall["success_a"] - overall["success_b"]
+    p = overall["mcnemar"]["p_value"]
+    changed = abs(change) >= rule.control_tol - 1e-9 and p < rule.control_alpha
+    out.update(
+        settled=not changed,
+        snapshot_step=int(step),
+        success_snapshot=overall["success_b"],
+        success_final=overall["success_a"],
+        success_change=float(change),
+        n=overall["n"],
+        final_only=overall["mcnemar"]["a_only"],
+        snapshot_only=overall["mcnemar"]["b_only"],
+        mcnemar_p=float(p),
+    )
+    return out
+
+
+def run_verdict(
+    loss: dict,
+    probes: dict,
+    rule: ConvergenceConfig | None = None,
+    control: dict | None = None,
+) -> bool | None:
+    """A run's converged verdict from its loss test (``convergence``), its probe test
+    (``probe_settling``) and its control test (``control_settling``): the loss or the probe
+    test passing (the probe test only when ``rule.probes``), and, when ``rule.control``, the
+    control test not failing. None when neither the loss nor the probe test could judge."""
     rule = rule or ConvergenceConfig()
     verdicts = [loss.get("converged")] + ([probes.get("settled")] if rule.probes else [])
     known = [v for v in verdicts if v is not None]
-    return any(known) if known else None
+    if not known:
+        return None
+    return any(known) and not (rule.control and (control or {}).get("settled") is False)
 
 
 def plot_loss_curve(rows: list[dict], path: str | Path, title: str = "") -> Path:

@@ -18,6 +18,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from jepax import commands
+from jepax.curves import control_path
 from jepax.stages import Stages, verbose
 
 
@@ -125,27 +126,38 @@ class Experiment(Stages):
         planner: list[str],
         name: str = "control",
         extra: Sequence[str] = (),
+        snapshots: bool = False,
     ):
         """`jepax control` of a trained run (two videos) into ``eval/control.json``, or with
         another ``name`` into ``eval/<name>/control.json`` (a second draw: ``extra`` control
         overrides, e.g. ``scenarios.unsolved_only=true``); skipped when newer than the deployed
-        weights."""
-        out = run / "eval" if name == "control" else run / "eval" / name
-        self.run(
-            f"{name} {run.name}",
-            out / "control.json",
-            commands.control,
-            [
-                f"run={run}",
-                f"data={corpus}",
-                *planner,
-                f"preset={preset}",
-                f"out={out}",
-                "videos=2",
-                *extra,
-            ],
-            after=run / "deploy" / "weights.pt",
-        )
+        weights. With ``snapshots``, each snapshot the run kept is evaluated the same way, on
+        the same scenarios, into ``eval/snapshots/step-<N>/`` (no videos; the control test of
+        convergence, ``jepax.curves.control_settling``)."""
+        models = [(run, run / "deploy" / "weights.pt", run / "eval", run.name, 2)]
+        if snapshots:
+            for snap in sorted((run / "snapshots").glob("step-*")):
+                if (snap / "weights.pt").is_file():
+                    label = f"{run.name}@{snap.name.split('-', 1)[1].lstrip('0') or '0'}"
+                    ev = run / "eval" / "snapshots" / snap.name
+                    models.append((snap, snap / "weights.pt", ev, label, 0))
+        for model, weights, ev, label, videos in models:
+            out = control_path(ev, name).parent
+            self.run(
+                f"{name} {label}",
+                out / "control.json",
+                commands.control,
+                [
+                    f"run={model}",
+                    f"data={corpus}",
+                    *planner,
+                    f"preset={preset}",
+                    f"out={out}",
+                    f"videos={videos}",
+                    *extra,
+                ],
+                after=weights,
+            )
 
     def references(
         self, corpus: Path, preset: str, name: str = "refs", extra: Sequence[str] = ()

@@ -15,7 +15,14 @@ import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from jepax.curves import convergence, probe_settling, read_metrics, run_verdict, val_curve
+from jepax.curves import (
+    control_settling,
+    convergence,
+    probe_settling,
+    read_metrics,
+    run_verdict,
+    val_curve,
+)
 from jepax.data.corpus import read_manifest
 from jepax.data.plan import PLAN_FILE
 from jepax.envs.suites import suite_name
@@ -64,12 +71,15 @@ def describe_run(run: str | Path) -> list[str]:
     t = meta.get("training") or {}
     rows = read_metrics(run)
     loss = convergence(rows) if rows else {}
-    probes = probe_settling(run, loss.get("last_step") or t.get("steps"))
+    last = loss.get("last_step") or t.get("steps")
+    probes = probe_settling(run, last)
+    settling = control_settling(run, last)
     words = {True: "converged", False: "NOT converged", None: "no verdict"}
     finished = bool(t.get("finished"))
     # A run that never wrote its finished training record (stopped, killed, still running) has
     # no verdict: its curve is cut where it stopped, not where its budget ends.
-    conv = words[run_verdict(loss, probes)] if finished else "no convergence verdict"
+    verdict = run_verdict(loss, probes, control=settling)
+    conv = words[verdict] if finished else "no convergence verdict"
     tests = []
     if loss.get("improvement") is not None:
         tests.append(
@@ -83,6 +93,12 @@ def describe_run(run: str | Path) -> list[str]:
             f"probe test {'passed' if probes['settled'] else 'failed'}: from step "
             f"{probes['snapshot_step']} drift {100 * probes['drift_change']:+.1f} %"
             + ("" if r2 is None else f", R² {r2:+.3f}")
+        )
+    if settling.get("settled") is not None:
+        tests.append(
+            f"control test {'passed' if settling['settled'] else 'failed'}: from step "
+            f"{settling['snapshot_step']} success {100 * settling['success_snapshot']:.0f} -> "
+            f"{100 * settling['success_final']:.0f} % (McNemar p {settling['mcnemar_p']:.2g})"
         )
     nums = f" ({'; '.join(tests)})" if tests else ""
     steps, values = val_curve(rows)

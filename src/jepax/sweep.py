@@ -9,14 +9,15 @@ Every (arm, seed[, budget]) is trained with the same preset, budget and optimisa
 (``train_overrides=[...]`` adds overrides for all of them), then probed (latents, forecast,
 decode; also the model of half the budget, the run at 40 % annealed over 10 % more steps,
 ``snapshots=[0.4] snapshot_cooldown=0.1``, for the probe test of convergence) and, with
-``with_control=true``, evaluated in closed loop on the same scenarios with the corpus's suite's
-planner (``Suite.control_defaults``: z-CEM with one action prior on the tabletop suite, CEM with
-LeWM's protocol on a single-task env), beside random and expert reference rows. Each stage is
-skipped when done and training resumes from its checkpoint, so an interrupted sweep continues
-where it stopped when run again. The report (``<out>/report``) aggregates seeds (mean ± SD, seed
-dots), runs the paired tests (episode-clustered sign-flip over the scenarios pooled across
-seeds, exact McNemar per seed), shows each run's loss curve and convergence verdict, and, with
-several budgets, drift and R² against the budget.
+``with_control=true``, evaluated in closed loop on the same scenarios (the snapshot too, for
+the control test of convergence, ``snapshot_control=true``) with the corpus's suite's planner
+(``Suite.control_defaults``: z-CEM with one action prior on the tabletop suite, CEM with LeWM's
+protocol on a single-task env), beside random and expert reference rows. Each stage is skipped
+when done and training resumes from its checkpoint, so an interrupted sweep continues where it
+stopped when run again. The report (``<out>/report``) aggregates seeds (mean ± SD, seed dots),
+runs the paired tests (episode-clustered sign-flip over the scenarios pooled across seeds,
+exact McNemar per seed), shows each run's loss curve and convergence verdict, and, with several
+budgets, drift and R² against the budget.
 
 Layout::
 
@@ -84,6 +85,10 @@ class SweepConfig:
     snapshot_cooldown: float = 0.1
     """``train.snapshot_cooldown`` of every run: each snapshot annealed to zero over this
     fraction of the budget ([0.4] with 0.1: the model of half the budget); 0: raw snapshots."""
+    snapshot_control: bool = True
+    """Also evaluate each snapshot in closed loop, on the same scenarios and draws as its final
+    model (``eval/snapshots/step-<N>/control.json``): the control test of convergence
+    (``jepax.curves.control_settling``; one more control per run and draw)."""
     jobs: int = 1
     """Runs trained and evaluated side by side, each in its own process with an equal share of
     the torch threads (``Experiment.parallel``); 2 on a 2-core CPU finishes tiny sweeps sooner."""
@@ -210,8 +215,9 @@ def _sweep_run(
         snapshots=c.snapshots,
         snapshot_cooldown=c.snapshot_cooldown,
     )
+    snaps = c.snapshot_control
     if c.with_control:
-        s.control(arm, run, corpus, c.preset, planner)
+        s.control(arm, run, corpus, c.preset, planner, snapshots=snaps)
     if c.unsolved_too:
-        s.control(arm, run, corpus, c.preset, planner, UNSOLVED_RESULT, [UNSOLVED])
+        s.control(arm, run, corpus, c.preset, planner, UNSOLVED_RESULT, [UNSOLVED], snaps)
     return run

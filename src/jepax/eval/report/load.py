@@ -28,6 +28,7 @@ from omegaconf import OmegaConf
 
 from jepax.curves import (
     ConvergenceConfig,
+    control_settling,
     convergence,
     probe_settling,
     read_metrics,
@@ -48,8 +49,9 @@ def _load(path: Path):
 def load_run(run: Path, rule: ConvergenceConfig | None = None, control: str = "control") -> dict:
     """Everything the report reads from one run directory; a finished run's convergence
     verdict is recomputed by ``rule`` (default: ``ConvergenceConfig()``) from its metrics.jsonl
-    (the loss test: ``converged_loss``) and its snapshot probes (the probe test: ``probes``);
-    ``converged`` is ``jepax.curves.run_verdict`` of the two. ``control`` names the run's
+    (the loss test: ``converged_loss``), its snapshot probes (the probe test: ``probes``) and
+    its snapshot control (the control test: ``control``, on the same control result);
+    ``converged`` is ``jepax.curves.run_verdict`` of the three. ``control`` names the run's
     control result: ``eval/<control>.json``, or ``eval/<control>/control.json`` (a `jepax
     control out=<run>/eval/<control>`, e.g. one per scenario protocol)."""
     run = Path(run)
@@ -71,13 +73,16 @@ def load_run(run: Path, rule: ConvergenceConfig | None = None, control: str = "c
     training = meta.get("training")
     if training and training.get("finished"):
         loss = convergence(rows, rule)
-        probes = probe_settling(run, loss.get("last_step") or training.get("steps"), rule)
+        last = loss.get("last_step") or training.get("steps")
+        probes = probe_settling(run, last, rule)
+        settling = control_settling(run, last, rule, control)
         training = {
             **training,
             **loss,
             "converged_loss": loss["converged"],
             "probes": probes,
-            "converged": run_verdict(loss, probes, rule),
+            "control": settling,
+            "converged": run_verdict(loss, probes, rule, settling),
         }
     return {
         "dir": str(run),

@@ -150,10 +150,11 @@ def _signed(x: float | None, pct: bool) -> str:
 
 def training_table(runs: list[dict]) -> tuple[str, list[dict]]:
     """One row per run: budget, steps done, the loss test (final smoothed val loss, the tail's
-    gain and share), the probe test (drift and R² from the snapshot to the final model) and the
-    run's verdict (both rules in the table's note; ``jepax.curves``). Runs of several
+    gain and share), the probe test (drift and R² from the snapshot to the final model), the
+    control test (closed-loop success from the snapshot to the final model) and the run's
+    verdict (both rules in the table's note; ``jepax.curves``). Runs of several
     environments get an Environment column and are grouped by it."""
-    rows, numbers, rule, probe_rule = [], [], None, None
+    rows, numbers, rule, probe_rule, control_rule = [], [], None, None, None
     yes = {True: "yes", False: "**no**", None: "-"}
     several = len({r["suite"] for r in runs}) > 1
     for r in sorted(
@@ -161,8 +162,10 @@ def training_table(runs: list[dict]) -> tuple[str, list[dict]]:
     ):
         t = r.get("training") or {}
         p = t.get("probes") or {}
+        c = t.get("control") or {}
         rule = rule or t.get("rule")
         probe_rule = probe_rule or (p.get("rule") if p.get("settled") is not None else None)
+        control_rule = control_rule or (c.get("rule") if c.get("settled") is not None else None)
         imp, share = t.get("improvement"), t.get("share")
         end = t.get("loss_end")
         numbers.append(
@@ -176,28 +179,41 @@ def training_table(runs: list[dict]) -> tuple[str, list[dict]]:
             if p.get("settled") is not None
             else "- | - | - | -"
         )
+        control_cells = (
+            f"{100 * c['success_snapshot']:.0f} -> {100 * c['success_final']:.0f} % "
+            f"({c['final_only']} : {c['snapshot_only']}, p {c['mcnemar_p']:.2g}) | "
+            f"{yes[c['settled']]}"
+            if c.get("settled") is not None
+            else "- | -"
+        )
         rows.append(
             ("| " + _env(r["suite"]) + " " if several else "")
             + f"| {_label(r['arm'])} | {r['seed']} | {t.get('steps', '?')}/"
             f"{t.get('budget_steps', '?')} | {'-' if end is None else f'{end:.4f}'} | "
             f"{_signed(imp, True)} | {'-' if share is None else f'{100 * share:.1f} %'} | "
             f"{yes[t.get('converged_loss', t.get('converged'))]} | {probe_cells} | "
-            f"{yes[t.get('converged')]} |"
+            f"{control_cells} | {yes[t.get('converged')]} |"
         )
     head = (
         "| Arm | seed | steps / budget | val pred. loss (smoothed, end) | tail's gain (of the "
         "loss) | tail's share of the run's gain | loss test | snapshot step | drift snapshot "
-        "-> final | R² change | probe test | converged |\n"
-        "|---|---|---|---|---|---|---|---|---|---|---|---|"
+        "-> final | R² change | probe test | control success snapshot -> final (discordant, "
+        "McNemar) | control test | converged |\n"
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
     )
     if several:
         head = "| Environment " + head.replace("\n", "\n|---", 1)
     note = f"Loss test: {rule}." if rule else "No run has a convergence record."
     if probe_rule:
         note += (
-            f" Probe test: {probe_rule}. A run is converged when either test passes: a JEPA's "
-            "loss is a moving target (the encoder co-adapts), so it can keep falling after the "
-            "compared quantities have settled (`jepax.curves`)."
+            f" Probe test: {probe_rule}. A run is converged when either test passes (unless "
+            "its control test fails): a JEPA's loss is a moving target (the encoder co-adapts), "
+            "so it can keep falling after the compared quantities have settled (`jepax.curves`)."
+        )
+    if control_rule:
+        note += (
+            f" Control test: {control_rule}; a run whose control test fails is not converged, "
+            "whatever its loss and probes say (it detects a change, so a pass is weak evidence)."
         )
     return head + "\n" + "\n".join(rows) + "\n\n" + note, numbers
 
