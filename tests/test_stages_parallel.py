@@ -96,7 +96,8 @@ def test_a_failing_job_stops_the_others_and_is_one_line(tmp_path, capfd, monkeyp
     s = Stages(tmp_path)
     jobs = [
         ("slow", toy_job, ("slow", ["sleep", str(tmp_path / "slow.txt"), "120"])),
-        ("bad", toy_job, ("bad", ["fail", "data= is missing"])),
+        # fails once the sleeping job is running (a loaded machine starts processes slowly)
+        ("bad", toy_job, ("bad", ["fail", "data= is missing", str(tmp_path / "slow.txt")])),
         ("never", toy_job, ("never", ["ok", str(tmp_path / "never.txt")])),
     ]
     t = time.time()

@@ -109,7 +109,8 @@ class ToyCommand:
     level, so a spawned job process can unpickle it). Its "config" is the overrides list:
     ``["ok", <file>]`` writes the file with this process's pid and torch thread count;
     ``["sleep", <file>, <s>]`` writes its pid, then sleeps (a stop signal interrupts it);
-    ``["fail", <msg>]`` raises ``SystemExit(msg)``; ``["kill"]`` kills this process with
+    ``["fail", <msg>[, <file>]]`` raises ``SystemExit(msg)`` (once ``<file>`` exists, up to
+    60 s: after another job has started); ``["kill"]`` kills this process with
     SIGKILL (a job gone without a word)."""
 
     def configure(self, overrides: list[str]) -> list[str]:
@@ -125,6 +126,10 @@ class ToyCommand:
 
         kind, *rest = argv
         if kind == "fail":
+            for _ in range(600 if len(rest) > 1 else 0):  # wait for another job to have started
+                if Path(rest[1]).exists():
+                    break
+                time.sleep(0.1)
             raise SystemExit(rest[0])
         if kind == "kill":
             import signal
