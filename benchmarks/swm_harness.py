@@ -26,7 +26,7 @@ import numpy as np
 
 def compare(a: list[dict], b: list[dict]) -> dict:
     """Agreement of two control.json scenario lists (harness=jepax `a`, harness=swm `b`)."""
-    from jepax.eval.stats import mcnemar_exact, wilson_interval
+    from jepax.stats import mcnemar_exact, wilson_interval
 
     keys = ("id", "episode", "start_row", "goal_row", "budget_rows")
     if [[s[k] for k in keys] for s in a] != [[s[k] for k in keys] for s in b]:

@@ -433,7 +433,7 @@ def stats(cfg: DictConfig) -> Path:
     """Paired sign-flip and McNemar tests of two control results; stats.json."""
     from jepax.data.corpus import write_json_atomic
     from jepax.eval.report.config import StatsConfig
-    from jepax.eval.stats import compare_control, format_rate
+    from jepax.stats import compare_control, format_rate
 
     c = structured(StatsConfig, cfg)
     if not c.a or not c.b:

@@ -390,7 +390,7 @@ def control_settling(
         "n", "final_only", "snapshot_only" (discordant scenarios), "mcnemar_p",
         "rule": a sentence}.
     """
-    from jepax.eval.stats import compare_control
+    from jepax.stats import compare_control
 
     rule = rule or ConvergenceConfig()
     test = (

@@ -17,7 +17,7 @@ from jepax.envs.tabletop.tasks import get_config
 from jepax.eval.control.mpc import MPCRun
 from jepax.eval.control.sim_rollout import Roller, SimulatorCost, state_cost
 from jepax.eval.control.tabletop import TabletopScenarioRows, success_readings
-from jepax.eval.stats import success_summary, wilson_interval
+from jepax.stats import success_summary, wilson_interval
 
 
 def _control(corpus, out, *overrides):

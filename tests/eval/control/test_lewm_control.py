@@ -84,7 +84,7 @@ def test_expert_replay_reaches_the_dataset_goal(setups, env):
 
 def test_same_scenarios_for_every_method_and_mcnemar(setups, tmp_path):
     from jepax.cli import main
-    from jepax.eval.stats import mcnemar_exact
+    from jepax.stats import mcnemar_exact
 
     a = _control(setups, "tworoom", "planner=expert")
     b = _control(setups, "tworoom", "planner=random")

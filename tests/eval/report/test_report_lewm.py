@@ -10,8 +10,8 @@ from omegaconf import OmegaConf
 
 from jepax.eval.report.build import build_report
 from jepax.eval.report.load import run_suite
-from jepax.eval.stats import mcnemar_exact
 from jepax.pipelines import family_of
+from jepax.stats import mcnemar_exact
 
 # env -> arm -> per-seed numbers (seeds 0 and 1); Two-Room has no object (effector_pos only).
 DRIFT = {

@@ -41,9 +41,9 @@ from jepax.envs.tabletop.tasks.base import Scenario as TaskScenario
 from jepax.errors import UsageError
 from jepax.eval.control.mpc import MPCRun, ScenarioRows, drive, keep_record, make_planner, outcome
 from jepax.eval.probes.encode import pick_device
-from jepax.eval.stats import format_rate, success_summary
 from jepax.identity import check_evaluable, corpus_fingerprint
 from jepax.plan.config import check_planner_config
+from jepax.stats import format_rate, success_summary
 
 GOAL_STATE_KEYS = ("obj_pos", "obj_rot", "ee_pos", "ee_open")
 """The goal row's privileged state kept for the state cost and the goal-offset test."""

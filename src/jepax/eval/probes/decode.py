@@ -24,7 +24,7 @@ import torch
 from jepax.eval.probes.config import ResolvedFit
 from jepax.eval.probes.forecast import fit_standardizer
 from jepax.eval.probes.mlp import MLP, train_probe
-from jepax.eval.stats import mean_sd
+from jepax.stats import mean_sd
 
 
 def r2_groups(pred: np.ndarray, true: np.ndarray, groups: dict[str, list[int]]) -> dict:

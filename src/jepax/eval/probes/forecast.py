@@ -31,7 +31,7 @@ from torch import nn
 from jepax.eval.probes.config import ResolvedFit
 from jepax.eval.probes.latents import episode_positions
 from jepax.eval.probes.mlp import MLP, train_probe
-from jepax.eval.stats import mean_sd
+from jepax.stats import mean_sd
 
 STD_FLOOR = 1e-6
 """Dimensions whose fit-episode SD is below this are divided by 1 instead (constant dims)."""

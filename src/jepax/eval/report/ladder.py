@@ -25,7 +25,7 @@ from omegaconf import OmegaConf
 from jepax.errors import UsageError
 from jepax.eval.control.tabletop import rung_label
 from jepax.eval.report.labels import ARM_LABEL
-from jepax.eval.stats import success_summary
+from jepax.stats import success_summary
 
 RUNG_ORDER = ("expert", "sim+state", "sim+latent", "sim+pixels", "model+latent", "random")
 SHARED = ("data", "scenarios.protocol", "scenarios.goal_offset", "scenarios.split", "camera")

@@ -38,8 +38,8 @@ from jepax.curves import (
 from jepax.envs.suites import DEFAULT_SUITE, corpus_suite_name, record_suite, suite_named
 from jepax.eval.report.labels import ARM_ORDER
 from jepax.eval.report.ladder import rung_of
-from jepax.eval.stats import mean_sd
 from jepax.identity import comparison_identity
+from jepax.stats import mean_sd
 
 
 def _load(path: Path):

@@ -22,7 +22,7 @@ from jepax.eval.report.ladder import ladder_section, load_controls
 from jepax.eval.report.load import fmt_mean_sd, protocol_record, runs_by_arm, vs_baseline
 from jepax.eval.report.runs import converged_text
 from jepax.eval.report.section import Inputs
-from jepax.eval.stats import compare_control
+from jepax.stats import compare_control
 
 FAMILY_ORDER = ("insertion", "grasping", "stacking", "placement", "tossing", "pushing")
 """The evaluated families (`EVALUATED_FAMILIES`) in the column order of the paper's Table 4; a

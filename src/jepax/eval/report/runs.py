@@ -18,8 +18,8 @@ from jepax.curves import CURVE_TERM
 from jepax.envs.suites import suite_named
 from jepax.eval.report.labels import ARM_LABEL, ARM_ORDER
 from jepax.eval.report.load import env_order
-from jepax.eval.stats import compare_control_pooled, mean_sd
 from jepax.identity import comparison_identity, identity_differences
+from jepax.stats import compare_control_pooled, mean_sd
 
 AXES = ("x", "y", "z")
 

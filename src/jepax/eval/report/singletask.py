@@ -23,7 +23,7 @@ from jepax.eval.report.load import (
 )
 from jepax.eval.report.runs import converged_text
 from jepax.eval.report.section import Inputs
-from jepax.eval.stats import compare_control, mean_sd
+from jepax.stats import compare_control, mean_sd
 
 AGENT_NOTE = "†"
 """Footnote mark of an R^2 cell that decodes the agent's position (no object in the scene)."""

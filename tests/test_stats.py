@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.stats import binomtest
 
-from jepax.eval.stats import mcnemar_exact, mean_sd, sign_flip_exact, sign_flip_test
+from jepax.stats import mcnemar_exact, mean_sd, sign_flip_exact, sign_flip_test
 
 
 def test_mean_sd_is_sample_sd():
@@ -83,7 +83,7 @@ def _ctl(successes, episodes, first_id=0):
 def test_pooled_sign_flip_clusters_an_episode_across_seeds():
     """Seeds pool scenarios, not clusters: 2 seeds x 6 scenarios of 3 episodes are 12
     differences in 3 clusters, so the smallest attainable p stays 2 / 2^3 = 0.25."""
-    from jepax.eval.stats import compare_control_pooled, sign_flip_exact
+    from jepax.stats import compare_control_pooled, sign_flip_exact
 
     eps = [0, 0, 1, 1, 2, 2]
     a, b = _ctl([1] * 6, eps), _ctl([0] * 6, eps)
@@ -99,7 +99,7 @@ def test_pooled_sign_flip_clusters_an_episode_across_seeds():
 
 
 def test_pooled_sign_flip_refuses_mismatched_scenarios():
-    from jepax.eval.stats import compare_control_pooled
+    from jepax.stats import compare_control_pooled
 
     eps = [0, 1, 2]
     a, b = _ctl([1, 0, 1], eps), _ctl([0, 0, 1], eps)
