@@ -102,6 +102,19 @@ def test_report_compares_the_largest_budget_and_shows_the_sweep(sweep):
     assert drift["values"] == pytest.approx(expected)
     assert set(numbers["budget"]["visual"]) == {"2", "4"}  # JSON keys
     assert len(numbers["budget"]["jepax"]["4"]["drift"]) == 2
+    for steps in (2, 4):  # control against the budget: each seed's success on the same draw
+        controls = [
+            json.loads(
+                (
+                    sweep / "runs" / f"jepax_seed{s}_steps{steps}" / "eval" / "control.json"
+                ).read_text()
+            )
+            for s in (0, 1)
+        ]
+        cell = numbers["budget"]["jepax"][str(steps)]
+        assert cell["success"] == pytest.approx([c["success"]["overall"] for c in controls])
+        assert cell["scenarios"] == [len(c["scenarios"]) for c in controls]
+    assert "control success (pooled)" in md and "success at next budget" in md
     pooled = numbers["paired_pooled"]["tworoom"]["jepax"]
     assert pooled["seeds"] == [0, 1] and len(pooled["mcnemar_per_seed"]) == 2
     for title in (

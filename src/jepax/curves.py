@@ -51,12 +51,15 @@ at the one nearest T / 2; a run with raw ones (older runs) at the one nearest (1
 
 The control test (``control_settling``). Loss and probes are training quantities; what an
 arm comparison's control column compares is closed-loop success, and it can keep moving after
-both have flattened (Reacher, tiny: every run passed the loss test at 2736 steps, yet Visual
-went from 42 % to 78 % success on the same scenarios at 5472). With the snapshot evaluated in
-closed loop like the final model (the sweep's ``snapshot_control``), the run's control is
-*not settled* when success changes by >= ``control_tol`` (10 points) with an exact McNemar
-p < ``control_alpha`` (0.05) between them. It only detects a change, and at N = 50 only a
-large one, so it can fail a run but never proves one trained.
+both have flattened. With the snapshot evaluated in closed loop like the final model, on the
+same scenarios (the sweep's ``snapshot_control``), the run's control is *not settled* when
+success changes by >= ``control_tol`` (10 points) with an exact McNemar p < ``control_alpha``
+(0.05). Measured on Reacher (tiny, 50 scenarios; docs/results.md): in the 2736-step runs the
+model of half the budget plans about as well as the final one (Visual 44 -> 42 %, 20 -> 30 %,
+34 -> 40 %: the test passes), yet a run of twice the budget takes Visual to 78 %, and inside
+that run the test sees it (its model of 2736 steps 48 % -> 78 %, p 0.004: it fails). It only
+detects a change, and at N = 50 only a large one, so it can fail a run but never proves one
+trained; a budget sweep stays the strong evidence.
 
 The report calls a run converged when the loss or the probe test passes
 (``ConvergenceConfig.probes``) and the control test, where it was run, does not fail
@@ -394,7 +397,7 @@ def control_settling(
 
     rule = rule or ConvergenceConfig()
     test = (
-        f"closed-loop success changes by >= {rule.control_tol:.0%} points with exact McNemar "
+        f"closed-loop success changes by >= {100 * rule.control_tol:.0f} points with exact McNemar "
         f"p < {rule.control_alpha} on the same scenarios"
     )
     out: dict = {"settled": None, "snapshot_step": None, "rule": f"not settled when {test}"}

@@ -19,7 +19,7 @@ from jepax.envs.suites import suite_named
 from jepax.eval.report.labels import ARM_LABEL, ARM_ORDER
 from jepax.eval.report.load import env_order
 from jepax.identity import comparison_identity, identity_differences
-from jepax.stats import compare_control_pooled, mean_sd
+from jepax.stats import compare_control_pooled, mean_sd, wilson_interval
 
 AXES = ("x", "y", "z")
 
@@ -299,7 +299,9 @@ def largest_budget(runs: list[dict]) -> list[dict]:
 
 
 def budget_numbers(runs: list[dict]) -> dict:
-    """{arm: {steps: {"drift": [...], "r2": [...], "converged": [...], "seeds": [...]}}}."""
+    """{arm: {steps: {"drift": [...], "r2": [...], "converged": [...], "seeds": [...],
+    "success": [...] (closed-loop success per seed, where the run has a control result),
+    "solved": [...], "scenarios": [...] (its k and N)}}}."""
     out: dict = defaultdict(lambda: defaultdict(lambda: defaultdict(list)))
     for r in runs:
         cell = out[r["arm"]][r["steps"] or 0]
@@ -313,7 +315,29 @@ def budget_numbers(runs: list[dict]) -> dict:
         g = _r2_group(r)
         if g:
             cell["r2"].append(r["decode"]["r2"][g])
+        scenarios = (r.get("control") or {}).get("scenarios")
+        if scenarios:
+            cell["success"].append(r["control"]["success"]["overall"])
+            cell["solved"].append(sum(bool(x["success"]) for x in scenarios))
+            cell["scenarios"].append(len(scenarios))
     return {a: {n: dict(c) for n, c in sorted(v.items())} for a, v in out.items()}
+
+
+def _pooled_success(cell: dict) -> str:
+    """Success pooled over the seeds of one budget: "k/N = x % (lo-hi)"; "-" without control."""
+    k, n = sum(cell.get("solved", [])), sum(cell.get("scenarios", []))
+    if not n:
+        return "-"
+    lo, hi = wilson_interval(k, n)
+    return f"{k}/{n} = {100 * k / n:.0f} % ({100 * lo:.0f}-{100 * hi:.0f})"
+
+
+def _success_change(cell: dict, nxt: dict | None) -> str:
+    """Change of the pooled success at the next budget, in points."""
+    if not nxt or not sum(cell.get("scenarios", [])) or not sum(nxt.get("scenarios", [])):
+        return "-"
+    rate = [sum(c["solved"]) / sum(c["scenarios"]) for c in (cell, nxt)]
+    return f"{100 * (rate[1] - rate[0]):+.0f} pp"
 
 
 def _ms(values: list[float], digits: int = 3) -> str:
@@ -353,10 +377,12 @@ def budget_table(numbers: dict) -> str:
     """Rows (arm, budget): val loss, drift, R², the loss rule's verdict, how much the val loss
     and the drift still change at the next budget, and whether the budget is stable (drift and
     R² hold at the next budget: the cross-budget convergence test of the compared metrics)."""
+    control = any(c.get("scenarios") for cells in numbers.values() for c in cells.values())
     lines = [
         "| Arm | steps | val pred. loss | Relative drift ↓ | R² ↑ | converged (loss rule) | "
-        "val loss at next budget | drift at next budget | stable at next budget |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "val loss at next budget | drift at next budget | stable at next budget |"
+        + (" control success (pooled) | success at next budget |" if control else ""),
+        "|---|---|---|---|---|---|---|---|---|" + ("---|---|" if control else ""),
     ]
     for arm in _order(numbers):
         budgets = list(numbers[arm])
@@ -371,39 +397,49 @@ def budget_table(numbers: dict) -> str:
             lines.append(
                 f"| {_label(arm)} | {n} | {_ms(c.get('val_loss', []), 4)} | {_ms(c['drift'])} | "
                 f"{_ms(c['r2'])} | {conv} | {loss_next} | {drift_next} | {stable} |"
+                + (f" {_pooled_success(c)} | {_success_change(c, nxt)} |" if control else "")
             )
     note = (
         f"Stable: doubling the budget changes the mean drift by < {BUDGET_DRIFT_TOL:.0%} "
         f"(relative) and the mean R² by < {BUDGET_R2_TOL} (absolute)."
     )
+    if control:
+        note += (
+            " Control success is pooled over the budget's seeds, with its 95 % Wilson interval; "
+            "every budget is evaluated on the same scenarios, so a change of success at the next "
+            "budget is the model's, not the draw's: stable drift and R² do not mean settled "
+            "control."
+        )
     return "\n".join(lines) + "\n\n" + note
 
 
 def budget_figure(numbers: dict, path: Path) -> None:
-    """Drift (left) and R² (right) against the training budget, one line per arm, a dot per
-    seed; the x axis is logarithmic (budgets double)."""
+    """Drift, R² and (where the runs have control results) closed-loop success against the
+    training budget, one line per arm, a dot per seed; the x axis is logarithmic (budgets
+    double)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 2, figsize=(8, 3.2))
+    keys = [("drift", "relative drift ↓"), ("r2", "R² ↑")]
+    if any(c.get("success") for cells in numbers.values() for c in cells.values()):
+        keys.append(("success", "control success ↑"))
+    fig, axes = plt.subplots(1, len(keys), figsize=(4 * len(keys), 3.2))
     for i, arm in enumerate(_order(numbers)):
         steps = list(numbers[arm])
-        for ax, key in zip(axes, ("drift", "r2"), strict=True):
-            means = [
-                np.mean(numbers[arm][n][key]) if numbers[arm][n][key] else np.nan for n in steps
-            ]
+        for ax, (key, _) in zip(axes, keys, strict=True):
+            cells = [numbers[arm][n].get(key, []) for n in steps]
+            means = [np.mean(v) if v else np.nan for v in cells]
             ax.plot(steps, means, "-o", ms=3, color=f"C{i}", label=_label(arm))
-            for n in steps:
-                vals = numbers[arm][n][key]
+            for n, vals in zip(steps, cells, strict=True):
                 ax.scatter([n] * len(vals), vals, s=8, color=f"C{i}", alpha=0.5)
-    for ax, name in zip(axes, ("relative drift ↓", "R² ↑"), strict=True):
+    for ax, (_, name) in zip(axes, keys, strict=True):
         ax.set_xscale("log", base=2)
         ax.set_xlabel("training budget (optimizer steps)")
         ax.set_ylabel(name)
         ax.legend(frameon=False, fontsize=7)
-    fig.suptitle("Frozen-representation quality against training budget", fontsize=9)
+    fig.suptitle("Representation quality and control against training budget", fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=130)
     plt.close(fig)
