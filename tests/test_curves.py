@@ -233,17 +233,17 @@ def test_either_test_makes_a_run_converged_unless_probes_are_off():
     assert run_verdict({"converged": False}, {"settled": True}, off) is False
 
 
-def _control(path, outcomes, episodes=None):
+def _control(path, outcomes, planner="cem"):
     """A control.json of the given per-scenario outcomes (scenario i from episode i // 2)."""
     import json
 
-    episodes = episodes or [i // 2 for i in range(len(outcomes))]
     scenarios = [
-        {"id": i, "episode": e, "config": "c", "family": "f", "start_row": 0, "success": bool(y)}
-        for i, (y, e) in enumerate(zip(outcomes, episodes, strict=True))
+        {"id": i, "episode": i // 2, "config": "c", "family": "f", "start_row": 0, "success": y}
+        for i, y in enumerate(map(bool, outcomes))
     ]
+    protocol = {"planner": planner, "run": str(path), "device": "cpu"}
     path.mkdir(parents=True, exist_ok=True)
-    (path / "control.json").write_text(json.dumps({"scenarios": scenarios}))
+    (path / "control.json").write_text(json.dumps({"scenarios": scenarios, "protocol": protocol}))
 
 
 def test_control_that_jumps_is_not_settled_and_noise_of_n_scenarios_is(tmp_path):
@@ -288,6 +288,10 @@ def test_no_snapshot_control_or_other_scenarios_give_no_control_verdict(tmp_path
     assert run_verdict({"converged": False}, {"settled": True}, control=none) is True
     _control(run / "eval" / "snapshots" / "step-000365", [1, 0, 1])  # another scenario set
     assert control_settling(run, 912)["settled"] is None
+    _control(run / "eval" / "snapshots" / "step-000365", [0, 0, 0, 0], planner="random")
+    assert control_settling(run, 912)["settled"] is None  # another planner: not the same test
+    _control(run / "eval" / "snapshots" / "step-000365", [0, 0, 0, 0])  # same up to run, device
+    assert control_settling(run, 912)["settled"] is True
     # a second draw is compared with its own kind: eval/<result>/control.json
     _control(run / "eval" / "snapshots" / "step-000365" / "control-unsolved", [0, 0, 0, 0])
     _control(run / "eval" / "control-unsolved", [1, 1, 1, 1])

@@ -367,6 +367,11 @@ def snapshot_controls(run_dir: str | Path, result: str = "control") -> dict[int,
     return out
 
 
+def _protocol(result: dict) -> dict:
+    """A control result's protocol without what names the model evaluated or where it ran."""
+    return {k: v for k, v in (result.get("protocol") or {}).items() if k not in ("run", "device")}
+
+
 def control_settling(
     run_dir: str | Path,
     last_step: int | None,
@@ -380,12 +385,12 @@ def control_settling(
         settled  <=>  not changed
 
     with s the snapshot ``compared_snapshot`` picks (the probe test's), both evaluated with the
-    same planner on the same scenarios (``<run>/eval/snapshots/step-<N>/control.json`` beside
-    ``<run>/eval/control.json``; the sweep's ``snapshot_control``). The loss and probe tests
-    watch training quantities; on Reacher control kept improving after both had flattened
-    (docs/results.md), which only this test or a budget sweep can show. It is a test of no
-    *detectable* change: with 50 scenarios a change under ~20 points is rarely significant,
-    so a pass is weak evidence and a budget sweep stays the strong one.
+    same planner and protocol on the same scenarios (``<run>/eval/snapshots/step-<N>/
+    control.json`` beside ``<run>/eval/control.json``; the sweep's ``snapshot_control``). The
+    loss and probe tests watch training quantities; on Reacher control kept improving after both
+    had flattened (docs/results.md), which only this test or a budget sweep can show. It is a
+    test of no *detectable* change: with 50 scenarios a change under ~20 points is rarely
+    significant, so a pass is weak evidence and a budget sweep stays the strong one.
 
     Returns:
         {"settled": bool | None (None: no snapshot control, or the scenario sets differ),
@@ -411,8 +416,10 @@ def control_settling(
     try:
         final = json.loads(final_path.read_text())
         snap = json.loads(snaps[step].read_text())
+        if _protocol(final) != _protocol(snap):
+            return out  # another planner, draw or success reading: not the same test
         overall = compare_control(final, snap, n_mc=2_000)["all"]
-    except (OSError, ValueError, KeyError, TypeError):
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
         return out  # unreadable, or another scenario set: no verdict
     change = overall["success_a"] - overall["success_b"]
     p = overall["mcnemar"]["p_value"]
