@@ -122,6 +122,18 @@ def test_lewm_demo_end_to_end(tmp_path, capfd, monkeypatch):
     logs = {p.stem for p in (tmp_path / "logs").iterdir()}
     assert {"collect", "train-visual", "control-jepax", "report"} <= logs
     assert "jepax train:" in (tmp_path / "logs" / "train-jepax.log").read_text()
+    # snapshot_control=true on the finished demo: only the snapshots' control is new, and the
+    # report's verdicts now include the control test
+    main(
+        ["demo", "preset=smoke", f"out={tmp_path}", "arms=[visual,jepax,shuffle]", "data_seed=3"]
+        + ["seed=1", "steps=3", "snapshot_control=true"]
+    )
+    out = capfd.readouterr().out
+    assert "train jepax: reusing" in out and "control jepax: reusing" in out
+    for arm in ("visual", "jepax", "shuffle"):
+        snap = tmp_path / "runs" / arm / "eval" / "snapshots" / "step-000001" / "control.json"
+        assert json.loads(snap.read_text())["protocol"]["planner"] == "cem"
+    assert "Control test:" in (tmp_path / "report" / "report.md").read_text()
 
 
 def test_lewm_demo_trains_its_arms_side_by_side(tmp_path, capfd, monkeypatch):

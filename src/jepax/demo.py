@@ -70,6 +70,10 @@ class DemoConfig:
     """``train.snapshot_cooldown`` of every run: each snapshot annealed to zero over this
     fraction of the budget, so [0.4] with 0.1 is the model of half the budget and the probe
     test is a doubling test (``jepax.curves``); 0: raw snapshots."""
+    snapshot_control: bool = False
+    """Also evaluate each snapshot in closed loop on the final model's scenarios, the control
+    test of convergence (``jepax.curves.control_settling``; one more control per arm, so off
+    here to keep the demo short; ``jepax sweep`` runs it by default)."""
     jobs: int | None = None
     """Arms trained and evaluated side by side, each in its own process with an equal share of
     the torch threads (null: 1). The command line's default is the preset's,
@@ -202,7 +206,7 @@ def _lewm_demo(c: DemoConfig, s: Experiment, suite: Suite, arms: list[str]) -> P
 def _lewm_arm(s: Experiment, c: DemoConfig, arm: str, corpus: Path, planner: list[str]) -> Path:
     """One arm of the single-task demo: train, probe, control (a job of ``Experiment.parallel``)."""
     run = _train_and_probe(c, s, arm, corpus)
-    s.control(arm, run, corpus, c.preset, planner)
+    s.control(arm, run, corpus, c.preset, planner, snapshots=c.snapshot_control)
     return run
 
 
@@ -268,7 +272,7 @@ def _tabletop_arm(
             ],
             after=run / "deploy" / "weights.pt",
         )
-    s.control(arm, run, corpus, c.preset, planner)
+    s.control(arm, run, corpus, c.preset, planner, snapshots=c.snapshot_control)
     return run
 
 
