@@ -1,7 +1,9 @@
 #!/usr/bin/env bash
 # The paper's Tables 1-2 on LeWM's four single-task environments, as one resumable script: for
-# each environment a corpus, a budget sweep of Visual and JEPA-x (seed 0, no control) that picks
-# the smallest budget at which both pass the convergence rule, then Visual, JEPA-x, Regress and
+# each environment a corpus, a budget sweep of Visual and JEPA-x (seed 0, with control, so the
+# convergence rule's control test judges each budget too: on Reacher control kept moving after
+# loss and probes had settled) that picks the smallest budget at which both pass the
+# convergence rule, then Visual, JEPA-x, Regress and
 # Shuffle x 3 training seeds at that budget with LeWM's control protocol, the Random and Expert
 # reference rows of the sweep, and, where many starts already meet their goal (Cube), the
 # unsolved-only draw beside it. Two-Room gets a second corpus (data seed 1). `<out>/report` has
@@ -56,7 +58,7 @@ for env in $ENVS; do
     steps=${!var:-}
     if [ -z "$steps" ]; then
       $J sweep data="$data" preset="$PRESET" out="$OUT/$name/budget" arms=[visual,jepax] \
-        seeds=[0] steps="$BUDGETS" "$TRAIN" with_control=false jobs="$JOBS"
+        seeds=[0] steps="$BUDGETS" "$TRAIN" jobs="$JOBS"
       steps=$(choose_budget "$OUT/$name/budget/report/report.json")
     fi
     echo "budget $name: $steps optimizer steps of batch $BATCH"

@@ -32,6 +32,8 @@ def test_tables12_script_chooses_a_budget_sweeps_both_corpora_and_resumes(tmp_pa
         assert manifest["seed"] == seed
         budget = json.loads((tmp_path / name / "budget" / "report" / "report.json").read_text())
         assert {t["steps"] for t in budget["training"]} == {2, 4}
+        # the budget is chosen with the control test: every budget's runs controlled, snapshots too
+        assert all(t["control"]["settled"] is not None for t in budget["training"])
         chosen = int(r.stdout.split(f"budget {name}: ")[1].split()[0])
         arms = json.loads((tmp_path / name / "arms" / "report" / "report.json").read_text())
         assert {(t["arm"], t["steps"]) for t in arms["training"]} == {
