@@ -348,9 +348,11 @@ def probe_settling(
 
 
 def control_path(ev: Path, result: str = "control") -> Path:
-    """Where a control result named ``result`` lies in an eval folder: ``control.json`` for the
-    default draw, ``<result>/control.json`` for another (``control-unsolved``)."""
-    return ev / "control.json" if result == "control" else ev / result / "control.json"
+    """Where a control result named ``result`` lies in an eval folder: ``<result>.json`` where
+    that file exists (``control.json``, the default draw), else ``<result>/control.json`` (a
+    `jepax control out=<eval>/<result>`: ``control-unsolved``), the report's two layouts."""
+    flat = ev / f"{result}.json"
+    return flat if result == "control" or flat.is_file() else ev / result / "control.json"
 
 
 def snapshot_controls(run_dir: str | Path, result: str = "control") -> dict[int, Path]:
@@ -454,6 +456,39 @@ def run_verdict(
     if not known:
         return None
     return any(known) and not (rule.control and (control or {}).get("settled") is False)
+
+
+def judge_run(
+    run_dir: str | Path,
+    rows: list[dict],
+    steps: int | None,
+    rule: ConvergenceConfig | None = None,
+    result: str = "control",
+) -> dict:
+    """All three tests of a finished run and its verdict.
+
+    Args:
+        run_dir: the run directory.
+        rows: its metrics rows (``read_metrics``).
+        steps: its trained steps (``meta.json``'s ``training.steps``), used where the
+            validation curve gives no last step.
+        rule: the rule (default ``ConvergenceConfig()``).
+        result: which control result the control test compares (``control_path``).
+
+    Returns:
+        {"loss": ``convergence``, "probes": ``probe_settling``, "control":
+        ``control_settling``, "converged": ``run_verdict`` of the three}.
+    """
+    loss = convergence(rows, rule)
+    last = loss.get("last_step") or steps
+    probes = probe_settling(run_dir, last, rule)
+    control = control_settling(run_dir, last, rule, result)
+    return {
+        "loss": loss,
+        "probes": probes,
+        "control": control,
+        "converged": run_verdict(loss, probes, rule, control),
+    }
 
 
 def plot_loss_curve(rows: list[dict], path: str | Path, title: str = "") -> Path:

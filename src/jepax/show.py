@@ -15,14 +15,7 @@ import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from jepax.curves import (
-    control_settling,
-    convergence,
-    probe_settling,
-    read_metrics,
-    run_verdict,
-    val_curve,
-)
+from jepax.curves import judge_run, read_metrics, val_curve
 from jepax.data.corpus import read_manifest
 from jepax.data.plan import PLAN_FILE
 from jepax.envs.suites import suite_name
@@ -70,16 +63,13 @@ def describe_run(run: str | Path) -> list[str]:
     meta = _json(run / "meta.json") or {}
     t = meta.get("training") or {}
     rows = read_metrics(run)
-    loss = convergence(rows) if rows else {}
-    last = loss.get("last_step") or t.get("steps")
-    probes = probe_settling(run, last)
-    settling = control_settling(run, last)
+    judged = judge_run(run, rows, t.get("steps"))
+    loss, probes, settling = (judged[k] for k in ("loss", "probes", "control"))
     words = {True: "converged", False: "NOT converged", None: "no verdict"}
     finished = bool(t.get("finished"))
     # A run that never wrote its finished training record (stopped, killed, still running) has
     # no verdict: its curve is cut where it stopped, not where its budget ends.
-    verdict = run_verdict(loss, probes, control=settling)
-    conv = words[verdict] if finished else "no convergence verdict"
+    conv = words[judged["converged"]] if finished else "no convergence verdict"
     tests = []
     if loss.get("improvement") is not None:
         tests.append(

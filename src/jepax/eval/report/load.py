@@ -26,15 +26,7 @@ from pathlib import Path
 
 from omegaconf import OmegaConf
 
-from jepax.curves import (
-    ConvergenceConfig,
-    control_settling,
-    convergence,
-    probe_settling,
-    read_metrics,
-    run_verdict,
-    val_curve,
-)
+from jepax.curves import ConvergenceConfig, judge_run, read_metrics, val_curve
 from jepax.envs.suites import DEFAULT_SUITE, corpus_suite_name, record_suite, suite_named
 from jepax.eval.report.labels import ARM_ORDER
 from jepax.eval.report.ladder import rung_of
@@ -47,13 +39,13 @@ def _load(path: Path):
 
 
 def load_run(run: Path, rule: ConvergenceConfig | None = None, control: str = "control") -> dict:
-    """Everything the report reads from one run directory; a finished run's convergence
-    verdict is recomputed by ``rule`` (default: ``ConvergenceConfig()``) from its metrics.jsonl
-    (the loss test: ``converged_loss``), its snapshot probes (the probe test: ``probes``) and
-    its snapshot control (the control test: ``control``, on the same control result);
-    ``converged`` is ``jepax.curves.run_verdict`` of the three. ``control`` names the run's
-    control result: ``eval/<control>.json``, or ``eval/<control>/control.json`` (a `jepax
-    control out=<run>/eval/<control>`, e.g. one per scenario protocol)."""
+    """Everything the report reads from one run directory; a finished run's convergence verdict is
+    recomputed by ``rule`` (default: ``ConvergenceConfig()``) from its metrics.jsonl (the loss
+    test: ``converged_loss``), its snapshot probes (the probe test: ``probes``) and its snapshot
+    control (the control test: ``control``, on the same control result); ``converged`` is the
+    verdict of the three (``jepax.curves.judge_run``). ``control`` names the run's control
+    result: ``eval/<control>.json``, or ``eval/<control>/control.json`` (a `jepax control
+    out=<run>/eval/<control>`, e.g. one per scenario protocol)."""
     run = Path(run)
     cfg_path = run / "config.yaml"
     if not cfg_path.is_file():
@@ -72,17 +64,14 @@ def load_run(run: Path, rule: ConvergenceConfig | None = None, control: str = "c
     rows = read_metrics(run)  # read once: the verdict and the loss-curves figure use it
     training = meta.get("training")
     if training and training.get("finished"):
-        loss = convergence(rows, rule)
-        last = loss.get("last_step") or training.get("steps")
-        probes = probe_settling(run, last, rule)
-        settling = control_settling(run, last, rule, control)
+        tests = judge_run(run, rows, training.get("steps"), rule, control)
         training = {
             **training,
-            **loss,
-            "converged_loss": loss["converged"],
-            "probes": probes,
-            "control": settling,
-            "converged": run_verdict(loss, probes, rule, settling),
+            **tests["loss"],
+            "converged_loss": tests["loss"]["converged"],
+            "probes": tests["probes"],
+            "control": tests["control"],
+            "converged": tests["converged"],
         }
     return {
         "dir": str(run),
