@@ -292,6 +292,13 @@ def test_no_snapshot_control_or_other_scenarios_give_no_control_verdict(tmp_path
     assert control_settling(run, 912)["settled"] is None  # another planner: not the same test
     _control(run / "eval" / "snapshots" / "step-000365", [0, 0, 0, 0])  # same up to run, device
     assert control_settling(run, 912)["settled"] is True
+    import json
+
+    final = run / "eval" / "control.json"  # a key the older final result lacks: no difference
+    record = json.loads(final.read_text())
+    record["protocol"]["harness"] = "jepax"
+    final.write_text(json.dumps(record))
+    assert control_settling(run, 912)["settled"] is True
     # a second draw is compared with its own kind: eval/<result>/control.json
     _control(run / "eval" / "snapshots" / "step-000365" / "control-unsolved", [0, 0, 0, 0])
     _control(run / "eval" / "control-unsolved", [1, 1, 1, 1])

@@ -8,8 +8,8 @@ SRC = Path(__file__).resolve().parents[1] / "src" / "jepax"
 
 FLOORS = {
     # lowest first; a module may import its own floor and the ones below it
-    "foundations": ("errors", "signals", "locks", "atomic", "dirkind", "stats", "curves"),
-    "environments and data": ("state", "data", "stages", "envs", "collect", "identity"),
+    "foundations": ("errors", "signals", "locks", "atomic", "dirkind", "stats"),
+    "environments and data": ("state", "data", "stages", "envs", "collect", "identity", "curves"),
     "models and objectives": ("models", "objectives", "testing"),
     "training": ("train", "show"),
     "planning and evaluation": ("plan", "eval"),

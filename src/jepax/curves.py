@@ -369,9 +369,14 @@ def snapshot_controls(run_dir: str | Path, result: str = "control") -> dict[int,
     return out
 
 
-def _protocol(result: dict) -> dict:
-    """A control result's protocol without what names the model evaluated or where it ran."""
-    return {k: v for k, v in (result.get("protocol") or {}).items() if k not in ("run", "device")}
+def same_protocol(a: dict, b: dict) -> bool:
+    """Whether two control results ran one protocol: ``jepax.identity``'s comparison of their
+    ``protocol`` records (what the model was and where it ran are not compared; a key only one
+    of them records, from an older run, is not a difference)."""
+    from jepax.identity import comparison_identity, identity_differences
+
+    ids = {k: comparison_identity({}, None, {"control": r}) for k, r in (("a", a), ("b", b))}
+    return not identity_differences(ids)
 
 
 def control_settling(
@@ -418,7 +423,7 @@ def control_settling(
     try:
         final = json.loads(final_path.read_text())
         snap = json.loads(snaps[step].read_text())
-        if _protocol(final) != _protocol(snap):
+        if not same_protocol(final, snap):
             return out  # another planner, draw or success reading: not the same test
         overall = compare_control(final, snap, n_mc=2_000)["all"]
     except (OSError, ValueError, KeyError, TypeError, AttributeError):
