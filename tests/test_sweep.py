@@ -84,7 +84,10 @@ def test_each_snapshot_is_controlled_on_its_runs_scenarios_for_the_control_test(
         assert f"control test {'passed' if test['settled'] else 'failed'}" in (
             capsys.readouterr().out
         )
-    assert "Control test:" in (sweep / "report" / "report.md").read_text()
+    md = (sweep / "report" / "report.md").read_text()
+    assert "Control test:" in md and "The control test over every seed" in md
+    pooled = numbers["control_test_pooled"]["tworoom/visual/4"]  # both seeds of one budget
+    assert pooled["seeds"] == [0, 1] and pooled["n"] == 2 * len(final["scenarios"])
 
 
 def test_report_compares_the_largest_budget_and_shows_the_sweep(sweep):

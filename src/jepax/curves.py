@@ -403,7 +403,7 @@ def control_settling(
         {"settled": bool | None (None: no snapshot control, or the scenario sets differ),
         "snapshot_step", "success_snapshot", "success_final", "success_change" (signed),
         "n", "final_only", "snapshot_only" (discordant scenarios), "mcnemar_p",
-        "rule": a sentence}.
+        "snapshot_result" (the snapshot's control.json), "rule": a sentence}.
     """
     from jepax.stats import compare_control
 
@@ -441,6 +441,7 @@ def control_settling(
         final_only=overall["mcnemar"]["a_only"],
         snapshot_only=overall["mcnemar"]["b_only"],
         mcnemar_p=float(p),
+        snapshot_result=str(snaps[step]),
     )
     return out
 

@@ -73,6 +73,7 @@ def _runs_section(
     numbers: dict,
     n_mc: int,
     baseline: str = "visual",
+    rule: ConvergenceConfig | None = None,
 ) -> list[str]:
     """Pooled paired tests, R² per axis, training / convergence of every run, loss curves,
     seed-dot bars and (with several budgets) the budget sweep; figures go to
@@ -98,6 +99,9 @@ def _runs_section(
         md += ["## Decodability per axis (held-out episodes)", "", t_axis, ""]
     t_train, numbers["training"] = report_runs.training_table(every)
     md += ["## Training: budget and convergence of every run", "", t_train, ""]
+    t_pooled, numbers["control_test_pooled"] = report_runs.pooled_control_test(every, rule, n_mc)
+    if t_pooled:
+        md += ["### The control test over every seed", "", t_pooled, ""]
     if report_runs.loss_curves_figure(loaded, out / "figures" / "loss_curves.png"):
         figs["loss_curves"] = "figures/loss_curves.png"
     for env in sorted({r["suite"] for r in loaded}):
@@ -221,7 +225,7 @@ def build_report(
     for section in others:
         md_s, numbers[section.key] = section(by_section[section.name], inputs, show=True)
         md += md_s
-    md += _runs_section(every, loaded, budgets, out, numbers, n_mc, baseline)
+    md += _runs_section(every, loaded, budgets, out, numbers, n_mc, baseline, rule)
     for name, path in numbers["figures"].items():
         md += [f"![{name}]({path})", ""]
     (out / "report.md").write_text("\n".join(md))

@@ -73,6 +73,7 @@ def load_run(run: Path, rule: ConvergenceConfig | None = None, control: str = "c
             "control": tests["control"],
             "converged": tests["converged"],
         }
+    compared = ((training or {}).get("control") or {}).get("snapshot_result")
     return {
         "dir": str(run),
         "arm": cfg["arm"],
@@ -86,6 +87,8 @@ def load_run(run: Path, rule: ConvergenceConfig | None = None, control: str = "c
         "steps": (training or {}).get("steps"),
         "val_curve": val_curve(rows),
         **evals,
+        # the control result of the snapshot the control test compared (None: no test)
+        "snapshot_control": _load(Path(compared)) if compared else None,
         # what a like-for-like comparison with another arm needs shared (jepax.identity)
         "identity": identity,
         "imagine_png": str(ev / "imagine.png") if (ev / "imagine.png").is_file() else None,

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from jepax.curves import CURVE_TERM
+from jepax.curves import CURVE_TERM, ConvergenceConfig
 from jepax.envs.suites import suite_named
 from jepax.eval.report.labels import ARM_LABEL, ARM_ORDER
 from jepax.eval.report.load import env_order
@@ -216,6 +216,61 @@ def training_table(runs: list[dict]) -> tuple[str, list[dict]]:
             "whatever its loss and probes say (it detects a change, so a pass is weak evidence)."
         )
     return head + "\n" + "\n".join(rows) + "\n\n" + note, numbers
+
+
+def pooled_control_test(
+    runs: list[dict], rule: ConvergenceConfig | None = None, n_mc: int = 100_000
+) -> tuple[str, dict]:
+    """The control test per (environment, arm, budget) over all its seeds: each run's final
+    model against its own half-budget snapshot on the same scenarios, pooled with the paper's
+    episode-clustered sign-flip test (``compare_control_pooled``), not settled when the pooled
+    success changes by >= ``rule.control_tol`` with p < ``rule.control_alpha``. Seeds that
+    each pass alone can fail together: N is seeds x scenarios. ("", {}) when no run has a
+    snapshot control."""
+    rule = rule or ConvergenceConfig()
+    groups: dict = defaultdict(list)
+    for r in runs:
+        if r.get("control") and r.get("snapshot_control"):
+            groups[r["suite"], r["arm"], r["steps"] or 0].append(r)
+    lines, numbers = [], {}
+    yes = {True: "yes", False: "**no**"}
+    for (env, arm, steps), rs in sorted(
+        groups.items(), key=lambda kv: (env_order(kv[0][0]), _rank(kv[0][1]), kv[0][2])
+    ):
+        rs = sorted(rs, key=lambda r: r["seed"])
+        try:
+            pooled = compare_control_pooled(
+                [(r["control"], r["snapshot_control"]) for r in rs], n_mc=n_mc
+            )
+        except ValueError as e:  # the seeds drew other scenarios: no pooled test
+            lines.append(f"| {_env(env)} | {_label(arm)} | {steps} | not comparable: {e} |||||")
+            continue
+        change, p = pooled["mean_diff"], pooled["sign_flip"]["p_value"]
+        settled = not (abs(change) >= rule.control_tol - 1e-9 and p < rule.control_alpha)
+        seeds = [r["seed"] for r in rs]
+        key = f"{env}/{arm}/{steps}"
+        numbers[key] = {**pooled, "seeds": seeds, "settled": settled}
+        per_seed = ", ".join(f"{m['p_value']:.2g}" for m in pooled["mcnemar_per_seed"])
+        lines.append(
+            f"| {_env(env)} | {_label(arm)} | {steps} | {', '.join(map(str, seeds))} | "
+            f"{100 * pooled['success_b']:.1f} -> {100 * pooled['success_a']:.1f} % "
+            f"(N = {pooled['n']}) | {100 * change:+.1f} pp | {p:.2g} | {per_seed} | "
+            f"{yes[settled]} |"
+        )
+    if not lines:
+        return "", {}
+    head = (
+        "| Environment | Arm | steps | seeds | success half budget -> final (pooled) | change | "
+        "sign-flip p (clustered) | McNemar p per seed | control settled |\n"
+        "|---|---|---|---|---|---|---|---|---|"
+    )
+    note = (
+        "Each run's final model against its own model of half the budget on the same "
+        "scenarios, the seeds' differences pooled and tested with the sign-flip test clustered "
+        f"by source episode; not settled when the pooled success changes by >= "
+        f"{100 * rule.control_tol:.0f} points with p < {rule.control_alpha}."
+    )
+    return head + "\n" + "\n".join(lines) + "\n\n" + note, numbers
 
 
 def loss_curves_figure(runs: list[dict], path: Path) -> bool:
