@@ -99,8 +99,9 @@ def _runs_section(
         md += ["## Decodability per axis (held-out episodes)", "", t_axis, ""]
     t_train, numbers["training"] = report_runs.training_table(every)
     md += ["## Training: budget and convergence of every run", "", t_train, ""]
-    t_pooled, numbers["control_test_pooled"] = report_runs.pooled_control_test(every, rule, n_mc)
-    if t_pooled:
+    t_pooled, pooled = report_runs.pooled_control_test(every, rule, n_mc)
+    if t_pooled:  # only runs with snapshot control have one
+        numbers["control_test_pooled"] = pooled
         md += ["### The control test over every seed", "", t_pooled, ""]
     if report_runs.loss_curves_figure(loaded, out / "figures" / "loss_curves.png"):
         figs["loss_curves"] = "figures/loss_curves.png"
