@@ -121,6 +121,11 @@ class ConvergenceConfig:
     """Whether a run whose control test fails is not converged, whatever its loss and probe
     tests say. Runs without snapshot control (no test) are judged by the other two."""
 
+    def control_changed(self, change: float, p: float) -> bool:
+        """The control test's rule: a change of success (final minus snapshot) of at least
+        ``control_tol`` with p < ``control_alpha`` is a change, not noise."""
+        return abs(change) >= self.control_tol - 1e-9 and p < self.control_alpha
+
 
 def read_metrics(run_dir: str | Path) -> list[dict]:
     """The rows of ``<run_dir>/metrics.jsonl`` ([] when the file does not exist)."""
@@ -219,18 +224,26 @@ def check_snapshot_cooldown(value: float, key: str = "train.snapshot_cooldown") 
         raise ValueError(f"{key} is a fraction of the budget in [0, 1), got {value}")
 
 
-def snapshot_evals(run_dir: str | Path) -> dict[int, Path]:
-    """{step: <run>/eval/snapshots/step-<N>} for the snapshots whose forecast and decode
-    probes exist."""
+def _snapshot_eval_dirs(run_dir: str | Path) -> dict[int, Path]:
+    """{step: <run>/eval/snapshots/step-<N>} of every snapshot eval folder."""
     root = Path(run_dir) / "eval" / "snapshots"
     out = {}
     for d in sorted(root.glob("step-*")) if root.is_dir() else []:
-        if (d / "forecast.json").is_file() and (d / "decode.json").is_file():
-            try:
-                out[int(d.name.split("-", 1)[1])] = d
-            except ValueError:
-                continue
+        try:
+            out[int(d.name.split("-", 1)[1])] = d
+        except ValueError:
+            continue
     return out
+
+
+def snapshot_evals(run_dir: str | Path) -> dict[int, Path]:
+    """{step: <run>/eval/snapshots/step-<N>} for the snapshots whose forecast and decode
+    probes exist."""
+    return {
+        step: d
+        for step, d in _snapshot_eval_dirs(run_dir).items()
+        if (d / "forecast.json").is_file() and (d / "decode.json").is_file()
+    }
 
 
 def _probe_numbers(ev: Path) -> tuple[float, float | None, str | None] | None:
@@ -357,16 +370,8 @@ def control_path(ev: Path, result: str = "control") -> Path:
 
 def snapshot_controls(run_dir: str | Path, result: str = "control") -> dict[int, Path]:
     """{step: control.json} of the snapshots whose closed-loop control (``result``) exists."""
-    root = Path(run_dir) / "eval" / "snapshots"
-    out = {}
-    for d in sorted(root.glob("step-*")) if root.is_dir() else []:
-        path = control_path(d, result)
-        if path.is_file():
-            try:
-                out[int(d.name.split("-", 1)[1])] = path
-            except ValueError:
-                continue
-    return out
+    paths = {step: control_path(d, result) for step, d in _snapshot_eval_dirs(run_dir).items()}
+    return {step: path for step, path in paths.items() if path.is_file()}
 
 
 def same_protocol(a: dict, b: dict) -> bool:
@@ -425,14 +430,14 @@ def control_settling(
         snap = json.loads(snaps[step].read_text())
         if not same_protocol(final, snap):
             return out  # another planner, draw or success reading: not the same test
-        overall = compare_control(final, snap, n_mc=2_000)["all"]
+        # n_mc=1: compare_control checks the scenarios match; the test is its McNemar
+        overall = compare_control(final, snap, n_mc=1)["all"]
     except (OSError, ValueError, KeyError, TypeError, AttributeError):
         return out  # unreadable, or another scenario set: no verdict
     change = overall["success_a"] - overall["success_b"]
     p = overall["mcnemar"]["p_value"]
-    changed = abs(change) >= rule.control_tol - 1e-9 and p < rule.control_alpha
     out.update(
-        settled=not changed,
+        settled=not rule.control_changed(change, p),
         snapshot_step=int(step),
         success_snapshot=overall["success_b"],
         success_final=overall["success_a"],

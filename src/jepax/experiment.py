@@ -31,6 +31,17 @@ def run_finished(run: Path) -> bool:
         return False
 
 
+def kept_snapshots(run: Path) -> list[tuple[Path, Path, str]]:
+    """(snapshot folder, its eval folder, stage label ``<run>@<step>``) of each snapshot the
+    run kept (``<run>/snapshots/step-<N>/weights.pt``)."""
+    out = []
+    for snap in sorted((run / "snapshots").glob("step-*")):
+        if (snap / "weights.pt").is_file():
+            label = f"{run.name}@{snap.name.split('-', 1)[1].lstrip('0') or '0'}"
+            out.append((snap, run / "eval" / "snapshots" / snap.name, label))
+    return out
+
+
 class Experiment(Stages):
     """`Stages` with the stages the demo and the sweep share."""
 
@@ -85,10 +96,8 @@ class Experiment(Stages):
             run_dir=run,
         )
         self._probe(run, run / "eval", run.name, corpus, preset)
-        for snap in sorted((run / "snapshots").glob("step-*")):
-            if (snap / "weights.pt").is_file():
-                label = f"{run.name}@{snap.name.split('-', 1)[1].lstrip('0') or '0'}"
-                self._probe(snap, run / "eval" / "snapshots" / snap.name, label, corpus, preset)
+        for snap, ev, label in kept_snapshots(run):
+            self._probe(snap, ev, label, corpus, preset)
         return run
 
     def _probe(self, model: Path, ev: Path, label: str, corpus: Path, preset: str) -> None:
@@ -136,11 +145,7 @@ class Experiment(Stages):
         convergence, ``jepax.curves.control_settling``)."""
         models = [(run, run / "deploy" / "weights.pt", run / "eval", run.name, 2)]
         if snapshots:
-            for snap in sorted((run / "snapshots").glob("step-*")):
-                if (snap / "weights.pt").is_file():
-                    label = f"{run.name}@{snap.name.split('-', 1)[1].lstrip('0') or '0'}"
-                    ev = run / "eval" / "snapshots" / snap.name
-                    models.append((snap, snap / "weights.pt", ev, label, 0))
+            models += [(m, m / "weights.pt", ev, label, 0) for m, ev, label in kept_snapshots(run)]
         for model, weights, ev, label, videos in models:
             out = control_path(ev, name).parent
             self.run(

@@ -246,7 +246,7 @@ def pooled_control_test(
             lines.append(f"| {_env(env)} | {_label(arm)} | {steps} | not comparable: {e} |||||")
             continue
         change, p = pooled["mean_diff"], pooled["sign_flip"]["p_value"]
-        settled = not (abs(change) >= rule.control_tol - 1e-9 and p < rule.control_alpha)
+        settled = not rule.control_changed(change, p)
         seeds = [r["seed"] for r in rs]
         key = f"{env}/{arm}/{steps}"
         numbers[key] = {**pooled, "seeds": seeds, "settled": settled}
