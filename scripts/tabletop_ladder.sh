@@ -8,6 +8,8 @@
 #
 #   bash scripts/tabletop_ladder.sh                          # out under runs/ladder, ~3 h on 2 cores
 #   PRESET=smoke OUT=/tmp/ladder bash scripts/tabletop_ladder.sh   # a few minutes: checks the script
+#   IMAGE_SIZE=112 PATCH_SIZE=14 OUT=runs/ladder112 bash scripts/tabletop_ladder.sh
+#       # frames at which every asset covers >= 8 x 8 px; patch 14 keeps the 64-px runs' 8 x 8 tokens
 #
 # What is cut at CPU scale (state it beside any number): the subtask protocol takes the first
 # SUB_PER_FAMILY segments per family (the goal-offset one GO_PER_FAMILY starts); the simulator
@@ -22,6 +24,8 @@ PRESET=${PRESET:-tiny}
 OUT=${OUT:-runs/ladder}
 SEEDS=${SEEDS:-[0,1,2]}
 CAMERA=${CAMERA:-workspace}
+IMAGE_SIZE=${IMAGE_SIZE:-}  # frame side; empty: the preset's (64 px at tiny)
+PATCH_SIZE=${PATCH_SIZE:-}  # ViT patch side; empty: the preset's (8 px at tiny)
 CONFIGS="[push-block,push-book,push-eraser,pick-place-block,pick-place-tennis-ball]"
 if [ "$PRESET" = smoke ]; then
   EPISODES="{clean:4}"; STEPS=4; GO_PER_FAMILY=2; SUB_PER_FAMILY=2; SIM_PER_FAMILY=1
@@ -31,11 +35,14 @@ else
   SIM_PER_FAMILY=8; SIM_LATENT_PER_FAMILY=4; SIM_ITERS=5; SUB_SIM=8; WORKERS=2
 fi
 C="$OUT/corpus"; S="$OUT/sweep"; L="$OUT/ladder"
+FRAME=(); MODEL=""  # the frame size is the corpus's and the model's, the patch the model's
+if [ -n "$IMAGE_SIZE" ]; then FRAME=(image_size="$IMAGE_SIZE"); MODEL=",'model.vision.image_size=$IMAGE_SIZE'"; fi
+if [ -n "$PATCH_SIZE" ]; then MODEL="$MODEL,'model.vision.patch_size=$PATCH_SIZE'"; fi
 
-$J collect preset="$PRESET" out="$C" camera="$CAMERA" configs="$CONFIGS" episodes="$EPISODES" \
-  split=[0.7,0.1,0.2] seed=0
+$J collect preset="$PRESET" out="$C" camera="$CAMERA" "${FRAME[@]}" configs="$CONFIGS" \
+  episodes="$EPISODES" split=[0.7,0.1,0.2] seed=0
 $J sweep data="$C" preset="$PRESET" out="$S" arms=[visual,jepax] seeds="$SEEDS" steps="[$STEPS]" \
-  "train_overrides=['train.batch_size=64']" with_control=false jobs=2
+  "train_overrides=['train.batch_size=64'$MODEL]" with_control=false jobs=2
 [ -f "$OUT/prior/action_prior/weights.pt" ] || $J train-action-prior data="$C" preset="$PRESET" out="$OUT/prior"
 PRIOR="$OUT/prior/action_prior"
 

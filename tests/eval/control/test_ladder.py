@@ -203,3 +203,54 @@ def test_bad_ladder_settings_are_refused_in_one_line(smoke_corpus, tmp_path, ove
     msg = str(e.value.code).strip()
     assert "\n" not in msg and message in msg, msg
     assert not (tmp_path / "x" / "control.json").exists()
+
+
+def test_a_larger_frame_with_a_larger_patch_trains_and_plans_end_to_end(tmp_path):
+    """The 112-px / patch-14 ladder at smoke size: a 56-px workspace corpus, a model whose
+    14-px patches give the same 4 x 4 token grid as the smoke preset's 32 px / 8 px, and both
+    the world-model rung and the simulator + latent rung, whose frames the env renders at the
+    corpus's size for the run's encoder (a frame of another size would not embed)."""
+    corpus, run = tmp_path / "c56", tmp_path / "run"
+    main(
+        [
+            "collect",
+            "preset=smoke",
+            f"out={corpus}",
+            "camera=workspace",
+            "image_size=56",
+            "configs=[pick-place-block]",
+            "episodes={clean:4}",
+            "split=[0.5,0.25,0.25]",
+        ]
+    )
+    assert open_corpus(corpus)["image_size"] == 56
+    size = ["model.vision.image_size=56", "model.vision.patch_size=14"]
+    main(
+        [
+            "train",
+            "arm=visual",
+            f"data={corpus}",
+            "preset=smoke",
+            f"out={run}",
+            "train.steps=2",
+            *size,
+        ]
+    )
+    deployed = (run / "deploy" / "config.json").read_text().replace(" ", "")
+    assert '"image_size":56' in deployed and '"patch_size":14' in deployed
+    common = ["scenarios.protocol=goal_offset", "scenarios.goal_offset=2", "scenarios.per_family=1"]
+    search = ["planner.search.samples=8", "planner.search.iterations=1", "planner.search.elites=2"]
+    model = _control(corpus, tmp_path / "model", "planner=cem", f"run={run}", *search, *common)
+    sim = _control(
+        corpus,
+        tmp_path / "sim",
+        "planner=cem",
+        f"run={run}",
+        "planner.dynamics=sim",
+        "planner.cost=latent",
+        *search,
+        *common,
+    )
+    assert model["protocol"]["rung"] == "model+latent" and sim["protocol"]["rung"] == "sim+latent"
+    assert [s["id"] for s in model["scenarios"]] == [s["id"] for s in sim["scenarios"]]
+    assert len(model["scenarios"]) == 2  # one per family: grasping and placement
