@@ -430,29 +430,53 @@ def control(cfg: DictConfig) -> Path:
 
 @command("stats", "stats", ())
 def stats(cfg: DictConfig) -> Path:
-    """Paired sign-flip and McNemar tests of two control results; stats.json."""
+    """Paired sign-flip and McNemar tests of two control results (or of two lists of them,
+    one per training seed, pooled as the paper does); stats.json."""
     from jepax.data.corpus import write_json_atomic
     from jepax.eval.report.config import StatsConfig
-    from jepax.stats import compare_control, format_rate
+    from jepax.stats import compare_control, compare_control_pooled, format_rate
 
     c = structured(StatsConfig, cfg)
     if not c.a or not c.b:
         raise UsageError("jepax stats needs a=<control.json> b=<control.json>")
-    paths = [Path(p) / "control.json" if Path(p).is_dir() else Path(p) for p in (c.a, c.b)]
-    for p in paths:
+    sides = [
+        [c.a] if isinstance(c.a, str) else list(c.a),
+        [c.b] if isinstance(c.b, str) else list(c.b),
+    ]
+    if len(sides[0]) != len(sides[1]):
+        raise UsageError(
+            f"jepax stats: a lists {len(sides[0])} control results and b {len(sides[1])}; "
+            "give one per training seed on each side, in the same order"
+        )
+    if c.rollouts and len(sides[0]) > 1:
+        raise UsageError("jepax stats: rollouts= needs one control result each for a and b")
+    paths = [[Path(p) / "control.json" if Path(p).is_dir() else Path(p) for p in s] for s in sides]
+    for p in paths[0] + paths[1]:
         if not p.is_file():
             raise UsageError(f"{p}: no such control.json")
-    a, b = (json.loads(p.read_text()) for p in paths)
+    results = [[json.loads(p.read_text()) for p in s] for s in paths]
+    pairs = list(zip(*results, strict=True))
     try:
-        res = compare_control(a, b, c.n_mc, c.seed)
+        per_pair = [compare_control(a, b, c.n_mc, c.seed) for a, b in pairs]
+        pooled = compare_control_pooled(pairs, c.n_mc, c.seed) if len(pairs) > 1 else None
     except ValueError as e:
         raise UsageError(f"jepax stats: {e}") from None
-    res = {"a": str(paths[0]), "b": str(paths[1]), "comparisons": res}
-    out = Path(c.out) if c.out else paths[0].parent
+    out = Path(c.out) if c.out else paths[0][0].parent
     out.mkdir(parents=True, exist_ok=True)
+    if pooled is None:
+        res = {"a": str(paths[0][0]), "b": str(paths[1][0]), "comparisons": per_pair[0]}
+    else:
+        res = {
+            "pairs": [
+                {"a": str(pa), "b": str(pb), "comparisons": r}
+                for pa, pb, r in zip(paths[0], paths[1], per_pair, strict=True)
+            ],
+            "pooled": pooled,
+        }
     if c.rollouts:
         from jepax.eval.control.paired import paired_rollouts
 
+        a, b = pairs[0]
         suite = record_suite(a)
         res["paired_rollouts"] = paired_rollouts(
             a,
@@ -463,11 +487,22 @@ def stats(cfg: DictConfig) -> Path:
             c.rollouts,
         )
     write_json_atomic(out / "stats.json", res)
-    for name, r in res["comparisons"].items():
+    for i, comparisons in enumerate(per_pair):
+        if len(per_pair) > 1:
+            print(f"pair {i}: {paths[0][i]} vs {paths[1][i]}")
+        for name, r in comparisons.items():
+            print(
+                f"{name:10s} a {format_rate(r['rate_a'])}  b {format_rate(r['rate_b'])}  "
+                f"sign-flip p {r['sign_flip']['p_value']:.2g} ({r['sign_flip']['n_clusters']} "
+                f"episodes)  McNemar p {r['mcnemar']['p_value']:.2g}"
+            )
+    if pooled is not None:
+        sf = pooled["sign_flip"]
         print(
-            f"{name:10s} a {format_rate(r['rate_a'])}  b {format_rate(r['rate_b'])}  "
-            f"sign-flip p {r['sign_flip']['p_value']:.2g} ({r['sign_flip']['n_clusters']} "
-            f"episodes)  McNemar p {r['mcnemar']['p_value']:.2g}"
+            f"pooled over {pooled['seeds']} pairs ({pooled['n']} scenario-seeds): a "
+            f"{100 * pooled['success_a']:.1f} %  b {100 * pooled['success_b']:.1f} %  "
+            f"a - b {100 * pooled['mean_diff']:+.1f} pp  clustered sign-flip p "
+            f"{sf['p_value']:.2g} ({sf['n_clusters']} episodes)"
         )
     print(f"stats written to {out / 'stats.json'}")
     return out / "stats.json"

@@ -104,6 +104,31 @@ def test_same_scenarios_for_every_method_and_mcnemar(setups, tmp_path):
     assert st["comparisons"]["tworoom"]["success_a"] == a["success_pooled"]
 
 
+def test_stats_pools_lists_of_control_results_over_seeds(setups, tmp_path):
+    """`jepax stats a=[..] b=[..]`: one pair per seed, the pooled clustered test over them (the
+    report's pooled test, for any two sets of results), and mismatched lists refused."""
+    from jepax.cli import main
+    from jepax.stats import compare_control_pooled
+
+    a = _control(setups, "tworoom", "planner=expert")
+    b = _control(setups, "tworoom", "planner=random")
+    da, db = (setups / "tworoom" / f"ctl-{p}" for p in ("expert", "random"))
+    main(["stats", f"a=[{da},{da}]", f"b=[{db},{da}]", f"out={tmp_path}", "n_mc=2000"])
+    st = json.loads((tmp_path / "stats.json").read_text())
+    n = len(a["scenarios"])
+    assert [p["comparisons"]["all"]["n"] for p in st["pairs"]] == [n, n]
+    assert st["pairs"][1]["comparisons"]["all"]["sign_flip"]["mean_diff"] == 0.0
+    want = compare_control_pooled([(a, b), (a, a)], n_mc=2000)
+    assert st["pooled"]["n"] == 2 * n and st["pooled"]["seeds"] == 2
+    assert st["pooled"]["mean_diff"] == pytest.approx(want["mean_diff"])
+    assert st["pooled"]["sign_flip"]["p_value"] == pytest.approx(want["sign_flip"]["p_value"])
+    with pytest.raises(SystemExit, match="a lists 2 control results and b 1"):
+        main(["stats", f"a=[{da},{da}]", f"b=[{db}]", f"out={tmp_path / 'x'}"])
+    with pytest.raises(SystemExit, match="rollouts= needs one"):
+        main(["stats", f"a=[{da},{da}]", f"b=[{db},{db}]", "rollouts=1", f"out={tmp_path / 'y'}"])
+    assert not (tmp_path / "x").exists() and not (tmp_path / "y").exists()
+
+
 def test_goal_offset_must_be_a_multiple_of_the_frameskip(setups):
     with pytest.raises(SystemExit, match="multiples of the corpus's frameskip"):
         _control(setups, "tworoom", "planner=random", "scenarios.goal_offset=23")

@@ -4,18 +4,22 @@ results)."""
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 from jepax.curves import ConvergenceConfig
 
 
 @dataclass
 class StatsConfig:
-    """`jepax stats a=<control.json> b=<control.json> out=<dir>`."""
+    """`jepax stats a=<control.json> b=<control.json> out=<dir>`, or `a=[..] b=[..]`: one
+    control result per training seed on each side, paired by position and pooled."""
 
-    a: str | None = None
-    """control.json of method a (or its directory)."""
-    b: str | None = None
-    """control.json of method b, on the same scenarios."""
+    a: Any = None
+    """control.json of method a (or its directory), or a list of them: one per training seed
+    (any two sets of results on the same scenarios: two arms, two cameras, two budgets)."""
+    b: Any = None
+    """control.json of method b on the same scenarios, or a list as long as a's, paired with
+    a's by position."""
     out: str | None = None
     """Directory for stats.json (default: beside a)."""
     n_mc: int = 100_000
