@@ -4,6 +4,8 @@ Usage:
     python benchmarks/bench_train_step.py --preset tiny --steps 10 --threads 2
     python benchmarks/bench_train_step.py --preset tiny --arms visual jepax
     python benchmarks/bench_train_step.py --smoke    # smoke preset, 1 step: checks it runs
+    python benchmarks/bench_train_step.py --batch 64 --set model.vision.image_size=112 \
+        --set model.vision.patch_size=14            # another frame / patch size
 
 Prints ms/step per arm and the ratio to the visual arm, and writes the numbers as JSON
 (``--out``, default ``bench_train_step.json``). The data are ``jepax.testing.SyntheticWindows`` at
@@ -66,25 +68,34 @@ def main() -> None:
     p.add_argument(
         "--batch", type=int, default=None, help="override the preset's batch (paper on a CPU)"
     )
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a config override (repeatable), e.g. model.vision.image_size=112",
+    )
     args = p.parse_args()
     if args.smoke:
         args.preset, args.steps, args.warmup = "smoke", 1, 0
     torch.set_num_threads(args.threads)
-    cfg = compose_config(args.preset, [f"train.batch_size={args.batch}"] if args.batch else [])
+    overrides = [f"train.batch_size={args.batch}"] if args.batch else []
+    cfg = compose_config(args.preset, overrides + list(args.set))
     B, S, H = cfg.train.batch_size, cfg.model.vision.image_size, cfg.model.history
     ds = SyntheticWindows(num_windows=B, image_size=S, history=H, seed=0)
     batch = default_collate([ds[i] for i in range(B)])
     res = {a: step_time(cfg, a, batch, args.steps, args.warmup, args.device) for a in args.arms}
     base = res.get("visual")
     print(
-        f"preset={args.preset} batch={B} image={S}px H={H} device={args.device} "
-        f"threads={args.threads}"
+        f"preset={args.preset} batch={B} image={S}px patch={cfg.model.vision.patch_size}px "
+        f"H={H} device={args.device} threads={args.threads}"
     )
     for arm, t in res.items():
         ratio = f"{t / base:5.2f}x visual" if base else ""
         print(f"  {arm:11s} {1e3 * t:8.1f} ms/step  {ratio}")
     with open(args.out, "w") as f:
         meta = {"preset": args.preset, "batch": B, "device": args.device, "threads": args.threads}
+        meta["overrides"] = list(args.set)
         json.dump({**meta, "seconds_per_step": res}, f, indent=2)
 
 

@@ -80,6 +80,17 @@ def test_bench_train_step(tmp_path):
     assert all(t > 0 for t in res["seconds_per_step"].values())
 
 
+def test_bench_train_step_at_another_frame_and_patch_size(tmp_path):
+    args = ["--arms", "visual", "--set", "model.vision.image_size=56"]
+    out = run_bench(
+        "bench_train_step.py", *args, "--set", "model.vision.patch_size=14", cwd=tmp_path
+    )
+    assert "image=56px patch=14px" in out
+    res = json.loads((tmp_path / "bench_train_step.json").read_text())
+    assert res["overrides"] == ["model.vision.image_size=56", "model.vision.patch_size=14"]
+    assert res["seconds_per_step"]["visual"] > 0
+
+
 def test_plan_latency(tmp_path):
     out = run_bench("plan_latency.py", cwd=tmp_path)
     rows = [json.loads(line) for line in out.splitlines() if line.startswith("{")]
