@@ -434,6 +434,7 @@ def stats(cfg: DictConfig) -> Path:
     one per training seed, pooled as the paper does); stats.json."""
     from jepax.data.corpus import write_json_atomic
     from jepax.eval.report.config import StatsConfig
+    from jepax.eval.report.ladder import control_json_path
     from jepax.stats import compare_control, compare_control_pooled, format_rate
 
     c = structured(StatsConfig, cfg)
@@ -450,7 +451,7 @@ def stats(cfg: DictConfig) -> Path:
         )
     if c.rollouts and len(sides[0]) > 1:
         raise UsageError("jepax stats: rollouts= needs one control result each for a and b")
-    paths = [[Path(p) / "control.json" if Path(p).is_dir() else Path(p) for p in s] for s in sides]
+    paths = [[control_json_path(p) for p in side] for side in sides]
     for p in paths[0] + paths[1]:
         if not p.is_file():
             raise UsageError(f"{p}: no such control.json")

@@ -46,11 +46,17 @@ def _arm_of_run(run: str | None) -> tuple[str | None, int | None]:
     return c.get("arm"), c.get("seed")
 
 
+def control_json_path(d: str | Path) -> Path:
+    """A control directory's control.json; a path to the file itself passes through."""
+    p = Path(d)
+    return p / "control.json" if p.is_dir() else p
+
+
 def load_controls(dirs: list[str]) -> list[dict]:
     """The control.json of each directory (or file) of a ladder row."""
     out = []
     for d in dirs:
-        p = Path(d) / "control.json" if Path(d).is_dir() else Path(d)
+        p = control_json_path(d)
         if not p.is_file():
             raise UsageError(f"{p}: no control.json for a ladder row")
         try:

@@ -29,7 +29,7 @@ from omegaconf import OmegaConf
 from jepax.curves import ConvergenceConfig, judge_run, read_metrics, val_curve
 from jepax.envs.suites import DEFAULT_SUITE, corpus_suite_name, record_suite, suite_named
 from jepax.eval.report.labels import ARM_ORDER
-from jepax.eval.report.ladder import rung_of
+from jepax.eval.report.ladder import control_json_path, rung_of
 from jepax.identity import comparison_identity
 from jepax.stats import mean_sd
 
@@ -113,7 +113,7 @@ def load_refs(refs: list[str]) -> dict[str, dict[str, dict]]:
     """Reference control results, as {environment: {planner: control.json}}."""
     out: dict[str, dict[str, dict]] = defaultdict(dict)
     for d in refs:
-        p = Path(d) / "control.json" if Path(d).is_dir() else Path(d)
+        p = control_json_path(d)
         c = _load(p)
         if c is None:
             raise FileNotFoundError(f"{p}: no control.json for a reference row")
