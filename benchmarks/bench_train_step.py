@@ -80,7 +80,7 @@ def main() -> None:
         args.preset, args.steps, args.warmup = "smoke", 1, 0
     torch.set_num_threads(args.threads)
     overrides = [f"train.batch_size={args.batch}"] if args.batch else []
-    cfg = compose_config(args.preset, overrides + list(args.set))
+    cfg = compose_config(args.preset, overrides + args.set)
     B, S, H = cfg.train.batch_size, cfg.model.vision.image_size, cfg.model.history
     ds = SyntheticWindows(num_windows=B, image_size=S, history=H, seed=0)
     batch = default_collate([ds[i] for i in range(B)])

@@ -428,6 +428,13 @@ def control(cfg: DictConfig) -> Path:
     return pipeline_of(suite).control(suite, cfg)
 
 
+def _one_or_many(v: Any) -> list[str]:
+    """A path argument given once (`a=<dir>`) or as a list (`a=[<dir>,<dir>]`), as a list."""
+    if isinstance(v, Sequence) and not isinstance(v, str):
+        return [str(x) for x in v]
+    return [str(v)]
+
+
 @command("stats", "stats", ())
 def stats(cfg: DictConfig) -> Path:
     """Paired sign-flip and McNemar tests of two control results (or of two lists of them,
@@ -440,10 +447,7 @@ def stats(cfg: DictConfig) -> Path:
     c = structured(StatsConfig, cfg)
     if not c.a or not c.b:
         raise UsageError("jepax stats needs a=<control.json> b=<control.json>")
-    sides = [
-        [c.a] if isinstance(c.a, str) else list(c.a),
-        [c.b] if isinstance(c.b, str) else list(c.b),
-    ]
+    sides = [_one_or_many(c.a), _one_or_many(c.b)]
     if len(sides[0]) != len(sides[1]):
         raise UsageError(
             f"jepax stats: a lists {len(sides[0])} control results and b {len(sides[1])}; "
